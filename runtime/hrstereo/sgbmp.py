@@ -1,0 +1,332 @@
+"""SGBMP: semi-global block matching over per-pixel search ranges (PPSR).
+
+A thin, validated API over the Cython kernels in ``hrstereo._sgbmp``.
+
+Parameter names follow OpenCV's ``cv2.StereoSGBM`` (snake_case), and with
+``cost_scale=1`` and a full range the matcher reproduces MODE_HH's costs, so the
+paper's values (block 7, P1 1000, P2 4000, preFilterCap 31, ...) mean the same.
+
+Two departures from OpenCV, both from the paper:
+- every column is matched whose search range lies inside the right image
+  (OpenCV leaves the leftmost min_disparity + num_disparities columns invalid);
+- with a guide (``y``, ``sigma``) each pixel only searches
+  ``[y - lambda_b*sigma, y + lambda_b*sigma]``, the uniqueness check is off, and
+  the aggregated cost is weighted by a prior that favours ``y``.
+
+The prior. The paper's Eq. 3 prints ``S * lambda_s * exp(-lambda_d * sigma * |d - y|)``.
+That weight is largest at d = y, so under winner-take-all it would *penalise*
+the guide and favour the band edges, and its pull would grow with sigma. We use
+``S * (1 - lambda_s * exp(-lambda_d * |d - y| / sigma))`` instead: smallest at
+d = y, a discount of at most lambda_s, and a pull that widens and weakens as the
+guide grows less certain. This is the reading that matches the paper's text
+("favor y_p ... trusts y_p by a discount according to sigma").
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from . import _sgbmp
+
+_log = logging.getLogger(__name__)
+
+DISP_SCALE = 16  # fixed-point scale of the kernels' output, as OpenCV's
+
+
+@dataclass(frozen=True)
+class SGBMP:
+    """Semi-global block matcher with optional per-pixel search ranges.
+
+    Parameters
+    ----------
+    min_disparity, num_disparities : int
+        Search range ``[min_disparity, min_disparity + num_disparities)``.
+    block_size : int
+        Odd matching window side (OpenCV ``blockSize``).
+    P1, P2 : int
+        Smoothness penalties for disparity changes of 1 and of more than 1.
+    disp12_max_diff : int
+        Largest left-right disagreement kept (< 0 disables the check).
+    pre_filter_cap : int
+        Clip of the x-derivative pre-filter (OpenCV ``preFilterCap``).
+    uniqueness_ratio : int
+        Margin in percent of the best cost over the others; 0 disables. Only
+        used in full-range mode (the paper turns it off with a guide).
+    speckle_window_size, speckle_range : int
+        Speckle filter as ``cv2.filterSpeckles`` (0 window disables).
+    paths : {4, 8}
+        Number of aggregation directions.
+    lambda_b : float
+        Half-width of the per-pixel range in units of sigma.
+    lambda_s, lambda_d : float
+        Strength and decay of the prior (see module docstring).
+    cost_scale : float
+        Factor on the block cost before aggregation (the paper uses 1/3 so
+        4K costs do not saturate; 1 reproduces OpenCV).
+    prior : bool
+        Weight the aggregated cost by the prior when a guide is given.
+    max_band : int
+        Cap on a pixel's range width; wider ranges are centred on y.
+
+    References
+    ----------
+    Hu et al., "Deep-Learning Assisted High-Resolution Binocular Stereo Depth
+    Reconstruction", Sec. "SGBM with per-pixel searching range", Eq. 3.
+    Hirschmuller, "Accurate and efficient stereo processing by semi-global
+    matching and mutual information", CVPR 2005.
+
+    Examples
+    --------
+    >>> m = SGBMP(num_disparities=256)
+    >>> d = m.compute(left, right)                    # doctest: +SKIP
+    >>> d = m.compute(left, right, y=y, sigma=sigma)  # doctest: +SKIP
+    """
+
+    min_disparity: int = 0
+    num_disparities: int = 1024
+    block_size: int = 7
+    P1: int = 1000
+    P2: int = 4000
+    disp12_max_diff: int = 2
+    pre_filter_cap: int = 31
+    uniqueness_ratio: int = 10
+    speckle_window_size: int = 39
+    speckle_range: int = 4
+    paths: int = 8
+    lambda_b: float = 3.0
+    lambda_s: float = 0.1
+    lambda_d: float = 0.1
+    cost_scale: float = 1 / 3
+    prior: bool = True
+    max_band: int = 128
+
+    def __post_init__(self):
+        _check_int("num_disparities", self.num_disparities, 1, 4096)
+        _check_int("min_disparity", self.min_disparity, -4096, 4096)
+        _check_int("block_size", self.block_size, 1, 31)
+        if self.block_size % 2 == 0:
+            raise ValueError(f"block_size must be odd, got {self.block_size}")
+        _check_int("P1", self.P1, 0, 1 << 20)
+        _check_int("P2", self.P2, 0, 1 << 20)
+        if self.P2 < self.P1:
+            raise ValueError(f"P2 must be >= P1, got P1={self.P1}, P2={self.P2}")
+        _check_int("pre_filter_cap", self.pre_filter_cap, 1, 63)
+        _check_int("uniqueness_ratio", self.uniqueness_ratio, 0, 99)
+        _check_int("disp12_max_diff", self.disp12_max_diff, -1, 1 << 14)
+        _check_int("speckle_window_size", self.speckle_window_size, 0, 1 << 24)
+        _check_int("speckle_range", self.speckle_range, 0, 1 << 10)
+        if self.paths not in (4, 8):
+            raise ValueError(f"paths must be 4 or 8, got {self.paths!r}")
+        _check_int("max_band", self.max_band, 3, 4096)
+        for name in ("lambda_b", "lambda_s", "lambda_d", "cost_scale"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.lambda_s >= 1:
+            raise ValueError(f"lambda_s must be < 1 so the weight stays positive, got {self.lambda_s}")
+        if self.cost_scale == 0:
+            raise ValueError("cost_scale must be > 0")
+
+    @property
+    def max_disparity(self) -> int:
+        """One past the largest searchable disparity."""
+        return self.min_disparity + self.num_disparities
+
+    def compute(self, left, right, y=None, sigma=None) -> np.ndarray:
+        """Disparity of the left view.
+
+        Parameters
+        ----------
+        left, right : (H, W) or (H, W, 3) uint8 or uint16 ndarray
+            Rectified views (16-bit pairs are scaled to 8 bits by their common maximum).
+        y, sigma : (H, W) float32 ndarray, optional
+            Guide disparity and its standard deviation at full resolution. NaN in
+            either gives that pixel the full range.
+
+        Returns
+        -------
+        disparity : (H, W) float32 ndarray
+            Sub-pixel disparity (1/16 px), NaN where invalid.
+
+        Raises
+        ------
+        TypeError
+            Unsupported dtypes or non-array input.
+        ValueError
+            Mismatched shapes, negative sigma or an image too small for the block.
+        """
+        left8, right8 = _check_pair(left, right)
+        h, w = left8.shape[:2]
+        if min(h, w) < self.block_size:
+            raise ValueError(f"images of {w}x{h} are smaller than block_size={self.block_size}")
+        guided = y is not None or sigma is not None
+        if guided:
+            y, sigma = _check_guide(y, sigma, (h, w))
+        lo, hi = self.ranges(h, w, y, sigma)
+        fixed = self._match(left8, right8, lo, hi, y, sigma, guided)
+        return self._postfilter(fixed)
+
+    def ranges(self, h, w, y=None, sigma=None):
+        """Per-pixel search ranges ``[lo, hi)`` as (H, W) int32 arrays.
+
+        A pixel's range is clipped so that its match stays inside the right
+        image; pixels with no possible match get an empty range (lo == hi).
+        """
+        dmin, dmax = self.min_disparity, self.max_disparity
+        xs = np.arange(w, dtype=np.int64)[None, :]
+        if y is None:
+            lo = np.full((h, w), dmin, np.int64)
+            hi = np.full((h, w), dmax, np.int64)
+        else:
+            full = ~(np.isfinite(y) & np.isfinite(sigma))
+            yc = np.where(full, 0, y).astype(np.float64)
+            half = self.lambda_b * np.where(full, 0, sigma).astype(np.float64)
+            lo = np.floor(yc - half).astype(np.int64)
+            hi = np.ceil(yc + half).astype(np.int64) + 1
+            wide = (hi - lo) > self.max_band
+            centre = np.round(yc).astype(np.int64) - self.max_band // 2
+            lo = np.where(wide, centre, lo)
+            hi = np.where(wide, centre + self.max_band, hi)
+            lo = np.where(full, dmin, np.clip(lo, dmin, dmax))
+            hi = np.where(full, dmax, np.clip(hi, dmin, dmax))
+        # x - d must be a column of the right image: x - w + 1 <= d <= x
+        lo = np.maximum(lo, xs - w + 1)
+        hi = np.minimum(hi, xs + 1)
+        hi = np.maximum(hi, lo)
+        return lo.astype(np.int32), hi.astype(np.int32)
+
+    def _match(self, left8, right8, lo, hi, y, sigma, guided):
+        h, w = lo.shape
+        cn = 1 if left8.ndim == 2 else 3
+        r = self.block_size // 2
+        featL = _features(left8, self.pre_filter_cap)
+        featR = _features(right8, self.pre_filter_cap)
+        loV, hiV = _dilate_range(lo, hi, (2 * r + 1, 1))
+        loE, hiE = _dilate_range(loV, hiV, (1, 2 * r + 1))
+        width = (hi - lo).astype(np.int64)
+        off = np.zeros(h * w + 1, np.int64)
+        np.cumsum(width.ravel(), out=off[1:])
+        total = int(off[-1])
+        _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
+        C = np.empty(total, np.uint16)
+        S = np.zeros(total, np.uint16)
+        row_sum = lambda a, b: int(np.maximum(b - a, 0).sum(axis=1).max())
+        max_w = int(width.max(initial=0))
+        _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
+                          float(self.cost_scale), int(lo.min()), int(hi.max()),
+                          row_sum(loE, hiE), row_sum(loV, hiV))
+        del featL, featR, loV, hiV, loE, hiE
+        _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
+                         row_sum(lo, hi), max_w)
+        del C
+        if guided:
+            py = np.ascontiguousarray(y, np.float32)
+            ps = np.ascontiguousarray(sigma, np.float32)
+        else:
+            py = ps = np.zeros((1, 1), np.float32)
+        use_prior = bool(guided and self.prior)
+        ratio = 0 if guided else int(self.uniqueness_ratio)
+        disp = np.empty((h, w), np.int16)
+        _sgbmp.select(S, lo, hi, off, py if guided else np.zeros((h, w), np.float32),
+                      ps if guided else np.zeros((h, w), np.float32), use_prior,
+                      float(self.lambda_s), float(self.lambda_d), ratio,
+                      int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
+                      int(self.min_disparity), disp, max_w)
+        return disp
+
+    def _postfilter(self, fixed):
+        invalid = (self.min_disparity - 1) * DISP_SCALE
+        fixed = cv2.medianBlur(fixed, 3)
+        if self.speckle_window_size > 0:
+            cv2.filterSpeckles(fixed, invalid, self.speckle_window_size,
+                               DISP_SCALE * self.speckle_range)
+        out = fixed.astype(np.float32) / DISP_SCALE
+        out[fixed == invalid] = np.nan
+        return out
+
+
+def _check_int(name, value, lo, hi):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
+
+
+def _check_pair(left, right):
+    for name, a in (("left", left), ("right", right)):
+        if not isinstance(a, np.ndarray):
+            raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
+        if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3)):
+            raise ValueError(f"{name} must be (H, W) or (H, W, 3), got shape {a.shape}")
+        if a.dtype not in (np.uint8, np.uint16):
+            raise TypeError(f"{name} has dtype {a.dtype}; convert the image to uint8 or uint16")
+    if left.shape != right.shape:
+        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
+    if left.dtype != right.dtype:
+        raise TypeError(f"left and right differ in dtype: {left.dtype} vs {right.dtype}")
+    if left.ndim == 3 and left.shape[2] == 1:
+        left, right = left[..., 0], right[..., 0]
+    if left.dtype == np.uint16:
+        # One common scale keeps the photometric relation between the views.
+        top = max(int(left.max()), int(right.max()), 1)
+        left = (left.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)
+        right = (right.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)
+    return np.ascontiguousarray(left), np.ascontiguousarray(right)
+
+
+def _check_guide(y, sigma, shape):
+    if y is None or sigma is None:
+        raise ValueError("y and sigma must be given together")
+    out = []
+    for name, a in (("y", y), ("sigma", sigma)):
+        if not isinstance(a, np.ndarray):
+            raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
+        if a.dtype.kind != "f":
+            raise TypeError(f"{name} has dtype {a.dtype}; convert it to float32")
+        if a.shape != shape:
+            raise ValueError(f"{name} has shape {a.shape}, expected {shape} (the image's)")
+        out.append(np.ascontiguousarray(a, np.float32))
+    if np.any(out[1] < 0):
+        raise ValueError("sigma must be >= 0 (NaN marks pixels with no guide)")
+    return out
+
+
+def _features(img, cap):
+    """OpenCV's SGBM pre-filter: clipped x-derivative then raw intensity, per channel.
+
+    Returns (H, 2*cn, W) uint8: channels [0, cn) hold the derivative mapped to
+    [0, 2*ftzero], channels [cn, 2cn) the intensity. The first and last columns
+    hold ftzero in every channel, as OpenCV's pre-filter leaves them.
+    """
+    ftzero = max(cap, 15) | 1
+    a = img.astype(np.int16)
+    if a.ndim == 2:
+        a = a[:, :, None]
+    up = np.concatenate([a[:1], a[:-1]], axis=0)
+    down = np.concatenate([a[1:], a[-1:]], axis=0)
+    dx = lambda b: np.pad(b[:, 2:] - b[:, :-2], ((0, 0), (1, 1), (0, 0)))
+    deriv = 2 * dx(a) + dx(up) + dx(down)
+    deriv = np.clip(deriv, -ftzero, ftzero) + ftzero
+    feat = np.concatenate([deriv, a], axis=2).astype(np.uint8)
+    feat[:, 0, :] = ftzero
+    feat[:, -1, :] = ftzero
+    return np.ascontiguousarray(feat.transpose(0, 2, 1))
+
+
+def _dilate_range(lo, hi, ksize):
+    """Widen each range to the union of the ranges in a (kh, kw) window."""
+    kh, kw = ksize
+    empty = hi <= lo
+    big = np.float32(1 << 20)
+    lo_f = np.where(empty, big, lo).astype(np.float32)
+    hi_f = np.where(empty, -big, hi).astype(np.float32)
+    kernel = np.ones((kh, kw), np.uint8)
+    lo_d = cv2.erode(lo_f, kernel, borderType=cv2.BORDER_REPLICATE)
+    hi_d = cv2.dilate(hi_f, kernel, borderType=cv2.BORDER_REPLICATE)
+    bad = hi_d <= lo_d
+    lo_d[bad] = 0
+    hi_d[bad] = 0
+    return lo_d.astype(np.int32), hi_d.astype(np.int32)
