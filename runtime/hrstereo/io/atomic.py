@@ -1,0 +1,77 @@
+"""Crash-safe file writes: write a temporary sibling, fsync, then rename over the target."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import tempfile
+
+_log = logging.getLogger(__name__)
+
+
+def _fsync_dir(directory):
+    # Directory fsync makes the rename itself durable; not every platform allows opening a dir.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        _log.debug("fsync of directory %s not supported", directory)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode="wb"):
+    """Open a temporary file that replaces ``path`` only if the block completes.
+
+    The file is created in the destination's directory (so :func:`os.replace` is atomic), flushed
+    and fsynced on success, renamed over ``path`` and the directory is fsynced. If the block raises,
+    or the process dies, the destination keeps its old content (or stays absent).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination file.
+    mode : {"wb", "w"}
+        Binary or text mode.
+
+    Yields
+    ------
+    file object
+        The open temporary file.
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is not a write mode.
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> p = os.path.join(tempfile.mkdtemp(), "a.txt")
+    >>> with atomic_write(p, "w") as f:
+    ...     _ = f.write("ok")
+    >>> open(p).read()
+    'ok'
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError(f"mode must be 'wb' or 'w', got {mode!r}")
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
+                               dir=directory)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(directory)

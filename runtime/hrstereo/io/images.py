@@ -1,0 +1,143 @@
+"""Image, KITTI disparity and 16-bit depth PNG reading and writing (OpenCV backed)."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import cv2
+import numpy as np
+
+from .atomic import atomic_write
+
+_log = logging.getLogger(__name__)
+
+#: KITTI stores disparity as uint16 PNG in 1/256 px; 0 means no ground truth.
+KITTI_DISPARITY_SCALE = 256.0
+#: Depth PNGs store millimetres; 0 means invalid. Largest storable depth is 65.535 m.
+DEPTH_PNG_SCALE = 1000.0
+DEPTH_PNG_INVALID = 0
+
+
+def _imread(path, flags):
+    # cv2.imread returns None instead of raising; imdecode also copes with non-ASCII paths.
+    try:
+        buf = np.fromfile(os.fspath(path), dtype=np.uint8)
+    except OSError:
+        buf = None
+    img = None if buf is None or buf.size == 0 else cv2.imdecode(buf, flags)
+    if img is None:
+        raise ValueError(f"cannot read image {path}")
+    return img
+
+
+def read_image(path):
+    """Read a PNG, JPEG or TIFF image, 8 or 16 bit, grey or colour.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Image file.
+
+    Returns
+    -------
+    (H, W) or (H, W, 3) uint8 or uint16 ndarray
+        Grey images stay 2-D; colour is returned in RGB order (alpha dropped).
+
+    Raises
+    ------
+    ValueError
+        If the file is missing or cannot be decoded.
+    """
+    img = _imread(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    elif img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def read_kitti_disparity(path):
+    """Read a KITTI 2012/2015 disparity PNG.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        uint16 PNG storing disparity * 256.
+
+    Returns
+    -------
+    (H, W) float32 ndarray
+        Disparity in pixels, NaN where the file stores 0 (no ground truth).
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is not a single-channel uint16 image.
+    """
+    raw = _imread(path, cv2.IMREAD_UNCHANGED)
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise ValueError(f"KITTI disparity {path} must be single-channel uint16, "
+                         f"got {raw.dtype} with shape {raw.shape}")
+    disp = raw.astype(np.float32) / np.float32(KITTI_DISPARITY_SCALE)
+    disp[raw == 0] = np.nan
+    return disp
+
+
+def write_depth_png(path, depth_m):
+    """Write depth in metres as a uint16 PNG of millimetres.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination ``.png``; written atomically.
+    depth_m : (H, W) float ndarray
+        Depth in metres. NaN, inf, values <= 0 and values above 65.535 m are stored as 0.
+
+    Raises
+    ------
+    ValueError
+        If ``depth_m`` is not a 2-D float array.
+    """
+    d = np.asarray(depth_m)
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError(f"depth must be a non-empty (H, W) array, got shape {d.shape}")
+    if not np.issubdtype(d.dtype, np.floating):
+        raise ValueError(f"depth must be float metres, got {d.dtype}; convert it to float32")
+    mm = np.rint(d.astype(np.float64) * DEPTH_PNG_SCALE)
+    bad = ~np.isfinite(mm) | (mm <= 0) | (mm > np.iinfo(np.uint16).max)
+    mm[bad] = DEPTH_PNG_INVALID
+    ok, buf = cv2.imencode(".png", mm.astype(np.uint16))
+    if not ok:  # pragma: no cover - OpenCV always encodes uint16 PNG
+        raise ValueError(f"cannot encode depth PNG for {path}")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def read_depth_png(path):
+    """Read a depth PNG written by :func:`write_depth_png`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        uint16 PNG of millimetres.
+
+    Returns
+    -------
+    (H, W) float32 ndarray
+        Depth in metres, NaN where the file stores 0.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is not a single-channel uint16 image.
+    """
+    raw = _imread(path, cv2.IMREAD_UNCHANGED)
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise ValueError(f"depth PNG {path} must be single-channel uint16, "
+                         f"got {raw.dtype} with shape {raw.shape}")
+    depth = raw.astype(np.float32) / np.float32(DEPTH_PNG_SCALE)
+    depth[raw == DEPTH_PNG_INVALID] = np.nan
+    return depth
