@@ -1,0 +1,90 @@
+"""``psmnu`` command line: ``train``, ``export``, ``evaluate``. Options are defined once, here."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+__all__ = ["main", "build_parser"]
+
+
+def _add_train(sub):
+    p = sub.add_parser("train", help="train PSMNU (CPU or CUDA, AMP on CUDA); never downloads")
+    p.add_argument("--data", default="synth",
+                   help="synth | sceneflow:PATH | middlebury:PATH | kitti:PATH, joined by '+'; "
+                        "'@w' sets a mixture weight, '%%s' a resize factor (e.g. synth@9+sceneflow:D%%0.5)")
+    p.add_argument("--config", default="small", help="model configuration (small, paper)")
+    p.add_argument("--iters", type=int, default=3000)
+    p.add_argument("--crop", type=int, nargs=2, default=(256, 320), metavar=("H", "W"))
+    p.add_argument("--batch", type=int, default=2)
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (overrides a resumed one)")
+    p.add_argument("--loss", default="gaussian", choices=("gaussian", "laplace", "smoothl1"),
+                   help="loss after the warm-up; gaussian is the paper's Eq. 2")
+    p.add_argument("--warmup-iters", type=int, default=0, help="iterations of the warm-up loss first (smooth-L1 + Eq. 2 on a detached error)")
+    p.add_argument("--grad-clip", type=float, default=10.0, help="gradient norm clip (0: off)")
+    p.add_argument("--synth-max-disparity", type=float, default=120.0,
+                   help="largest disparity of generated scenes and validation scenes (px)")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, CSV logs)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val-every", type=int, default=250)
+    p.add_argument("--val-scenes", type=int, default=12)
+    p.add_argument("--ckpt-minutes", type=float, default=5.0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--device", default="auto")
+
+
+def _add_export(sub):
+    p = sub.add_parser("export", help="write ONNX and check it against torch")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--out", required=True, help="ONNX file to write")
+    p.add_argument("--size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))
+    p.add_argument("--opset", type=int, default=17)
+    p.add_argument("--sigma-scale", type=float, default=None,
+                   help="sigma calibration factor to store (default: from the checkpoint if fitted)")
+    p.add_argument("--real-pair", default=None,
+                   help="MiddEval3 scene folder for the parity check (default: shared data if present)")
+    p.add_argument("--fp16", action="store_true", help="also write <out>.fp16.onnx and report it")
+    p.add_argument("--int8", action="store_true", help="also write <out>.int8.onnx (static QDQ) and report it")
+
+
+def _add_evaluate(sub):
+    p = sub.add_parser("evaluate", help="metrics on MiddEval3 and synthetic validation; sigma calibration")
+    p.add_argument("--model", required=True, help="checkpoint (.pt) or ONNX file")
+    p.add_argument("--middlebury", default=None, help="MiddEval3 trainingQ folder")
+    p.add_argument("--size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))
+    p.add_argument("--synth-scenes", type=int, default=24)
+    p.add_argument("--fit-sigma", action="store_true",
+                   help="fit a sigma scale on synthetic validation scenes and store it in the checkpoint")
+    p.add_argument("--json", default=None, help="write the metrics here")
+    p.add_argument("--threads", type=int, default=2)
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="psmnu", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train(sub)
+    _add_export(sub)
+    _add_evaluate(sub)
+    return parser
+
+
+def main(argv=None):
+    opts = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if opts.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if opts.command == "train":
+        from .train import train
+        train(opts)
+    elif opts.command == "export":
+        from .export import export_cli
+        export_cli(opts)
+    else:
+        from .evaluate import evaluate_cli
+        evaluate_cli(opts)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
