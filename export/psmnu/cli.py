@@ -74,6 +74,7 @@ def main(argv=None):
     opts = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if opts.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("onnx_ir").setLevel(logging.WARNING)  # one INFO line per folded initializer
     if opts.command == "train":
         from .train import train
         train(opts)

@@ -8,6 +8,7 @@ SIGSTOP/SIGCONT need no handling: the loop simply pauses.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import logging
 import os
 import signal
@@ -39,7 +40,8 @@ def pick_device(name="auto"):
 def save_checkpoint(path, model, optimizer, scaler, iteration, meta):
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
              "scaler": scaler.state_dict() if scaler is not None else None,
-             "iteration": int(iteration), "config": model.cfg.name, "meta": dict(meta)}
+             "iteration": int(iteration), "config": model.cfg.name,
+             "model_config": dataclasses.asdict(model.cfg), "meta": dict(meta)}
     tmp = f"{path}.tmp"
     torch.save(state, tmp)
     os.replace(tmp, path)  # a SIGKILL mid-write never leaves a truncated checkpoint behind

@@ -1,0 +1,36 @@
+"""A few optimisation steps on a tiny fixed batch lower the loss; checkpoints round-trip."""
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from psmnu.data import Synthetic  # noqa: E402
+from psmnu.loss import psmnu_loss  # noqa: E402
+from psmnu.model import build_model  # noqa: E402
+from psmnu.train import load_checkpoint, save_checkpoint  # noqa: E402
+
+
+def test_steps_lower_the_loss(tmp_path):
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    model = build_model("small", max_disparity=32).train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    s = Synthetic(size=(128, 128), max_disparity=24, seed=3).get(0)
+    left, right, gt = s["left"][None], s["right"][None], s["disparity"][None]
+    losses = []
+    for _ in range(8):
+        disps, deltas = model(left, right)
+        loss = psmnu_loss(disps, deltas, gt, 32, "warmup")
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < losses[0]
+    path = tmp_path / "last.pt"
+    save_checkpoint(path, model, opt, None, 8, {"data": "synth"})
+    state = load_checkpoint(path)
+    assert state["iteration"] == 8 and state["config"] == "small"
+
+
+    from psmnu.export import load_trained
+    loaded, _ = load_trained(path)
+    assert loaded.cfg == model.cfg and not loaded.training
