@@ -30,7 +30,8 @@ def _add_train(sub):
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-scenes", type=int, default=12)
     p.add_argument("--ckpt-minutes", type=float, default=5.0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2,
+                   help="intra-op threads; negative -N: up to N, dropping to 1 while others load the CPU")
     p.add_argument("--device", default="auto")
 
 

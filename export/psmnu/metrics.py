@@ -72,7 +72,8 @@ def fit_sigma_scale(err, sig, coverage=0.9, k=3.0):
     if not 0 < coverage < 1:
         raise ValueError(f"coverage must be in (0, 1), got {coverage}")
     ratio = err / (k * np.maximum(sig, 1e-12))
-    return float(max(np.quantile(ratio, coverage), 1e-6))
+    # "higher": the quantile is an observed ratio, so the coverage is met, not interpolated under.
+    return float(max(np.quantile(ratio, coverage, method="higher"), 1e-6))
 
 
 def summarise(rows):

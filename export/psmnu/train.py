@@ -73,6 +73,40 @@ def validate(model, samples, device, max_disparity):
     return summarise(rows)
 
 
+class _ThreadGovernor:
+    """Chooses 1 or 2 intra-op threads from what other processes use of the CPU.
+
+    On a shared 2-core machine a 2-thread step waits in every parallel region for the thread that
+    shares its core with someone else; measured here, a step went from 2.3 s to 13 s. One thread
+    then runs ~2x faster than two, so the loop re-decides every few steps.
+    """
+
+    def __init__(self, max_threads):
+        self.max_threads = max_threads
+        self._last = self._sample()
+
+    @staticmethod
+    def _sample():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        t = os.times()
+        return time.monotonic(), sum(v) - v[3] - v[4], t.user + t.system
+
+    def update(self):
+        now = self._sample()
+        wall = now[0] - self._last[0]
+        if wall <= 0:
+            return torch.get_num_threads()
+        busy = (now[1] - self._last[1]) / os.sysconf("SC_CLK_TCK") / wall
+        own = (now[2] - self._last[2]) / wall
+        self._last = now
+        threads = 1 if busy - own > 0.5 else self.max_threads
+        if threads != torch.get_num_threads():
+            _log.info("others use %.1f cores: %d intra-op thread(s)", busy - own, threads)
+            torch.set_num_threads(threads)
+        return threads
+
+
 class _StopFlag:
     """Turns SIGTERM/SIGINT into a flag the loop polls, so it can checkpoint before exiting."""
 
@@ -98,7 +132,8 @@ def _csv_writer(path, fields):
 def train(opts):
     """Run training as described by the parsed CLI options (see :mod:`psmnu.cli`)."""
     torch.manual_seed(opts.seed)
-    torch.set_num_threads(opts.threads)
+    torch.set_num_threads(abs(opts.threads))
+    governor = _ThreadGovernor(-opts.threads) if opts.threads < 0 and os.path.exists("/proc/stat") else None
     # Denormal floats appear in the 3D convolutions after a few steps and slow CPU training ~5x.
     torch.set_flush_denormal(True)
     device = pick_device(opts.device)
@@ -172,6 +207,8 @@ def train(opts):
             dmean = float(deltas[-1][mask].mean()) if mask.any() else float("nan")
         loss_value = float(loss.detach())
         bar.set_postfix(loss=f"{loss_value:.3f}", epe=f"{epe:.2f}", kind=kind, refresh=False)
+        if governor is not None and it % 3 == 0:
+            governor.update()
         if it % 10 == 0:
             tw.writerow({"iteration": it, "loss_kind": kind, "loss": f"{loss_value:.5f}",
                          "epe": f"{epe:.4f}", "delta": f"{dmean:.4f}", "lr": opts.lr,
