@@ -1,8 +1,11 @@
 """Build the Cython kernels in cython_ext/ into the hrstereo package.
 
 OpenMP is used where the compiler accepts -fopenmp; otherwise the kernels
-build serially. Optimisation relies on portable auto-vectorisation (-O3), so
-the same source builds on x86_64 and aarch64 (Jetson) alike.
+build serially. Speed comes from the compiler's auto-vectorisation (-O3) of
+plain C loops, so the same source builds on x86_64 and aarch64 (Jetson) alike.
+The kernels are built for the CPU that compiles them (-march=native, or
+-mcpu=native where that is the spelling), as the appliance builds its own;
+set HRSTEREO_PORTABLE=1 to build a wheel for other machines.
 """
 import os
 import sys
@@ -12,6 +15,18 @@ import numpy as np
 from Cython.Build import cythonize
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
+
+
+def _accepts(compiler, flag):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "f.c")
+        with open(path, "w") as f:
+            f.write("int main(void){return 0;}\n")
+        try:
+            compiler.compile([path], output_dir=tmp, extra_postargs=[flag])
+        except Exception:
+            return False
+    return True
 
 
 def _has_openmp(compiler):
@@ -34,8 +49,9 @@ class BuildExt(build_ext):
             flags, link = ["/O2", "/openmp"], []
         else:
             flags = ["-O3", "-fno-math-errno", "-fno-trapping-math"]
-            if os.environ.get("HRSTEREO_NATIVE") == "1":
-                flags.append("-march=native")
+            if os.environ.get("HRSTEREO_PORTABLE") != "1":
+                native = [f for f in ("-march=native", "-mcpu=native") if _accepts(self.compiler, f)]
+                flags += native[:1]
             link = []
             if _has_openmp(self.compiler):
                 flags.append("-fopenmp")
@@ -52,7 +68,7 @@ def _ext(name):
     return Extension(
         f"hrstereo.{name}",
         [f"cython_ext/{name}.pyx"],
-        include_dirs=[np.get_include()],
+        include_dirs=[np.get_include(), "cython_ext"],
         define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
     )
 

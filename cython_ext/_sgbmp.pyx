@@ -14,13 +14,38 @@ preFilterCap, block size and disp12MaxDiff mean the same thing:
 - block cost: sum over a (2r+1)^2 window, borders replicated;
 - path cost: L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1)+P1, min_k L(q,k)+P2) - min_k L(q,k).
 """
-from cython.parallel cimport prange, parallel
-from libc.stdlib cimport malloc, free
-from libc.string cimport memset
-from libc.math cimport exp, floor, ceil
+from cython.parallel cimport prange, parallel, threadid
+from libc.stdlib cimport malloc, calloc, free
+from libc.string cimport memset, memcpy
+from libc.math cimport exp, floor, ceil, rint
 from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
 
 ctypedef uint16_t cost_t
+
+# The innermost loops are plain C (_sgbmp_loops.h): there the compiler can see
+# that buffers never alias, which Cython's indexing hides, so gcc and clang
+# auto-vectorise them on x86-64 and aarch64 alike.
+cdef extern from "_sgbmp_loops.h" nogil:
+    int HS_CHUNK
+    void hs_lock(char* l)
+    void hs_unlock(char* l)
+    void hs_bt_add(uint16_t* o, const uint8_t* v, const uint8_t* v0, const uint8_t* v1,
+                   int u, int u0, int u1, int sh, int n)
+    void hs_zero_u16(uint16_t* o, int n)
+    void hs_copy_u16(uint16_t* o, const uint16_t* a, int n)
+    void hs_add_u16(uint16_t* o, const uint16_t* a, int n)
+    void hs_set_i32_u16(int32_t* o, const uint16_t* a, int n)
+    void hs_add_i32_u16(int32_t* o, const uint16_t* a, int n)
+    void hs_add_i32(int32_t* o, const int32_t* a, int n)
+    void hs_store_scaled(uint16_t* o, const int32_t* a, float scale, int n)
+    void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
+    int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
+                     int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+
+
+#: Entries of slack the caller must leave past the end of C.
+CHUNK = HS_CHUNK
+
 
 cdef enum:
     # Stands for "outside the neighbour's band": far above any real path cost,
@@ -37,6 +62,10 @@ cdef inline int _imin(int a, int b) noexcept nogil:
 
 cdef inline int _imax(int a, int b) noexcept nogil:
     return a if a > b else b
+
+
+cdef inline double _fclamp(double v, double a, double b) noexcept nogil:
+    return a if v < a else (b if v > b else v)
 
 
 cdef inline int _clamp(int v, int a, int b) noexcept nogil:
@@ -78,21 +107,11 @@ cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, i
         if n <= 0:
             continue
         o = out + roff[x]
-        memset(o, 0, n * sizeof(cost_t))
+        hs_zero_u16(o, n)
         base = P + W - 1 - x + lo[x]
         for k in range(K):
-            sh = 0 if k < cn else 2
-            u = fl[k * W + x]
-            u0 = u0b[k * W + x]
-            u1 = u1b[k * W + x]
-            rvk = rv + k * Wp + base
-            for i in range(n):
-                v = rvk[i]
-                v0 = rv0[k * Wp + base + i]
-                v1 = rv1[k * Wp + base + i]
-                c0 = _imax(_imax(0, u - v1), v0 - u)
-                c1 = _imax(_imax(0, v - u1), u0 - v)
-                o[i] = <cost_t>(o[i] + (_imin(c0, c1) >> sh))
+            hs_bt_add(o, rv + k * Wp + base, rv0 + k * Wp + base, rv1 + k * Wp + base,
+                      fl[k * W + x], u0b[k * W + x], u1b[k * W + x], 0 if k < cn else 2, n)
 
 
 cdef inline void _row_offsets(const int32_t* lo, const int32_t* hi, int W, int32_t* roff) noexcept nogil:
@@ -140,16 +159,17 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef float scale = <float>cost_scale
 
     with nogil, parallel():
-        rv = <uint8_t*>malloc(3 * K * Wp)
+        # every scratch buffer gets HS_CHUNK entries of slack for chunked loops
+        rv = <uint8_t*>malloc(3 * K * Wp + HS_CHUNK)
         rv0 = rv + K * Wp
         rv1 = rv0 + K * Wp
         u0b = <uint8_t*>malloc(2 * K * W)
         u1b = u0b + K * W
-        cE = <cost_t*>malloc((max_row_E + 1) * sizeof(cost_t))
-        hx = <cost_t*>malloc(nslots_max * (max_row_V + 1) * sizeof(cost_t))
+        cE = <cost_t*>malloc((max_row_E + HS_CHUNK) * sizeof(cost_t))
+        hx = <cost_t*>malloc((nslots_max * (max_row_V + 1) + HS_CHUNK) * sizeof(cost_t))
         offE = <int32_t*>malloc((W + 1) * sizeof(int32_t))
         offV = <int32_t*>malloc(nslots_max * (W + 1) * sizeof(int32_t))
-        accb = <int32_t*>malloc((dmax_all - dmin_all + 2) * sizeof(int32_t))
+        accb = <int32_t*>malloc((dmax_all - dmin_all + 2 + HS_CHUNK) * sizeof(int32_t))
         for s in prange(nstrips, schedule='dynamic'):
             y0 = s * strip
             y1 = _imin(H, y0 + strip)
@@ -167,30 +187,28 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                     if n <= 0:
                         continue
                     o = hrow + offV[slot * (W + 1) + x]
-                    memset(o, 0, n * sizeof(cost_t))
                     for dx in range(-radius, radius + 1):
                         xs = _clamp(x + dx, 0, W - 1)
                         src = cE + offE[xs] + (loV[yy, x] - loE[yy, xs])
-                        for i in range(n):
-                            o[i] = <cost_t>(o[i] + src[i])
+                        if dx == -radius:
+                            hs_copy_u16(o, src, n)
+                        else:
+                            hs_add_u16(o, src, n)
             for y in range(y0, y1):
                 for x in range(W):
                     n = hi[y, x] - lo[y, x]
                     if n <= 0:
                         continue
-                    for i in range(n):
-                        accb[i] = 0
                     for dy in range(-radius, radius + 1):
                         yy = _clamp(y + dy, 0, H - 1)
                         slot = yy - ys
                         src = (hx + slot * (max_row_V + 1) + offV[slot * (W + 1) + x]
                                + (lo[y, x] - loV[yy, x]))
-                        for i in range(n):
-                            accb[i] = accb[i] + src[i]
-                    o = &C[off[y * W + x]]
-                    for i in range(n):
-                        acc = <int32_t>(accb[i] * scale + 0.5)
-                        o[i] = <cost_t>(acc if acc < 65535 else 65535)
+                        if dy == -radius:
+                            hs_set_i32_u16(accb, src, n)
+                        else:
+                            hs_add_i32_u16(accb, src, n)
+                    hs_store_scaled(&C[off[y * W + x]], accb, scale, n)
         free(rv)
         free(u0b)
         free(cE)
@@ -200,165 +218,132 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         free(accb)
 
 
-cdef inline int _path_step(const cost_t* Cp, int lo_p, int n_p,
-                           const int32_t* Lq, int lo_q, int n_q, int minq,
-                           int P1, int P2, int32_t* tmp, int32_t* Lp) noexcept nogil:
-    """One step of the SGM recursion from neighbour q to pixel p.
-
-    Entries outside q's band count as infinite; the P2 jump from q's minimum
-    always applies. With no neighbour (n_q <= 0) the path starts: L = C.
-    Returns min_d L(p, d).
-    """
-    cdef int i, j, a, b, c, m, delta, lo_i, hi_i, L
-    cdef int best = INF
-    if n_q <= 0:
-        for i in range(n_p):
-            Lp[i] = Cp[i]
-            if Cp[i] < best:
-                best = Cp[i]
-        return best
-    # tmp[i + 1] holds L(q, lo_p + i) for i in [-1, n_p]
-    for i in range(n_p + 2):
-        tmp[i] = INF
-    lo_i = _imax(lo_q, lo_p - 1)
-    hi_i = _imin(lo_q + n_q, lo_p + n_p + 1)
-    for j in range(lo_i, hi_i):
-        tmp[j - lo_p + 1] = Lq[j - lo_q]
-    delta = minq + P2
-    for i in range(n_p):
-        a = tmp[i + 1]
-        b = _imin(tmp[i], tmp[i + 2]) + P1
-        m = _imin(_imin(a, b), delta)
-        L = Cp[i] + m - minq
-        Lp[i] = L
-        if L < best:
-            best = L
-    return best
-
-
-cdef inline void _add_sat(cost_t* S, const int32_t* acc, int n) noexcept nogil:
-    cdef int i, v
-    for i in range(n):
-        v = S[i] + acc[i]
-        S[i] = <cost_t>(v if v < 65535 else 65535)
-
-
 def aggregate(const cost_t[::1] C, cost_t[::1] S,
               const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, const int64_t[::1] off,
               int P1, int P2, int paths, int max_row, int max_w):
     """Sum the SGM path costs over 4 (horizontal, vertical) or 8 directions into S.
 
-    Horizontal paths run in parallel over rows; vertical and diagonal paths
-    sweep the rows in order and run in parallel over the columns of a row.
+    C must have HS_CHUNK entries of slack past its end (the chunked loops read
+    past a band). The horizontal paths run in parallel over rows. The other
+    directions form two tasks, from above and from below, each a sequential
+    sweep over the rows that reads C once for all its directions. The two tasks
+    share only S, whose rows are guarded by spin locks, so no thread waits at a
+    per-row barrier for a core that another process has taken.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
-    cdef int y, x, xq, t, k, n, nq, yq, sweep, ndir, lo_p
-    cdef int64_t rb, rbq
+    cdef int ndir = 3 if paths == 8 else 1
+    cdef int y, x, xq, t, k, n, nq, yq, task, dx, m, mq, loq, cur
+    cdef int64_t rb, rbq, rowlen
     cdef int32_t *tmp
-    cdef int32_t *Lpx
-    cdef int32_t *Lprevx
-    cdef int32_t *acc
+    cdef int32_t *Lrow
+    cdef int32_t *Lpix
     cdef int32_t *Lbuf
     cdef int32_t *mbuf
     cdef int32_t *swp
-    cdef int32_t *Lprev[3]
-    cdef int32_t *Lcur[3]
-    cdef int32_t *mprev[3]
-    cdef int32_t *mcur[3]
-    cdef int dxs[3]
-    cdef int m, mq, loq, cur, xs
+    cdef int32_t **bufs
+    cdef char *locks
 
-    # --- horizontal: left->right and right->left along each row
+    # --- horizontal: left->right into a row buffer, then right->left added to it
     with nogil, parallel():
-        tmp = <int32_t*>malloc((max_w + 2) * sizeof(int32_t))
-        Lbuf = <int32_t*>malloc(2 * (max_w + 1) * sizeof(int32_t))
+        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+        Lrow = <int32_t*>malloc((max_row + HS_CHUNK) * sizeof(int32_t))
+        Lpix = <int32_t*>malloc(2 * (max_w + HS_CHUNK) * sizeof(int32_t))
         for y in prange(H, schedule='dynamic'):
-            for t in range(2):
-                nq = 0
-                mq = 0
-                loq = 0
-                cur = 0
-                for k in range(W):
-                    x = k if t == 0 else W - 1 - k
-                    n = hi[y, x] - lo[y, x]
-                    if n <= 0:
-                        nq = 0
-                        continue
-                    Lprevx = Lbuf + cur * (max_w + 1)
-                    Lpx = Lbuf + (1 - cur) * (max_w + 1)
-                    m = _path_step(&C[off[y * W + x]], lo[y, x], n, Lprevx, loq, nq, mq,
-                                   P1, P2, tmp, Lpx)
-                    _add_sat(&S[off[y * W + x]], Lpx, n)
-                    cur = 1 - cur
-                    nq = n
-                    mq = m
-                    loq = lo[y, x]
+            rb = off[y * W]
+            nq = 0
+            mq = 0
+            loq = 0
+            for x in range(W):
+                n = hi[y, x] - lo[y, x]
+                if n <= 0:
+                    nq = 0
+                    continue
+                # chunked writes past this band land on the next pixels, not yet done
+                mq = hs_path_step(&C[off[y * W + x]], lo[y, x], n,
+                                  Lrow + (off[y * W + x - 1] - rb) if nq > 0 else Lrow,
+                                  loq, nq, mq, P1, P2, tmp, Lrow + (off[y * W + x] - rb))
+                nq = n
+                loq = lo[y, x]
+            nq = 0
+            cur = 0
+            for t in range(W):
+                x = W - 1 - t
+                n = hi[y, x] - lo[y, x]
+                if n <= 0:
+                    nq = 0
+                    continue
+                mq = hs_path_step(&C[off[y * W + x]], lo[y, x], n,
+                                  Lpix + cur * (max_w + HS_CHUNK), loq, nq, mq, P1, P2, tmp,
+                                  Lpix + (1 - cur) * (max_w + HS_CHUNK))
+                cur = 1 - cur
+                hs_add_i32(Lrow + (off[y * W + x] - rb), Lpix + cur * (max_w + HS_CHUNK), n)
+                nq = n
+                loq = lo[y, x]
+            hs_add_sat3(&S[rb], Lrow, NULL, NULL, <int>(off[(y + 1) * W] - rb))
         free(tmp)
-        free(Lbuf)
+        free(Lrow)
+        free(Lpix)
 
-    # --- vertical and diagonal: rows swept top-down, then bottom-up
-    if paths == 8:
-        ndir = 3
-        dxs[0] = -1
-        dxs[1] = 0
-        dxs[2] = 1
-    else:
-        ndir = 1
-        dxs[0] = 0
-    Lbuf = <int32_t*>malloc(2 * 3 * (max_row + 1) * sizeof(int32_t))
-    mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
-    if Lbuf == NULL or mbuf == NULL:
-        free(Lbuf)
-        free(mbuf)
-        raise MemoryError("SGBMP: cannot allocate path buffers")
-    for k in range(3):
-        Lprev[k] = Lbuf + k * (max_row + 1)
-        Lcur[k] = Lbuf + (3 + k) * (max_row + 1)
-        mprev[k] = mbuf + k * W
-        mcur[k] = mbuf + (3 + k) * W
-    with nogil:
-        for sweep in range(2):
+    # --- vertical and diagonal: task 0 sweeps down, task 1 sweeps up
+    locks = <char*>calloc(H, 1)
+    if locks == NULL:
+        raise MemoryError("SGBMP: cannot allocate row locks")
+    with nogil, parallel():
+        Lbuf = <int32_t*>calloc(2 * 3 * (max_row + HS_CHUNK), sizeof(int32_t))
+        mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
+        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+        # per thread: bufs[k] current and bufs[3 + k] previous row of path k,
+        # bufs[6 + k] and bufs[9 + k] their minima per column
+        bufs = <int32_t**>malloc(12 * sizeof(int32_t*))
+        for task in prange(2, schedule='dynamic', chunksize=1):
+            for k in range(3):
+                bufs[k] = Lbuf + k * (max_row + HS_CHUNK)
+                bufs[3 + k] = Lbuf + (3 + k) * (max_row + HS_CHUNK)
+                bufs[6 + k] = mbuf + k * W
+                bufs[9 + k] = mbuf + (3 + k) * W
             for t in range(H):
-                y = t if sweep == 0 else H - 1 - t
-                yq = y - 1 if sweep == 0 else y + 1
+                y = t if task == 0 else H - 1 - t
+                yq = y - 1 if task == 0 else y + 1
                 rb = off[y * W]
                 rbq = off[yq * W] if 0 <= yq < H else 0
-                with parallel():
-                    tmp = <int32_t*>malloc((max_w + 2) * sizeof(int32_t))
-                    acc = <int32_t*>malloc((max_w + 1) * sizeof(int32_t))
-                    for x in prange(W, schedule='static'):
-                        n = hi[y, x] - lo[y, x]
-                        if n <= 0:
-                            continue
-                        lo_p = lo[y, x]
-                        for k in range(n):
-                            acc[k] = 0
-                        for k in range(ndir):
-                            xq = x + dxs[k] if sweep == 0 else x - dxs[k]
-                            if 0 <= yq < H and 0 <= xq < W:
-                                nq = hi[yq, xq] - lo[yq, xq]
-                            else:
-                                nq = 0
-                            m = _path_step(&C[off[y * W + x]], lo_p, n,
-                                           Lprev[k] + (off[yq * W + xq] - rbq) if nq > 0 else Lprev[k],
-                                           lo[yq, xq] if nq > 0 else 0, nq,
-                                           mprev[k][xq] if nq > 0 else 0,
-                                           P1, P2, tmp, Lcur[k] + (off[y * W + x] - rb))
-                            mcur[k][x] = m
-                            for xs in range(n):
-                                acc[xs] = acc[xs] + Lcur[k][off[y * W + x] - rb + xs]
-                        _add_sat(&S[off[y * W + x]], acc, n)
-                    free(tmp)
-                    free(acc)
+                for x in range(W):
+                    n = hi[y, x] - lo[y, x]
+                    if n <= 0:
+                        continue
+                    for k in range(ndir):
+                        dx = k - 1 if ndir == 3 else 0
+                        xq = x + dx if task == 0 else x - dx
+                        nq = 0
+                        if 0 <= yq < H and 0 <= xq < W:
+                            nq = hi[yq, xq] - lo[yq, xq]
+                        if nq > 0:
+                            bufs[6 + k][x] = hs_path_step(
+                                &C[off[y * W + x]], lo[y, x], n,
+                                bufs[3 + k] + (off[yq * W + xq] - rbq), lo[yq, xq], nq,
+                                bufs[9 + k][xq], P1, P2, tmp, bufs[k] + (off[y * W + x] - rb))
+                        else:
+                            bufs[6 + k][x] = hs_path_step(&C[off[y * W + x]], lo[y, x], n, NULL,
+                                                          0, 0, 0, P1, P2, tmp,
+                                                          bufs[k] + (off[y * W + x] - rb))
+                rowlen = off[(y + 1) * W] - rb
+                hs_lock(&locks[y])
+                if ndir == 3:
+                    hs_add_sat3(&S[rb], bufs[0], bufs[1], bufs[2], <int>rowlen)
+                else:
+                    hs_add_sat3(&S[rb], bufs[0], NULL, NULL, <int>rowlen)
+                hs_unlock(&locks[y])
                 for k in range(ndir):
-                    swp = Lprev[k]
-                    Lprev[k] = Lcur[k]
-                    Lcur[k] = swp
-                    swp = mprev[k]
-                    mprev[k] = mcur[k]
-                    mcur[k] = swp
-    free(Lbuf)
-    free(mbuf)
+                    swp = bufs[3 + k]
+                    bufs[3 + k] = bufs[k]
+                    bufs[k] = swp
+                    swp = bufs[9 + k]
+                    bufs[9 + k] = bufs[6 + k]
+                    bufs[6 + k] = swp
+        free(bufs)
+        free(Lbuf)
+        free(mbuf)
+        free(tmp)
+    free(locks)
 
 
 def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
@@ -461,3 +446,99 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         free(Sw)
         free(d2cost)
         free(d2)
+
+
+def parallel_threads():
+    """How many threads a parallel region of these kernels runs on (1 if built without OpenMP)."""
+    cdef int i, n = 0
+    cdef int *seen = <int*>calloc(256, sizeof(int))
+    with nogil, parallel():
+        seen[threadid() % 256] = 1
+    for i in range(256):
+        n += seen[i]
+    free(seen)
+    return n
+
+
+def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, double lambda_b,
+                int max_band, int dmin, int dmax, int32_t[:, ::1] lo, int32_t[:, ::1] hi):
+    """Per-pixel search ranges [lo, hi): y +- lambda_b*sigma rounded outward,
+    capped at max_band (then centred on y), clipped to [dmin, dmax) and to the
+    disparities whose match lies inside the right image (x - W + 1 <= d <= x).
+    Pixels with NaN y or sigma, or all pixels when not guided, get [dmin, dmax).
+    """
+    cdef int H = lo.shape[0], W = lo.shape[1]
+    cdef int r, x, a, b, c
+    cdef double yv, sv, big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
+    with nogil:
+        for r in prange(H, schedule='static'):
+            for x in range(W):
+                a = dmin
+                b = dmax
+                if guided:
+                    yv = y[r, x]
+                    sv = sigma[r, x]
+                    if yv == yv and sv == sv and yv - yv == 0 and sv - sv == 0:
+                        # clamp first so the casts below cannot overflow
+                        yv = _fclamp(yv, -big, big)
+                        sv = _fclamp(sv * lambda_b, 0, big)
+                        a = <int>floor(yv - sv)
+                        b = <int>ceil(yv + sv) + 1
+                        if b - a > max_band:
+                            a = <int>rint(yv) - max_band // 2
+                            b = a + max_band
+                        a = _clamp(a, dmin, dmax)
+                        b = _clamp(b, dmin, dmax)
+                a = _imax(a, x - W + 1)
+                b = _imin(b, x + 1)
+                lo[r, x] = a
+                hi[r, x] = _imax(a, b)
+
+
+def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, int rx,
+                  int32_t[:, ::1] lo_out, int32_t[:, ::1] hi_out):
+    """Widen each range to the union (hull) of the non-empty ranges in a
+    (2ry+1, 2rx+1) window; windows with none give the empty range [0, 0).
+    Returns the largest row total of the widened widths.
+    """
+    cdef int H = lo.shape[0], W = lo.shape[1]
+    cdef int r, x, k, a, b, best = 0
+    cdef int64_t tot
+    cdef int32_t *colA
+    cdef int32_t *colB
+    cdef int32_t *rowmax = <int32_t*>calloc(H, sizeof(int32_t))
+    if rowmax == NULL:
+        raise MemoryError("SGBMP: cannot allocate row totals")
+    with nogil, parallel():
+        colA = <int32_t*>malloc(W * sizeof(int32_t))
+        colB = <int32_t*>malloc(W * sizeof(int32_t))
+        for r in prange(H, schedule='static'):
+            # vertical pass into a row, then horizontal pass out of it
+            for x in range(W):
+                colA[x] = INF
+                colB[x] = -INF
+            for k in range(_imax(0, r - ry), _imin(H, r + ry + 1)):
+                for x in range(W):
+                    if hi[k, x] > lo[k, x]:
+                        colA[x] = _imin(colA[x], lo[k, x])
+                        colB[x] = _imax(colB[x], hi[k, x])
+            tot = 0
+            for x in range(W):
+                a = INF
+                b = -INF
+                for k in range(_imax(0, x - rx), _imin(W, x + rx + 1)):
+                    a = _imin(a, colA[k])
+                    b = _imax(b, colB[k])
+                if b <= a:
+                    a = 0
+                    b = 0
+                lo_out[r, x] = a
+                hi_out[r, x] = b
+                tot = tot + (b - a)
+            rowmax[r] = <int32_t>tot
+        free(colA)
+        free(colB)
+    for r in range(H):
+        best = _imax(best, rowmax[r])
+    free(rowmax)
+    return best

@@ -175,28 +175,14 @@ class SGBMP:
         A pixel's range is clipped so that its match stays inside the right
         image; pixels with no possible match get an empty range (lo == hi).
         """
-        dmin, dmax = self.min_disparity, self.max_disparity
-        xs = np.arange(w, dtype=np.int64)[None, :]
-        if y is None:
-            lo = np.full((h, w), dmin, np.int64)
-            hi = np.full((h, w), dmax, np.int64)
-        else:
-            full = ~(np.isfinite(y) & np.isfinite(sigma))
-            yc = np.where(full, 0, y).astype(np.float64)
-            half = self.lambda_b * np.where(full, 0, sigma).astype(np.float64)
-            lo = np.floor(yc - half).astype(np.int64)
-            hi = np.ceil(yc + half).astype(np.int64) + 1
-            wide = (hi - lo) > self.max_band
-            centre = np.round(yc).astype(np.int64) - self.max_band // 2
-            lo = np.where(wide, centre, lo)
-            hi = np.where(wide, centre + self.max_band, hi)
-            lo = np.where(full, dmin, np.clip(lo, dmin, dmax))
-            hi = np.where(full, dmax, np.clip(hi, dmin, dmax))
-        # x - d must be a column of the right image: x - w + 1 <= d <= x
-        lo = np.maximum(lo, xs - w + 1)
-        hi = np.minimum(hi, xs + 1)
-        hi = np.maximum(hi, lo)
-        return lo.astype(np.int32), hi.astype(np.int32)
+        lo = np.empty((h, w), np.int32)
+        hi = np.empty((h, w), np.int32)
+        guided = y is not None
+        if not guided:
+            y = sigma = np.zeros((1, 1), np.float32)
+        _sgbmp.band_ranges(y, sigma, guided, float(self.lambda_b), int(self.max_band),
+                           int(self.min_disparity), int(self.max_disparity), lo, hi)
+        return lo, hi
 
     def _match(self, left8, right8, lo, hi, y, sigma, guided):
         h, w = lo.shape
@@ -204,23 +190,22 @@ class SGBMP:
         r = self.block_size // 2
         featL = _features(left8, self.pre_filter_cap)
         featR = _features(right8, self.pre_filter_cap)
-        loV, hiV = _dilate_range(lo, hi, (2 * r + 1, 1))
-        loE, hiE = _dilate_range(loV, hiV, (1, 2 * r + 1))
+        loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
+        loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
         width = (hi - lo).astype(np.int64)
         off = np.zeros(h * w + 1, np.int64)
         np.cumsum(width.ravel(), out=off[1:])
         total = int(off[-1])
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
-        C = np.empty(total, np.uint16)
+        C = np.zeros(total + _sgbmp.CHUNK, np.uint16)  # slack for the chunked loops
         S = np.zeros(total, np.uint16)
-        row_sum = lambda a, b: int(np.maximum(b - a, 0).sum(axis=1).max())
+        row_max = int(np.diff(off[::w]).max(initial=0))
         max_w = int(width.max(initial=0))
         _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
-                          float(self.cost_scale), int(lo.min()), int(hi.max()),
-                          row_sum(loE, hiE), row_sum(loV, hiV))
+                          float(self.cost_scale), int(lo.min()), int(hi.max()), row_E, row_V)
         del featL, featR, loV, hiV, loE, hiE
         _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
-                         row_sum(lo, hi), max_w)
+                         row_max, max_w)
         del C
         if guided:
             py = np.ascontiguousarray(y, np.float32)
@@ -297,36 +282,32 @@ def _check_guide(y, sigma, shape):
 def _features(img, cap):
     """OpenCV's SGBM pre-filter: clipped x-derivative then raw intensity, per channel.
 
-    Returns (H, 2*cn, W) uint8: channels [0, cn) hold the derivative mapped to
-    [0, 2*ftzero], channels [cn, 2cn) the intensity. The first and last columns
-    hold ftzero in every channel, as OpenCV's pre-filter leaves them.
+    Returns (H, 2*cn, W) uint8: channels [0, cn) hold the 3x3 Sobel x-derivative
+    (rows replicated at the borders) clipped and mapped to [0, 2*ftzero],
+    channels [cn, 2cn) the intensity. The first and last columns hold ftzero in
+    every channel, as OpenCV's pre-filter leaves them.
     """
     ftzero = max(cap, 15) | 1
-    a = img.astype(np.int16)
-    if a.ndim == 2:
-        a = a[:, :, None]
-    up = np.concatenate([a[:1], a[:-1]], axis=0)
-    down = np.concatenate([a[1:], a[-1:]], axis=0)
-    dx = lambda b: np.pad(b[:, 2:] - b[:, :-2], ((0, 0), (1, 1), (0, 0)))
-    deriv = 2 * dx(a) + dx(up) + dx(down)
-    deriv = np.clip(deriv, -ftzero, ftzero) + ftzero
-    feat = np.concatenate([deriv, a], axis=2).astype(np.uint8)
-    feat[:, 0, :] = ftzero
-    feat[:, -1, :] = ftzero
-    return np.ascontiguousarray(feat.transpose(0, 2, 1))
+    chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    h, w = chans[0].shape
+    feat = np.empty((h, 2 * len(chans), w), np.uint8)
+    for c, ch in enumerate(chans):
+        d = cv2.Sobel(ch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        np.clip(d, -ftzero, ftzero, out=d)
+        d += ftzero
+        feat[:, c, :] = d
+        feat[:, len(chans) + c, :] = ch
+    feat[:, :, 0] = ftzero
+    feat[:, :, -1] = ftzero
+    return feat
 
 
-def _dilate_range(lo, hi, ksize):
-    """Widen each range to the union of the ranges in a (kh, kw) window."""
-    kh, kw = ksize
-    empty = hi <= lo
-    big = np.float32(1 << 20)
-    lo_f = np.where(empty, big, lo).astype(np.float32)
-    hi_f = np.where(empty, -big, hi).astype(np.float32)
-    kernel = np.ones((kh, kw), np.uint8)
-    lo_d = cv2.erode(lo_f, kernel, borderType=cv2.BORDER_REPLICATE)
-    hi_d = cv2.dilate(hi_f, kernel, borderType=cv2.BORDER_REPLICATE)
-    bad = hi_d <= lo_d
-    lo_d[bad] = 0
-    hi_d[bad] = 0
-    return lo_d.astype(np.int32), hi_d.astype(np.int32)
+def _dilate_range(lo, hi, ry, rx):
+    """Widen each range to the hull of the ranges in a (2ry+1, 2rx+1) window.
+
+    Returns the widened (lo, hi) and the largest row total of their widths.
+    """
+    lo_d = np.empty_like(lo)
+    hi_d = np.empty_like(hi)
+    row_max = _sgbmp.dilate_ranges(lo, hi, ry, rx, lo_d, hi_d)
+    return lo_d, hi_d, row_max

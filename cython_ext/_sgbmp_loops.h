@@ -1,0 +1,162 @@
+/* Innermost loops of the SGBMP kernels (_sgbmp.pyx), in plain C so that the
+   compiler sees restrict pointers and fixed-size chunks and vectorises them
+   with whatever the target has (SSE2/AVX2/AVX-512, NEON). No intrinsics. */
+#ifndef HRSTEREO_SGBMP_LOOPS_H
+#define HRSTEREO_SGBMP_LOOPS_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include <sched.h>
+
+#define HS_INF (1 << 28)
+/* Bands are short (a few dozen disparities), so a loop's scalar remainder
+   would cost as much as its vector body. Loops that only write scratch memory
+   therefore run in whole chunks of HS_CHUNK and may run past n: every scratch
+   buffer has HS_CHUNK entries of slack, and what lands past a band is either
+   overwritten by the next pixel or never read as a result. */
+#define HS_CHUNK 16
+#define HS_ROUND(n) (((n) + HS_CHUNK - 1) & ~(HS_CHUNK - 1))
+/* Walk n entries in whole chunks: `c` is the chunk's first index and the body
+   runs `j` over a fixed HS_CHUNK, so the compiler emits straight vector code
+   and no remainder loop. Bodies index through per-chunk pointers. */
+#define HS_CHUNKS(c, n) for (int c = 0, c##_end = HS_ROUND(n); c < c##_end; c += HS_CHUNK)
+#define HS_LANES(j) for (int j = 0; j < HS_CHUNK; j++)
+/* The same walk as one flat loop; gcc vectorises simple bodies better so. */
+#define HS_FOR_CHUNKS(i, n) for (int i = 0, i##_end = HS_ROUND(n); i < i##_end; i++)
+
+/* A row lock, held only while one task adds its row into S. */
+static inline void hs_lock(char *l) {
+    while (__atomic_test_and_set(l, __ATOMIC_ACQUIRE)) sched_yield();
+}
+static inline void hs_unlock(char *l) { __atomic_clear(l, __ATOMIC_RELEASE); }
+
+static inline int hs_min(int a, int b) { return a < b ? a : b; }
+static inline int hs_max(int a, int b) { return a > b ? a : b; }
+
+/* o[i] += BT(u; v[i]) >> sh: Birchfield-Tomasi with the right samples'
+   half-pixel bounds v0/v1 and the left sample's u0/u1. Chunked; the two
+   shifts get their own loops so each has a constant shift. */
+static inline void hs_bt_add(uint16_t *restrict o, const uint8_t *restrict v,
+                             const uint8_t *restrict v0, const uint8_t *restrict v1,
+                             int u, int u0, int u1, int sh, int n) {
+    if (sh == 0) {
+        HS_FOR_CHUNKS(i, n) {
+            int c0 = hs_max(hs_max(0, u - v1[i]), v0[i] - u);
+            int c1 = hs_max(hs_max(0, v[i] - u1), u0 - v[i]);
+            o[i] = (uint16_t)(o[i] + hs_min(c0, c1));
+        }
+    } else {
+        HS_FOR_CHUNKS(i, n) {
+            int c0 = hs_max(hs_max(0, u - v1[i]), v0[i] - u);
+            int c1 = hs_max(hs_max(0, v[i] - u1), u0 - v[i]);
+            o[i] = (uint16_t)(o[i] + (hs_min(c0, c1) >> 2));
+        }
+    }
+}
+
+static inline void hs_zero_u16(uint16_t *restrict o, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = 0;
+}
+
+static inline void hs_copy_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = a[i];
+}
+
+static inline void hs_add_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(o[i] + a[i]);
+}
+
+static inline void hs_set_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = a[i];
+}
+
+static inline void hs_add_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] += a[i];
+}
+
+/* The loops below write shared output and so run exactly n. */
+static inline void hs_add_i32(int32_t *restrict o, const int32_t *restrict a, int n) {
+    for (int i = 0; i < n; i++) o[i] += a[i];
+}
+
+/* o = saturate_u16(a * scale + 0.5) */
+static inline void hs_store_scaled(uint16_t *restrict o, const int32_t *restrict a,
+                                   float scale, int n) {
+    for (int i = 0; i < n; i++) {
+        float v = (float)a[i] * scale + 0.5f;
+        o[i] = (uint16_t)(v < 65535.0f ? (int32_t)v : 65535);
+    }
+}
+
+/* S = saturate_u16(S + a [+ b + c]); b and c are both NULL or both set. */
+static inline void hs_add_sat3(uint16_t *restrict S, const int32_t *restrict a,
+                               const int32_t *restrict b, const int32_t *restrict c, int n) {
+    if (b == NULL) {
+        for (int i = 0; i < n; i++) {
+            int v = S[i] + a[i];
+            S[i] = (uint16_t)(v < 65535 ? v : 65535);
+        }
+    } else {
+        for (int i = 0; i < n; i++) {
+            int v = S[i] + a[i] + b[i] + c[i];
+            S[i] = (uint16_t)(v < 65535 ? v : 65535);
+        }
+    }
+}
+
+/* One step of the SGM recursion from neighbour q to pixel p:
+     L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1) + P1, min L(q) + P2) - min L(q)
+   where L(q, .) outside q's band counts as infinite and the P2 jump from q's
+   minimum always applies. With no neighbour (n_q <= 0) the path starts:
+   L = C. Writes Lp (chunked) and returns min_d L(p, d) over the band.
+   tmp needs HS_ROUND(n_p + 2) + HS_CHUNK entries; Lq must have HS_CHUNK
+   readable entries past its band. */
+static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
+                               const int32_t *restrict Lq, int lo_q, int n_q, int minq,
+                               int P1, int P2, int32_t *restrict tmp, int32_t *restrict Lp) {
+    int best = HS_INF;
+    if (n_q <= 0) {
+        HS_CHUNKS(c, n_p) {
+            const uint16_t *restrict cc = Cp + c;
+            int32_t *restrict lc = Lp + c;
+            HS_LANES(j) {
+                lc[j] = cc[j];
+                best = hs_min(best, c + j < n_p ? cc[j] : HS_INF);
+            }
+        }
+        return best;
+    }
+    /* tmp[i + 1] holds L(q, lo_p + i) for i in [-1, n_p]; the rest is INF */
+    int lo_i = hs_max(lo_q, lo_p - 1);
+    int hi_i = hs_min(lo_q + n_q, lo_p + n_p + 1);
+    if (hi_i < lo_i) { lo_i = lo_p + n_p + 1; hi_i = lo_i; }  /* no overlap */
+    /* The copy is chunked: it may read past q's band (the caller's row
+       buffers have slack) and write past the overlap, which the INF tail then
+       covers up to n_p + 2; lanes past that only feed lanes past n_p. */
+    for (int i = 0; i < lo_i - lo_p + 1; i++) tmp[i] = HS_INF;
+    {
+        int32_t *restrict t = tmp + (lo_i - lo_p + 1);
+        const int32_t *restrict q = Lq + (lo_i - lo_q);
+        HS_CHUNKS(c, hi_i - lo_i) {
+            int32_t *restrict tc = t + c;
+            const int32_t *restrict qc = q + c;
+            HS_LANES(j) tc[j] = qc[j];
+        }
+    }
+    for (int i = hi_i - lo_p + 1; i < n_p + 2; i++) tmp[i] = HS_INF;
+    const int delta = minq + P2;
+    HS_CHUNKS(c, n_p) {
+        const int32_t *restrict tc = tmp + c;
+        const uint16_t *restrict cc = Cp + c;
+        int32_t *restrict lc = Lp + c;
+        HS_LANES(j) {
+            int m = hs_min(hs_min(tc[j + 1], hs_min(tc[j], tc[j + 2]) + P1), delta);
+            int L = cc[j] + m - minq;
+            lc[j] = L;
+            best = hs_min(best, c + j < n_p ? L : HS_INF);
+        }
+    }
+    return best;
+}
+
+#endif

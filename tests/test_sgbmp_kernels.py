@@ -1,0 +1,173 @@
+"""The Cython kernels against the plain numpy reference in sgm_reference.py.
+
+Bands are random and ragged, with empty ones, so the path recursion is checked
+exactly where neighbouring pixels search different ranges (issue point 2).
+"""
+import os
+
+import numpy as np
+import pytest
+
+from hrstereo import _sgbmp
+from hrstereo import sgbmp as S
+
+import sgm_reference as ref
+
+
+def _ragged(rng, h, w, dmin, dmax, empty=0.05):
+    lo = rng.integers(dmin, dmax - 1, (h, w))
+    width = rng.integers(1, 9, (h, w))
+    hi = np.minimum(lo + width, dmax)
+    gone = rng.random((h, w)) < empty
+    hi[gone] = lo[gone]
+    return lo.astype(np.int32), hi.astype(np.int32)
+
+
+def _offsets(lo, hi):
+    width = (hi - lo).astype(np.int64).ravel()
+    off = np.zeros(width.size + 1, np.int64)
+    np.cumsum(width, out=off[1:])
+    return off
+
+
+def _row_max(lo, hi):
+    return int(np.maximum(hi - lo, 0).sum(axis=1).max())
+
+
+@pytest.mark.parametrize("cn", [1, 3])
+@pytest.mark.parametrize("block", [1, 3, 5])
+def test_block_cost_matches_reference(cn, block):
+    rng = np.random.default_rng(block * 10 + cn)
+    h, w, dmin, dmax = 9, 23, -3, 14
+    shape = (h, w) if cn == 1 else (h, w, 3)
+    left = rng.integers(0, 256, shape, dtype=np.uint8)
+    right = rng.integers(0, 256, shape, dtype=np.uint8)
+    lo, hi = _ragged(rng, h, w, dmin, dmax)
+    lo[2, 5] = hi[2, 5] = 7  # an empty band
+    r = block // 2
+    fL, fR = S._features(left, 31), S._features(right, 31)
+    loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)
+    loE, hiE, row_E = S._dilate_range(loV, hiV, 0, r)
+    assert (row_V, row_E) == (_row_max(loV, hiV), _row_max(loE, hiE))
+    off = _offsets(lo, hi)
+    C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
+    _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
+                      dmin, dmax, row_E, row_V)
+    dense = ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
+    for y in range(h):
+        for x in range(w):
+            i = y * w + x
+            want = dense[y, x, lo[y, x] - dmin:hi[y, x] - dmin]
+            np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
+
+
+@pytest.mark.parametrize("paths", [4, 8])
+def test_aggregate_matches_reference_on_ragged_bands(paths):
+    rng = np.random.default_rng(paths)
+    h, w = 8, 11
+    lo, hi = _ragged(rng, h, w, 0, 20)
+    lo[3, 4] = hi[3, 4] = 5  # a pixel with no candidates breaks the paths through it
+    off = _offsets(lo, hi)
+    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
+    out = np.zeros_like(C)
+    width = int((hi - lo).max())
+    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width)
+    bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
+             for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
+    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
+    for (y, x), v in want.items():
+        i = y * w + x
+        np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
+
+
+def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
+    n = len(Sband)
+    lo_a = np.array([[lo]], np.int32)
+    hi_a = lo_a + n
+    disp = np.zeros((1, 1), np.int16)
+    _sgbmp.select(np.asarray(Sband, np.uint16), lo_a, hi_a, np.array([0, n], np.int64),
+                  np.full((1, 1), y, np.float32), np.full((1, 1), sigma, np.float32),
+                  prior, lambda_s, lambda_d, 0, 1 << 14, 0, disp, n)
+    return disp[0, 0] / 16.0
+
+
+def test_prior_favours_the_guide():
+    # Flat aggregated cost: only the prior decides, and it must pick y, not a band edge.
+    assert _select([1000] * 21, 40, y=50.0, sigma=2.0) == pytest.approx(50.0, abs=0.5)
+    assert _select([1000] * 21, 40, y=43.0, sigma=2.0) == pytest.approx(43.0, abs=0.5)
+
+
+def test_prior_pull_weakens_as_sigma_grows():
+    # A cost dip 6 px from y: a confident guide (small sigma) overrules it, an
+    # uncertain one (large sigma) does not.
+    band = [1000] * 21
+    band[16] = 960  # d = 56
+    assert _select(band, 40, y=50.0, sigma=0.5) == pytest.approx(50.0, abs=0.5)
+    assert _select(band, 40, y=50.0, sigma=20.0) == pytest.approx(56.0, abs=0.5)
+
+
+def test_prior_off_keeps_winner_take_all():
+    band = [1000] * 21
+    band[16] = 990
+    assert _select(band, 40, y=50.0, sigma=0.5, prior=False) == pytest.approx(56.0, abs=0.5)
+
+
+def test_kernels_run_on_all_cores():
+    # prange regions must really fork: a serial build would report one thread.
+    want = min(2, os.cpu_count() or 1)
+    if os.environ.get("OMP_NUM_THREADS"):
+        want = min(want, int(os.environ["OMP_NUM_THREADS"]))
+    assert _sgbmp.parallel_threads() >= want
+
+
+def _ranges_reference(y, sigma, lambda_b, max_band, dmin, dmax):
+    h, w = y.shape
+    full = ~(np.isfinite(y) & np.isfinite(sigma))
+    yc = np.where(full, 0, y).astype(np.float64)
+    half = lambda_b * np.where(full, 0, sigma).astype(np.float64)
+    lo = np.floor(yc - half).astype(np.int64)
+    hi = np.ceil(yc + half).astype(np.int64) + 1
+    wide = (hi - lo) > max_band
+    centre = np.round(yc).astype(np.int64) - max_band // 2
+    lo = np.where(wide, centre, lo)
+    hi = np.where(wide, centre + max_band, hi)
+    lo = np.where(full, dmin, np.clip(lo, dmin, dmax))
+    hi = np.where(full, dmax, np.clip(hi, dmin, dmax))
+    xs = np.arange(w)[None, :]
+    lo = np.maximum(lo, xs - w + 1)
+    hi = np.maximum(np.minimum(hi, xs + 1), lo)
+    return lo, hi
+
+
+def test_band_ranges_follow_the_rules():
+    rng = np.random.default_rng(3)
+    h, w = 7, 60
+    y = rng.uniform(-5, 70, (h, w)).astype(np.float32)
+    sigma = rng.uniform(0, 8, (h, w)).astype(np.float32)
+    y[0, :5] = np.nan
+    sigma[1, 3] = np.inf
+    sigma[2, 10:20] = 40.0  # wider than max_band: centred on y
+    m = S.SGBMP(min_disparity=-2, num_disparities=50, max_band=24)
+    lo, hi = m.ranges(h, w, y, sigma)
+    want_lo, want_hi = _ranges_reference(y, sigma, 3.0, 24, -2, 48)
+    np.testing.assert_array_equal(lo, want_lo)
+    np.testing.assert_array_equal(hi, want_hi)
+    assert (hi - lo).max() <= 50
+    assert (hi[2, 10:20] - lo[2, 10:20]).max() <= 24
+    full_lo, full_hi = m.ranges(h, w)
+    np.testing.assert_array_equal(lo[0, :5], full_lo[0, :5])
+    np.testing.assert_array_equal(hi[0, :5], full_hi[0, :5])
+
+
+def test_dilate_ranges_is_the_window_hull():
+    rng = np.random.default_rng(4)
+    lo, hi = _ragged(rng, 9, 13, 0, 30, empty=0.3)
+    lo_d, hi_d, _ = S._dilate_range(lo, hi, 2, 1)
+    for y in range(9):
+        for x in range(13):
+            win = (slice(max(0, y - 2), y + 3), slice(max(0, x - 1), x + 2))
+            keep = hi[win] > lo[win]
+            if keep.any():
+                assert (lo_d[y, x], hi_d[y, x]) == (lo[win][keep].min(), hi[win][keep].max())
+            else:
+                assert (lo_d[y, x], hi_d[y, x]) == (0, 0)
