@@ -1,0 +1,258 @@
+"""SGBMP's public API against OpenCV's StereoSGBM and exact synthetic ground truth."""
+import threading
+import tracemalloc
+
+import cv2
+import numpy as np
+import pytest
+
+from hrstereo.io import read_image, read_pfm
+from hrstereo.sgbmp import SGBMP, _dilate_range
+from hrstereo.synthetic import make_scene
+
+PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
+             uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
+
+
+def _opencv_hh(left, right, num):
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=num, blockSize=PAPER["block_size"], P1=PAPER["P1"],
+        P2=PAPER["P2"], disp12MaxDiff=PAPER["disp12_max_diff"],
+        preFilterCap=PAPER["pre_filter_cap"], uniquenessRatio=PAPER["uniqueness_ratio"],
+        speckleWindowSize=PAPER["speckle_window_size"], speckleRange=PAPER["speckle_range"],
+        mode=cv2.STEREO_SGBM_MODE_HH)
+    d = sgbm.compute(left, right).astype(np.float32) / 16
+    d[d < 0] = np.nan
+    return d
+
+
+def _agreement(ours, theirs):
+    both = np.isfinite(ours) & np.isfinite(theirs)
+    return (np.abs(ours[both] - theirs[both]) <= 1).mean(), both.mean()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(240, 360, seed=5, min_disparity=8, max_disparity=56)
+
+
+def test_full_range_agrees_with_opencv_hh_on_generated_scene(scene):
+    ours = SGBMP(num_disparities=64, paths=8, cost_scale=1, **PAPER).compute(scene.left, scene.right)
+    agree, both = _agreement(ours, _opencv_hh(scene.left, scene.right, 64))
+    assert both > 0.5
+    assert agree >= 0.90
+
+
+@pytest.mark.parametrize("name", ["Adirondack", "Motorcycle"])
+def test_full_range_agrees_with_opencv_hh_on_middlebury(middlebury_q, name):
+    folder = middlebury_q / name
+    left, right = read_image(folder / "im0.png"), read_image(folder / "im1.png")
+    ours = SGBMP(num_disparities=80, paths=8, cost_scale=1, **PAPER).compute(left, right)
+    agree, both = _agreement(ours, _opencv_hh(left, right, 80))
+    assert both > 0.5
+    assert agree >= 0.90
+    gt = read_pfm(folder / "disp0GT.pfm")
+    ok = np.isfinite(gt) & np.isfinite(ours)
+    assert np.abs(ours[ok] - gt[ok]).mean() < 3.0
+
+
+def _guide(scene, noise=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    gt = scene.disparity_visible
+    h, w = gt.shape
+    low = rng.normal(0, noise, (h // 8 + 1, w // 8 + 1)).astype(np.float32)
+    y = gt + cv2.resize(low, (w, h), interpolation=cv2.INTER_LINEAR)
+    return y.astype(np.float32), np.full(gt.shape, 1.5 * noise, np.float32)
+
+
+def test_guided_output_stays_inside_each_pixel_range(scene):
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    y = y + 7.0  # a guide that is wrong everywhere: the matcher must not escape its band
+    d = m.compute(scene.left, scene.right, y=y, sigma=sigma)
+    lo, hi = m.ranges(*d.shape, y, sigma)
+    # the 3x3 median may hand a pixel its neighbours' values: allow their hull
+    lo, hi, _ = _dilate_range(lo, hi, 1, 1)
+    ok = np.isfinite(d)
+    assert ok.mean() > 0.3
+    assert np.all(d[ok] >= lo[ok]) and np.all(d[ok] <= hi[ok] - 1)
+
+
+def test_good_guide_beats_full_range(scene):
+    gt = scene.disparity
+    m = SGBMP(num_disparities=64, **PAPER)
+    full = m.compute(scene.left, scene.right)
+    y, sigma = _guide(scene)
+    guided = m.compute(scene.left, scene.right, y=y, sigma=sigma)
+    vis = np.isfinite(gt)
+
+    def bad2(d):
+        return (~(np.abs(d - gt) <= 2))[vis].mean()  # invalid counts as bad
+
+    assert bad2(guided) < bad2(full)
+
+
+def test_nan_guide_means_full_range_without_uniqueness(scene):
+    nan = np.full(scene.disparity.shape, np.nan, np.float32)
+    guided = SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right, y=nan, sigma=nan)
+    plain = SGBMP(num_disparities=64, **{**PAPER, "uniqueness_ratio": 0}).compute(scene.left, scene.right)
+    np.testing.assert_array_equal(guided, plain)
+
+
+def test_memory_follows_the_band_not_num_disparities():
+    sc = make_scene(200, 1100, seed=2, min_disparity=300, max_disparity=900)
+    y, sigma = _guide(sc)
+    m = SGBMP(num_disparities=1024, **PAPER)
+    tracemalloc.start()
+    d = m.compute(sc.left, sc.right, y=y, sigma=sigma)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    dense = 200 * 1100 * 1024 * 2 * 2  # C and S as uint16 over the full range
+    assert peak < dense / 20
+    lo, hi = m.ranges(200, 1100, y, sigma)
+    assert (hi - lo).mean() < 16
+    ok = np.isfinite(sc.disparity) & np.isfinite(d)
+    assert ok.mean() > 0.5
+    assert (np.abs(d - sc.disparity)[ok] <= 2).mean() > 0.9
+
+
+def test_prior_changes_the_result_and_prior_false_does_not_use_it(scene):
+    y, sigma = _guide(scene, noise=2.0)
+    with_prior = SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right, y=y, sigma=sigma)
+    without = SGBMP(num_disparities=64, prior=False, **PAPER).compute(scene.left, scene.right, y=y, sigma=sigma)
+    assert not np.array_equal(with_prior, without, equal_nan=True)
+    # With no prior the guide only sets ranges: shifting y by less than its band's slack
+    # changes nothing for pixels whose range is unchanged.
+    m = SGBMP(num_disparities=64, prior=False, **PAPER)
+    a = m.compute(scene.left, scene.right, y=np.round(y) + 0.25, sigma=np.full_like(y, 2.0))
+    b = m.compute(scene.left, scene.right, y=np.round(y) + 0.1, sigma=np.full_like(y, 2.0))
+    np.testing.assert_array_equal(a, b)
+
+
+def test_uniqueness_only_in_full_range_mode(scene):
+    strict = {**PAPER, "uniqueness_ratio": 40}
+    full_strict = SGBMP(num_disparities=64, **strict).compute(scene.left, scene.right)
+    full_loose = SGBMP(num_disparities=64, **{**PAPER, "uniqueness_ratio": 0}).compute(scene.left, scene.right)
+    assert np.isfinite(full_strict).mean() < np.isfinite(full_loose).mean() - 0.02
+    y, sigma = _guide(scene)
+    g1 = SGBMP(num_disparities=64, **strict).compute(scene.left, scene.right, y=y, sigma=sigma)
+    g2 = SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right, y=y, sigma=sigma)
+    np.testing.assert_array_equal(g1, g2)
+
+
+def test_left_right_check_removes_occluded_pixels(scene):
+    occ = scene.occlusion
+    on = SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right)
+    off = SGBMP(num_disparities=64, **{**PAPER, "disp12_max_diff": -1}).compute(scene.left, scene.right)
+    assert np.isfinite(off).mean() > np.isfinite(on).mean()
+    invalid = ~np.isfinite(on)
+    assert invalid[occ].mean() > 3 * invalid[~occ].mean()
+
+
+def test_subpixel_refinement_on_slanted_planes(scene):
+    d = SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right)
+    ok = np.isfinite(d) & np.isfinite(scene.disparity)
+    frac = d[ok] - np.floor(d[ok])
+    assert (frac > 0).mean() > 0.5
+    err = np.abs(d - scene.disparity)[ok]
+    assert np.median(err) < 0.35
+
+
+def test_median_and_speckle_filter_as_opencv():
+    m = SGBMP(num_disparities=64, speckle_window_size=20, speckle_range=2)
+    fixed = np.full((60, 80), 30 * 16, np.int16)
+    fixed[10:14, 10:14] = 50 * 16  # a 16-pixel blob: a speckle
+    fixed[30:50, 30:70] = 45 * 16  # a large region: kept
+    fixed[5, 60] = 10 * 16  # a lone outlier: the median removes it
+    out = m._postfilter(fixed.copy())
+    assert np.isnan(out[11:13, 11:13]).all()
+    assert (out[32:48, 32:68] == 45).all()
+    assert out[5, 60] == 30
+    want = cv2.medianBlur(fixed, 3)
+    cv2.filterSpeckles(want, -16, 20, 32)
+    np.testing.assert_array_equal(np.nan_to_num(out, nan=-1), np.where(want == -16, -1, want / 16))
+
+
+def test_every_column_is_matched():
+    sc = make_scene(160, 400, seed=9, min_disparity=20, max_disparity=60)
+    ours = SGBMP(num_disparities=128, **PAPER).compute(sc.left, sc.right)
+    cv = _opencv_hh(sc.left, sc.right, 128)
+    left = np.zeros_like(sc.occlusion)
+    left[:, 70:128] = True  # matchable (x > true disparity) but inside OpenCV's dead band
+    ok = left & np.isfinite(sc.disparity)
+    assert np.isfinite(cv[ok]).mean() < 0.01
+    assert np.isfinite(ours[ok]).mean() > 0.8
+    assert (np.abs(ours - sc.disparity)[ok & np.isfinite(ours)] <= 2).mean() > 0.9
+
+
+def test_kernels_release_the_gil(scene):
+    m = SGBMP(num_disparities=64, **PAPER)
+    done = threading.Event()
+
+    def work():
+        for _ in range(3):
+            m.compute(scene.left, scene.right)
+        done.set()
+
+    t = threading.Thread(target=work)
+    t.start()
+    spins = 0
+    while not done.is_set():
+        spins += 1
+    t.join()
+    assert spins > 1000
+
+
+def test_uint16_and_grey_inputs(scene):
+    grey_l = cv2.cvtColor(scene.left, cv2.COLOR_BGR2GRAY)
+    grey_r = cv2.cvtColor(scene.right, cv2.COLOR_BGR2GRAY)
+    m = SGBMP(num_disparities=64, **PAPER)
+    d8 = m.compute(grey_l, grey_r)
+    d16 = m.compute(grey_l.astype(np.uint16) * 257, grey_r.astype(np.uint16) * 257)
+    same = np.isfinite(d8) & np.isfinite(d16)
+    assert (np.abs(d8 - d16)[same] <= 1).mean() > 0.99
+
+
+def test_non_contiguous_and_read_only_inputs(scene):
+    m = SGBMP(num_disparities=64, **PAPER)
+    want = m.compute(scene.left, scene.right)
+    left = np.asfortranarray(scene.left)
+    right = scene.right.copy()
+    right.flags.writeable = False
+    np.testing.assert_array_equal(m.compute(left, right), want)
+
+
+@pytest.mark.parametrize("kwargs, exc, match", [
+    (dict(block_size=6), ValueError, "block_size must be odd"),
+    (dict(block_size=33), ValueError, "block_size"),
+    (dict(num_disparities=0), ValueError, "num_disparities"),
+    (dict(paths=5), ValueError, "paths"),
+    (dict(P1=100, P2=10), ValueError, "P2 must be >= P1"),
+    (dict(lambda_s=1.5), ValueError, "lambda_s"),
+    (dict(cost_scale=0), ValueError, "cost_scale"),
+    (dict(num_disparities=64.0), TypeError, "num_disparities must be an integer"),
+])
+def test_bad_parameters(kwargs, exc, match):
+    with pytest.raises(exc, match=match):
+        SGBMP(**kwargs)
+
+
+def test_bad_images_and_guides(scene):
+    m = SGBMP(num_disparities=64)
+    L, R = scene.left, scene.right
+    y, s = _guide(scene)
+    cases = [
+        ((L, R[:-1]), {}, ValueError, "differ in shape"),
+        ((L.astype(np.float32), R.astype(np.float32)), {}, TypeError, "uint8 or uint16"),
+        ((L, R.astype(np.uint16)), {}, TypeError, "differ in dtype"),
+        ((L[..., :2], R[..., :2]), {}, ValueError, "must be"),
+        (([[1, 2]], R), {}, TypeError, "numpy array"),
+        ((L, R), dict(y=y), ValueError, "together"),
+        ((L, R), dict(y=y[:-1], sigma=s[:-1]), ValueError, "expected"),
+        ((L, R), dict(y=y, sigma=-s), ValueError, "sigma must be >= 0"),
+        ((L, R), dict(y=y.astype(np.int32), sigma=s), TypeError, "float32"),
+        ((L[:5, :5], R[:5, :5]), {}, ValueError, "smaller than block_size"),
+    ]
+    for args, kw, exc, match in cases:
+        with pytest.raises(exc, match=match):
+            m.compute(*args, **kw)
