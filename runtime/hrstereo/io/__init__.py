@@ -2,10 +2,12 @@
 
 from .atomic import atomic_write
 from .calib import Calibration, read_middlebury_calib, read_q_matrix
-from .images import (read_depth_png, read_image, read_kitti_disparity, write_depth_png)
+from .images import (read_depth_png, read_image, read_kitti_disparity, write_depth_png,
+                     write_disparity_preview)
 from .pfm import read_pfm, write_pfm
 
 __all__ = [
     "Calibration", "atomic_write", "read_depth_png", "read_image", "read_kitti_disparity",
-    "read_middlebury_calib", "read_pfm", "read_q_matrix", "write_depth_png", "write_pfm",
+    "read_middlebury_calib", "read_pfm", "read_q_matrix", "write_depth_png",
+    "write_disparity_preview", "write_pfm",
 ]

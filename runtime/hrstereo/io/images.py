@@ -141,3 +141,30 @@ def read_depth_png(path):
     depth = raw.astype(np.float32) / np.float32(DEPTH_PNG_SCALE)
     depth[raw == DEPTH_PNG_INVALID] = np.nan
     return depth
+
+
+def write_disparity_preview(path, disparity, max_disparity=None):
+    """Write a colour-mapped 8-bit PNG of a disparity map for people to look at (black = invalid).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination PNG; written atomically.
+    disparity : (H, W) float ndarray
+        Disparity with NaN (or inf) where invalid.
+    max_disparity : float, optional
+        Value mapped to the top of the colour map; defaults to the largest valid value.
+    """
+    d = np.asarray(disparity, np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"disparity must be (H, W), got shape {d.shape}")
+    ok = np.isfinite(d)
+    top = float(max_disparity) if max_disparity else float(d[ok].max()) if ok.any() else 1.0
+    grey = np.clip(np.where(ok, d, 0) * (255.0 / max(top, 1e-6)), 0, 255).astype(np.uint8)
+    rgb = cv2.applyColorMap(grey, cv2.COLORMAP_TURBO)
+    rgb[~ok] = 0
+    ok_enc, buf = cv2.imencode(".png", rgb)
+    if not ok_enc:
+        raise ValueError(f"cannot encode {path} as PNG")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())

@@ -1,0 +1,59 @@
+"""The hrstereo command line: demo, match, errors and log format."""
+import io
+import json
+import logging
+
+import numpy as np
+
+from hrstereo.cli import main
+from hrstereo.io import read_pfm
+from hrstereo.log import setup_logging
+
+
+def test_demo_writes_results(tmp_path):
+    assert main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "3"]) == 0
+    for name in ("left.png", "right.png", "disp0GT.pfm", "disparity.pfm", "disparity.png", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["valid_pct"] > 80 and summary["bad2_pct"] < 5
+    d = read_pfm(tmp_path / "disparity.pfm")
+    assert d.shape == (240, 320) and np.isinf(d).any()  # PFM stores invalid as inf
+
+
+def test_match_runs_on_files_and_matches_the_api(tmp_path):
+    main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "4"])
+    out = tmp_path / "m.pfm"
+    rc = main(["match", str(tmp_path / "left.png"), str(tmp_path / "right.png"), "-o", str(out),
+               "--num-disparities", "64", "--preview", str(tmp_path / "m.png")])
+    assert rc == 0
+    d = read_pfm(out)
+    gt = read_pfm(tmp_path / "disp0GT.pfm")
+    ok = np.isfinite(d) & np.isfinite(gt)
+    assert ok.mean() > 0.5 and np.median(np.abs(d[ok] - gt[ok])) < 0.5
+
+
+def test_missing_file_is_one_clear_error(tmp_path, capsys):
+    rc = main(["match", str(tmp_path / "nope.png"), str(tmp_path / "nope.png"), "-o", str(tmp_path / "x.pfm")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot read image" in err[0] and "nope.png" in err[0]
+    assert not (tmp_path / "x.pfm").exists()
+
+
+def test_bad_matcher_option_is_reported(tmp_path, capsys):
+    main(["demo", "--out", str(tmp_path), "--size", "320x240"])
+    rc = main(["match", str(tmp_path / "left.png"), str(tmp_path / "right.png"), "-o", str(tmp_path / "x.pfm"),
+               "--block-size", "4"])
+    assert rc == 2
+    assert "block_size must be odd" in capsys.readouterr().err
+
+
+def test_journald_priorities(monkeypatch):
+    monkeypatch.setenv("JOURNAL_STREAM", "8:1234")
+    buf = io.StringIO()
+    log = setup_logging(0, stream=buf)
+    logging.getLogger("hrstereo.test").warning("disk nearly full")
+    logging.getLogger("hrstereo.test").error("camera timeout")
+    lines = buf.getvalue().splitlines()
+    assert lines == ["<4>hrstereo.test: disk nearly full", "<3>hrstereo.test: camera timeout"]
+    log.handlers.clear()
