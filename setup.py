@@ -52,6 +52,10 @@ class BuildExt(build_ext):
             if os.environ.get("HRSTEREO_PORTABLE") != "1":
                 native = [f for f in ("-march=native", "-mcpu=native") if _accepts(self.compiler, f)]
                 flags += native[:1]
+            # Bands are a few dozen entries: 512-bit vectors would leave most of a
+            # band to the scalar remainder, so cap the width where the flag exists.
+            if _accepts(self.compiler, "-mprefer-vector-width=256"):
+                flags.append("-mprefer-vector-width=256")
             link = []
             if _has_openmp(self.compiler):
                 flags.append("-fopenmp")

@@ -32,6 +32,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_bt_add(uint16_t* o, const uint8_t* v, const uint8_t* v0, const uint8_t* v1,
                    int u, int u0, int u1, int sh, int n)
     void hs_zero_u16(uint16_t* o, int n)
+    void hs_bt_bounds(const uint8_t* row, int n, uint8_t* lo, uint8_t* hi)
+    void hs_reverse_padded(const uint8_t* row, int W, int P, int n, uint8_t* out)
     void hs_copy_u16(uint16_t* o, const uint16_t* a, int n)
     void hs_add_u16(uint16_t* o, const uint16_t* a, int n)
     void hs_set_i32_u16(int32_t* o, const uint16_t* a, int n)
@@ -41,6 +43,22 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+
+
+# Every parallel region names its thread count: OpenMP's process-wide default
+# can be lowered behind our back (torch.set_num_threads does so, on the same
+# libgomp), and the matcher should keep using the cores it was given.
+cdef int _num_threads = 1
+
+
+def set_num_threads(int n):
+    """Threads of every parallel region in these kernels (at least 1)."""
+    global _num_threads
+    _num_threads = n if n > 0 else 1
+
+
+def get_num_threads():
+    return _num_threads
 
 
 #: Entries of slack the caller must leave past the end of C.
@@ -72,17 +90,6 @@ cdef inline int _clamp(int v, int a, int b) noexcept nogil:
     return a if v < a else (b if v > b else v)
 
 
-cdef inline void _bt_bounds(const uint8_t* row, int n, uint8_t* lo_out, uint8_t* hi_out) noexcept nogil:
-    # Min and max of the signal over [x-1/2, x+1/2] (Birchfield-Tomasi).
-    cdef int x, v, vl, vr
-    for x in range(n):
-        v = row[x]
-        vl = (v + row[x - 1]) >> 1 if x > 0 else v
-        vr = (v + row[x + 1]) >> 1 if x < n - 1 else v
-        lo_out[x] = <uint8_t>_imin(_imin(vl, vr), v)
-        hi_out[x] = <uint8_t>_imax(_imax(vl, vr), v)
-
-
 cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, int W,
                           const int32_t* lo, const int32_t* hi, const int32_t* roff,
                           int P, int Wp, uint8_t* rv, uint8_t* rv0, uint8_t* rv1,
@@ -95,13 +102,9 @@ cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, i
     # The right row is stored reversed and padded by replication, so that for a
     # fixed left x the candidates d -> x - d are contiguous and never out of bounds.
     for k in range(K):
-        frk = fr + k * W
-        rvk = rv + k * Wp
-        for i in range(Wp):
-            xr = _clamp(P + W - 1 - i, 0, W - 1)
-            rvk[i] = frk[xr]
-        _bt_bounds(rvk, Wp, rv0 + k * Wp, rv1 + k * Wp)
-        _bt_bounds(fl + k * W, W, u0b + k * W, u1b + k * W)
+        hs_reverse_padded(fr + k * W, W, P, Wp, rv + k * Wp)
+        hs_bt_bounds(rv + k * Wp, Wp, rv0 + k * Wp, rv1 + k * Wp)
+        hs_bt_bounds(fl + k * W, W, u0b + k * W, u1b + k * W)
     for x in range(W):
         n = hi[x] - lo[x]
         if n <= 0:
@@ -158,7 +161,7 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef int32_t *accb
     cdef float scale = <float>cost_scale
 
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         # every scratch buffer gets HS_CHUNK entries of slack for chunked loops
         rv = <uint8_t*>malloc(3 * K * Wp + HS_CHUNK)
         rv0 = rv + K * Wp
@@ -244,7 +247,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef char *locks
 
     # --- horizontal: left->right into a row buffer, then right->left added to it
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
         Lrow = <int32_t*>malloc((max_row + HS_CHUNK) * sizeof(int32_t))
         Lpix = <int32_t*>malloc(2 * (max_w + HS_CHUNK) * sizeof(int32_t))
@@ -288,7 +291,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     locks = <char*>calloc(H, 1)
     if locks == NULL:
         raise MemoryError("SGBMP: cannot allocate row locks")
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         Lbuf = <int32_t*>calloc(2 * 3 * (max_row + HS_CHUNK), sizeof(int32_t))
         mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
         tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
@@ -366,7 +369,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int32_t *d2
     cdef const cost_t *Sp
     invalid = (min_disparity - 1) * DISP_SCALE
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         Sw = <float*>malloc((max_w + 1) * sizeof(float))
         d2cost = <float*>malloc(W * sizeof(float))
         d2 = <int32_t*>malloc(W * sizeof(int32_t))
@@ -452,7 +455,7 @@ def parallel_threads():
     """How many threads a parallel region of these kernels runs on (1 if built without OpenMP)."""
     cdef int i, n = 0
     cdef int *seen = <int*>calloc(256, sizeof(int))
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         seen[threadid() % 256] = 1
     for i in range(256):
         n += seen[i]
@@ -471,7 +474,7 @@ def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, d
     cdef int r, x, a, b, c
     cdef double yv, sv, big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
     with nogil:
-        for r in prange(H, schedule='static'):
+        for r in prange(H, schedule='static', num_threads=_num_threads):
             for x in range(W):
                 a = dmin
                 b = dmax
@@ -509,7 +512,7 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
     cdef int32_t *rowmax = <int32_t*>calloc(H, sizeof(int32_t))
     if rowmax == NULL:
         raise MemoryError("SGBMP: cannot allocate row totals")
-    with nogil, parallel():
+    with nogil, parallel(num_threads=_num_threads):
         colA = <int32_t*>malloc(W * sizeof(int32_t))
         colB = <int32_t*>malloc(W * sizeof(int32_t))
         for r in prange(H, schedule='static'):

@@ -33,6 +33,36 @@ static inline void hs_unlock(char *l) { __atomic_clear(l, __ATOMIC_RELEASE); }
 static inline int hs_min(int a, int b) { return a < b ? a : b; }
 static inline int hs_max(int a, int b) { return a > b ? a : b; }
 
+/* Min and max of a row over [x - 1/2, x + 1/2] (Birchfield-Tomasi), edges
+   replicated. */
+static inline void hs_bt_bounds(const uint8_t *restrict row, int n,
+                                uint8_t *restrict lo, uint8_t *restrict hi) {
+    if (n <= 0) return;
+    if (n == 1) { lo[0] = hi[0] = row[0]; return; }
+    for (int x = 1; x < n - 1; x++) {
+        int v = row[x], vl = (v + row[x - 1]) >> 1, vr = (v + row[x + 1]) >> 1;
+        lo[x] = (uint8_t)hs_min(hs_min(vl, vr), v);
+        hi[x] = (uint8_t)hs_max(hs_max(vl, vr), v);
+    }
+    int v = row[0], vr = (v + row[1]) >> 1;
+    lo[0] = (uint8_t)hs_min(vr, v);
+    hi[0] = (uint8_t)hs_max(vr, v);
+    v = row[n - 1];
+    int vl = (v + row[n - 2]) >> 1;
+    lo[n - 1] = (uint8_t)hs_min(vl, v);
+    hi[n - 1] = (uint8_t)hs_max(vl, v);
+}
+
+/* out[i] = row[clamp(P + W - 1 - i, 0, W - 1)] for i in [0, n): the row reversed,
+   with P copies of its last sample before and its first sample repeated after. */
+static inline void hs_reverse_padded(const uint8_t *restrict row, int W, int P, int n,
+                                     uint8_t *restrict out) {
+    int i = 0;
+    for (; i < P && i < n; i++) out[i] = row[W - 1];
+    for (; i < P + W && i < n; i++) out[i] = row[P + W - 1 - i];
+    for (; i < n; i++) out[i] = row[0];
+}
+
 /* o[i] += BT(u; v[i]) >> sh: Birchfield-Tomasi with the right samples'
    half-pixel bounds v0/v1 and the left sample's u0/u1. Chunked; the two
    shifts get their own loops so each has a constant shift. */

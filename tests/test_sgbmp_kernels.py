@@ -113,11 +113,18 @@ def test_prior_off_keeps_winner_take_all():
 
 
 def test_kernels_run_on_all_cores():
-    # prange regions must really fork: a serial build would report one thread.
-    want = min(2, os.cpu_count() or 1)
+    # prange regions must really fork: a serial build would report one thread. The count is
+    # the matcher's own, whatever else in the process (torch) did to OpenMP's default.
+    want = min(2, len(os.sched_getaffinity(0)))
     if os.environ.get("OMP_NUM_THREADS"):
         want = min(want, int(os.environ["OMP_NUM_THREADS"]))
+    assert S.get_num_threads() >= want
     assert _sgbmp.parallel_threads() >= want
+    try:
+        S.set_num_threads(1)
+        assert _sgbmp.parallel_threads() == 1
+    finally:
+        S.set_num_threads(S._default_threads())
 
 
 def _ranges_reference(y, sigma, lambda_b, max_band, dmin, dmax):

@@ -24,6 +24,7 @@ guide grows less certain. This is the reading that matches the paper's text
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 
 import cv2
@@ -34,6 +35,27 @@ from . import _sgbmp
 _log = logging.getLogger(__name__)
 
 DISP_SCALE = 16  # fixed-point scale of the kernels' output, as OpenCV's
+
+
+def _default_threads():
+    """OMP_NUM_THREADS if set, else the cores this process may run on."""
+    env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def set_num_threads(n: int) -> None:
+    """Set how many threads SGBMP's kernels use (default: OMP_NUM_THREADS or all usable cores)."""
+    _check_int("n", n, 1, 1024)
+    _sgbmp.set_num_threads(int(n))
+
+
+def get_num_threads() -> int:
+    return _sgbmp.get_num_threads()
 
 
 @dataclass(frozen=True)
@@ -311,3 +333,6 @@ def _dilate_range(lo, hi, ry, rx):
     hi_d = np.empty_like(hi)
     row_max = _sgbmp.dilate_ranges(lo, hi, ry, rx, lo_d, hi_d)
     return lo_d, hi_d, row_max
+
+
+_sgbmp.set_num_threads(_default_threads())
