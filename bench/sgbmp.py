@@ -33,6 +33,7 @@ import numpy as np
 
 PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
              uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
+GREY = os.environ.get("HRSTEREO_BENCH_GREY") == "1"  # set by --grey for the child processes
 OPENCV_MODES = {"MODE_SGBM": cv2.STEREO_SGBM_MODE_SGBM, "MODE_SGBM_3WAY": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
                 "MODE_HH": cv2.STEREO_SGBM_MODE_HH}
 
@@ -57,6 +58,8 @@ def run_one(case_path, method, num, out_path):
     """Child process: run one method, save its disparity, print time and memory as JSON."""
     data = np.load(case_path)
     left, right = data["left"], data["right"]
+    if GREY:
+        left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     if method.startswith("MODE_"):
         sgbm = cv2.StereoSGBM_create(
@@ -127,15 +130,18 @@ def main(argv=None):
     ap.add_argument("--json", default="bench/results/sgbmp.json")
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"),
                     help="where generated scenes are kept between runs")
+    ap.add_argument("--grey", action="store_true", help="match the grey versions of the pairs")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         case, method, num, out = args.child
         return run_one(case, method, int(num), out)
 
+    if args.grey:
+        os.environ["HRSTEREO_BENCH_GREY"] = "1"
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    result = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+    result = {"input": "grey" if args.grey else "RGB", "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                           "loadavg_at_start": os.getloadavg(), "opencv": cv2.__version__}}
     with tempfile.TemporaryDirectory() as tmp:
         if args.only in (None, "hh"):
@@ -143,7 +149,7 @@ def main(argv=None):
             a, b = rows["SGBMP-full"][1], rows["MODE_HH"][1]
             both = np.isfinite(a) & np.isfinite(b)
             stats = {k: v[0] for k, v in rows.items()}
-            table("1028x752, 256 disparities, full range", stats, "MODE_HH")
+            table(f"1028x752 {'grey' if args.grey else 'RGB'}, 256 disparities, full range", stats, "MODE_HH")
             agree = float((np.abs(a - b)[both] <= 1).mean() * 100)
             print(f"agreement with MODE_HH where both are valid: {agree:.2f}% within 1 px")
             result["hh"] = {"methods": stats, "agreement_within_1px_pct": agree,
@@ -151,7 +157,8 @@ def main(argv=None):
         if args.only in (None, "4k"):
             rows = run_case("4k", ["SGBMP", "SGBMP-noprior", "MODE_SGBM", "MODE_SGBM_3WAY"], 1024, cache, tmp)
             stats = {k: v[0] for k, v in rows.items()}
-            table("4112x3008, 1024 disparities (SGBMP: guide y +- 3 sigma)", stats, "MODE_SGBM")
+            table(f"4112x3008 {'grey' if args.grey else 'RGB'}, 1024 disparities (SGBMP: guide y +- 3 sigma)",
+                  stats, "MODE_SGBM")
             r = {m: stats["SGBMP"]["wall_s"] / stats[m]["wall_s"] for m in ("MODE_SGBM", "MODE_SGBM_3WAY")}
             print(f"SGBMP time / MODE_SGBM = {r['MODE_SGBM']:.3f} (target <= 0.25); "
                   f"/ MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f} (target <= 0.5); "
