@@ -77,13 +77,26 @@ def read_kitti_disparity(path):
     ValueError
         If the file cannot be read or is not a single-channel uint16 image.
     """
+    return _read_scaled_u16(path, "KITTI disparity", KITTI_DISPARITY_SCALE)
+
+
+def _read_scaled_u16(path, what, scale):
+    # Both KITTI disparity and depth PNGs are uint16 values over a scale, 0 = none.
     raw = _imread(path, cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise ValueError(f"KITTI disparity {path} must be single-channel uint16, "
+        raise ValueError(f"{what} {path} must be single-channel uint16, "
                          f"got {raw.dtype} with shape {raw.shape}")
-    disp = raw.astype(np.float32) / np.float32(KITTI_DISPARITY_SCALE)
-    disp[raw == 0] = np.nan
-    return disp
+    out = raw.astype(np.float32) / np.float32(scale)
+    out[raw == 0] = np.nan
+    return out
+
+
+def _write_png(path, img):
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover - OpenCV encodes uint8 and uint16 PNG
+        raise ValueError(f"cannot encode {path} as PNG")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
 
 
 def write_depth_png(path, depth_m):
@@ -109,11 +122,7 @@ def write_depth_png(path, depth_m):
     mm = np.rint(d.astype(np.float64) * DEPTH_PNG_SCALE)
     bad = ~np.isfinite(mm) | (mm <= 0) | (mm > np.iinfo(np.uint16).max)
     mm[bad] = DEPTH_PNG_INVALID
-    ok, buf = cv2.imencode(".png", mm.astype(np.uint16))
-    if not ok:  # pragma: no cover - OpenCV always encodes uint16 PNG
-        raise ValueError(f"cannot encode depth PNG for {path}")
-    with atomic_write(path, "wb") as f:
-        f.write(buf.tobytes())
+    _write_png(path, mm.astype(np.uint16))
 
 
 def read_depth_png(path):
@@ -134,13 +143,7 @@ def read_depth_png(path):
     ValueError
         If the file cannot be read or is not a single-channel uint16 image.
     """
-    raw = _imread(path, cv2.IMREAD_UNCHANGED)
-    if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise ValueError(f"depth PNG {path} must be single-channel uint16, "
-                         f"got {raw.dtype} with shape {raw.shape}")
-    depth = raw.astype(np.float32) / np.float32(DEPTH_PNG_SCALE)
-    depth[raw == DEPTH_PNG_INVALID] = np.nan
-    return depth
+    return _read_scaled_u16(path, "depth PNG", DEPTH_PNG_SCALE)
 
 
 def write_disparity_preview(path, disparity, max_disparity=None):
@@ -163,8 +166,4 @@ def write_disparity_preview(path, disparity, max_disparity=None):
     grey = np.clip(np.where(ok, d, 0) * (255.0 / max(top, 1e-6)), 0, 255).astype(np.uint8)
     rgb = cv2.applyColorMap(grey, cv2.COLORMAP_TURBO)
     rgb[~ok] = 0
-    ok_enc, buf = cv2.imencode(".png", rgb)
-    if not ok_enc:
-        raise ValueError(f"cannot encode {path} as PNG")
-    with atomic_write(path, "wb") as f:
-        f.write(buf.tobytes())
+    _write_png(path, rgb)
