@@ -1,0 +1,72 @@
+"""Stage 7, depth: metres from disparity, and a colour point cloud of the valid pixels."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._params import StageParams, check_number
+
+
+@dataclass(frozen=True)
+class DepthParams(StageParams):
+    """``max_depth`` (m): depths beyond it are invalid (NaN); ``inf`` keeps every one."""
+
+    max_depth: float = float("inf")
+
+    def __post_init__(self):
+        v = self.max_depth
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+            raise ValueError(f"DepthParams.max_depth must be > 0 m, got {v!r}")
+        if v != float("inf"):
+            check_number("DepthParams", "max_depth", v, 0, 1e9, lo_open=True)
+
+
+def depth(disparity, calib, params=DepthParams()):
+    """Depth ``Z = f * B / (d + doffs)`` in metres (a Q matrix gives the same f, B and doffs).
+
+    Parameters
+    ----------
+    disparity : (H, W) float32 ndarray
+        NaN where invalid.
+    calib : Calibration
+
+    Returns
+    -------
+    (H, W) float32 ndarray
+        NaN where the disparity is invalid, ``d + doffs <= 0`` or beyond ``max_depth``.
+    """
+    z = calib.depth(disparity)
+    if params.max_depth != float("inf"):
+        z[z > params.max_depth] = np.nan
+    return z
+
+
+def point_cloud(z, calib, image=None):
+    """3-D points (metres, left camera frame) and colours of the pixels with a finite depth.
+
+    Parameters
+    ----------
+    z : (H, W) float32 ndarray
+        Depth from :func:`depth`.
+    calib : Calibration
+    image : (H, W[, 3]) uint8 or uint16 ndarray, optional
+        Left view for the colours (grey is repeated, 16 bit is scaled to 8).
+
+    Returns
+    -------
+    points : (N, 3) float32 ndarray
+    colors : (N, 3) uint8 ndarray or None
+    """
+    rows, cols = np.nonzero(np.isfinite(z))
+    zz = z[rows, cols].astype(np.float64)
+    x = (cols - calib.cx0) * zz / calib.f
+    y = (rows - calib.cy) * zz / calib.f
+    points = np.stack([x, y, zz], 1).astype(np.float32)
+    colors = None
+    if image is not None:
+        c = image[rows, cols]
+        if image.dtype == np.uint16:
+            c = (c.astype(np.float32) * (255.0 / max(int(image.max()), 1)) + 0.5).astype(np.uint8)
+        colors = np.repeat(c[:, None], 3, 1) if c.ndim == 1 else np.ascontiguousarray(c)
+    return points, colors

@@ -1,0 +1,122 @@
+"""Stage 1, load and check: the image pair and its calibration, rectified when it is raw.
+
+Calibration formats, told apart by content: Middlebury ``calib.txt`` (``key=value`` lines),
+an OpenCV 4x4 ``Q`` matrix as 16 numbers (``Q.dat``), or OpenCV YAML (``%YAML`` header) with
+K, D and R, T or P for a raw pair, which is then rectified with cached maps.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
+from ._params import StageParams, check_choice
+
+_log = logging.getLogger(__name__)
+
+_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
+
+
+@dataclass(frozen=True)
+class LoadParams(StageParams):
+    """``rectify_interpolation``: how raw pairs are resampled ("linear", "cubic", "lanczos")."""
+
+    rectify_interpolation: str = "linear"
+
+    def __post_init__(self):
+        check_choice("LoadParams", "rectify_interpolation", self.rectify_interpolation,
+                     tuple(_INTERPOLATION))
+
+
+@dataclass(frozen=True)
+class LoadedPair:
+    left: np.ndarray
+    right: np.ndarray
+    calibration: Calibration | None
+    rectified_here: bool
+
+
+def read_calibration(path):
+    """Read any supported calibration file.
+
+    Returns
+    -------
+    (Calibration, Rectification or None)
+        The rectified calibration, and the maps when the file describes a raw pair.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is malformed or inconsistent (message names the file).
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096).decode("ascii", errors="replace")
+    except OSError as e:
+        raise ValueError(f"cannot read calibration {path}: {e.strerror}") from e
+    if head.lstrip().startswith("%YAML"):
+        rect = read_opencv_yaml(path)
+        return rect.calibration, rect
+    if "=" in head:
+        return read_middlebury_calib(path), None
+    try:
+        return Calibration.from_q(read_q_matrix(path)), None
+    except ValueError as e:
+        raise ValueError(f"{path}: not a calib.txt, Q matrix or OpenCV YAML calibration: {e}") from e
+
+
+def check_pair(left, right, names=("left", "right")):
+    """Raise ValueError unless ``left`` and ``right`` are images of one shape and dtype."""
+    for name, img in zip(names, (left, right)):
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or \
+                (img.ndim == 3 and img.shape[2] != 3):
+            raise ValueError(f"{name} must be an (H, W) or (H, W, 3) image array")
+        if img.dtype not in (np.uint8, np.uint16):
+            raise TypeError(f"{name} has dtype {img.dtype}; convert the image to uint8 or uint16")
+    if left.shape != right.shape:
+        raise ValueError(f"{names[0]} is {left.shape[1]}x{left.shape[0]}"
+                         f"{'x3' if left.ndim == 3 else ''} but {names[1]} is "
+                         f"{right.shape[1]}x{right.shape[0]}{'x3' if right.ndim == 3 else ''}")
+    if left.dtype != right.dtype:
+        raise ValueError(f"{names[0]} is {left.dtype} but {names[1]} is {right.dtype}")
+
+
+def check_calibration(calib, shape):
+    """Raise ValueError if the calibration states an image size other than ``shape``."""
+    if calib is None or calib.width is None:
+        return
+    if (calib.height, calib.width) != tuple(shape[:2]):
+        raise ValueError(f"the calibration is for {calib.width}x{calib.height} images, "
+                         f"the pair is {shape[1]}x{shape[0]}")
+
+
+def load_pair(left_path, right_path, calib_path=None, params=LoadParams()):
+    """Read, check and (for raw pairs) rectify one stereo pair.
+
+    Parameters
+    ----------
+    left_path, right_path : str or os.PathLike
+        PNG, JPEG or TIFF, 8 or 16 bit, grey or colour.
+    calib_path : str or os.PathLike, optional
+        calib.txt, Q.dat or OpenCV YAML.
+
+    Returns
+    -------
+    LoadedPair
+
+    Raises
+    ------
+    ValueError
+        One clear message for an unreadable file, mismatched images or an inconsistent
+        calibration.
+    """
+    left, right = read_image(left_path), read_image(right_path)
+    check_pair(left, right, (str(left_path), str(right_path)))
+    calib, rect = read_calibration(calib_path) if calib_path is not None else (None, None)
+    check_calibration(calib, left.shape)
+    if rect is not None:
+        left, right = rect.apply(left, right, _INTERPOLATION[params.rectify_interpolation])
+    return LoadedPair(left, right, calib, rect is not None)

@@ -1,0 +1,116 @@
+"""One folder per pair: every product written atomically, the JSON sidecar last.
+
+The sidecar (``result.json``) is written only after every other file, so its presence means the
+pair is complete; ``hrstereo batch`` resumes on that.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import platform
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import __version__
+from ..io import atomic_write, write_depth_png, write_disparity_preview, write_pfm, write_ply
+from .depth import point_cloud
+
+_log = logging.getLogger(__name__)
+
+#: Mask PNGs: 255 where the property holds, 0 elsewhere.
+MASK_ON = 255
+SIDECAR = "result.json"
+FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sigma.pfm",
+         "valid": "valid.png", "occlusion": "occlusion.png", "depth_png": "depth.png",
+         "depth": "depth.pfm", "cloud": "cloud.ply"}
+
+
+def _write_mask(path, mask):
+    ok, buf = cv2.imencode(".png", np.where(mask, MASK_ON, 0).astype(np.uint8))
+    if not ok:  # pragma: no cover - OpenCV always encodes uint8 PNG
+        raise ValueError(f"cannot encode {path}")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return None if not np.isfinite(v) else float(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=False, extra=None):
+    """Write a :class:`Result` as files in ``folder`` (created); returns the sidecar dict.
+
+    Files: ``disparity.pfm`` (inf = invalid), ``disparity.png`` (preview), ``sigma.pfm``,
+    ``valid.png`` and ``occlusion.png`` (255 = yes), and with a calibration ``depth.png``
+    (uint16 mm, 0 = invalid), ``depth.pfm`` (float32 m) and, if ``ply``, ``cloud.ply`` (valid
+    pixels, coloured from ``left``); then ``result.json``.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+    result : Result
+    left : (H, W[, 3]) ndarray, optional
+        Left view, for the point cloud's colours.
+    params : dict, optional
+        The pipeline's parameters (:meth:`Pipeline.describe`).
+    inputs : dict, optional
+        Input file names, recorded in the sidecar.
+    ply : bool
+        Also write the point cloud (needs a calibration).
+    extra : dict, optional
+        More sidecar entries (for example errors against a ground truth).
+    """
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    d = result.disparity
+    valid = np.isfinite(d)
+    write_pfm(out / FILES["disparity"], d)
+    write_disparity_preview(out / FILES["preview"], d, result.num_disparities)
+    write_pfm(out / FILES["sigma"], result.sigma)
+    _write_mask(out / FILES["valid"], valid)
+    _write_mask(out / FILES["occlusion"], result.occlusion)
+    written = ["disparity", "preview", "sigma", "valid", "occlusion"]
+    calib = result.calibration
+    if result.depth is not None:
+        write_depth_png(out / FILES["depth_png"], result.depth)
+        write_pfm(out / FILES["depth"], result.depth)
+        written += ["depth_png", "depth"]
+        if ply:
+            pts, cols = point_cloud(result.depth, calib, left)
+            write_ply(out / FILES["cloud"], pts, cols)
+            written.append("cloud")
+    elif ply:
+        _log.warning("no calibration: no depth and no point cloud for %s", out)
+    sidecar = {
+        "software": {"hrstereo": __version__, "python": platform.python_version(),
+                     "numpy": np.__version__, "opencv": cv2.__version__},
+        "inputs": inputs or {},
+        "size": [int(d.shape[1]), int(d.shape[0])],
+        "num_disparities": result.num_disparities,
+        "valid_pct": round(100.0 * float(valid.mean()), 3),
+        "occlusion_pct": round(100.0 * float(result.occlusion.mean()), 3),
+        "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
+        "write_s": None,
+        "calibration": dataclasses.asdict(calib) if calib is not None else None,
+        "params": params or {},
+        "files": {k: FILES[k] for k in written},
+        **(extra or {}),
+    }
+    sidecar["write_s"] = round(time.perf_counter() - t0, 4)
+    sidecar = _jsonable(sidecar)
+    with atomic_write(out / SIDECAR, "w") as f:
+        json.dump(sidecar, f, indent=2)
+    return sidecar

@@ -1,0 +1,165 @@
+"""The whole pipeline in the paper's order: guidance -> up-sampling -> occlusion proposal ->
+guided filter -> PPSR -> SGBMP -> depth."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..sgbmp import SGBMP
+from .depth import DepthParams, depth
+from .guidance import GuidanceParams, guidance, make_guide
+from .guided_filter import GuidedFilterParams, guided_filter
+from .load import LoadParams, check_calibration, check_pair
+from .occlusion import OcclusionParams, occlusion_proposal
+from .ppsr import PPSRParams, num_disparities, ppsr_sigma
+from .upsample import UpsampleParams, upsample
+
+_log = logging.getLogger(__name__)
+
+#: Stage parameter classes, in pipeline order; their field names are all distinct.
+STAGES = {"load": LoadParams, "guidance": GuidanceParams, "upsample": UpsampleParams,
+          "occlusion": OcclusionParams, "guided_filter": GuidedFilterParams, "ppsr": PPSRParams,
+          "depth": DepthParams}
+_SGBMP_FIELDS = tuple(f.name for f in dataclasses.fields(SGBMP))
+
+
+@dataclass
+class Result:
+    """What :meth:`Pipeline.process` returns.
+
+    Attributes
+    ----------
+    disparity : (H, W) float32 ndarray
+        SGBMP's output, full resolution, NaN = invalid.
+    y, sigma : (H, W) float32 ndarray
+        The guide after up-sampling and the guided filter (sigma as given to SGBMP).
+    occlusion : (H, W) bool ndarray
+        The filtered occlusion proposal.
+    depth : (H, W) float32 ndarray or None
+        Metres, NaN = invalid; only with a calibration.
+    timings : dict of str to float
+        Seconds per stage, and ``total``.
+    num_disparities : int
+        The search range SGBMP was built with.
+    """
+
+    disparity: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+    occlusion: np.ndarray
+    depth: np.ndarray | None
+    timings: dict
+    num_disparities: int
+    calibration: object = None
+    meta: dict = field(default_factory=dict)
+
+
+class Pipeline:
+    """PSMNU guidance and SGBMP for rectified pairs.
+
+    Parameters
+    ----------
+    model : str or os.PathLike, optional
+        PSMNU ONNX model; the built-in one when None.
+    guide : object with ``predict(left, right) -> LowResGuide``, optional
+        Another guidance source (for example :class:`hrstereo.guidance.FixedGuide`); replaces
+        the model.
+    **params
+        Any field of the stages' parameter classes (:data:`STAGES`) or of
+        :class:`hrstereo.sgbmp.SGBMP` (``num_disparities`` defaults to the guide's range).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown parameter name, or a value out of range.
+    ModelError
+        If the model is missing or does not follow the PSMNU interface.
+
+    Examples
+    --------
+    >>> p = Pipeline()                                   # doctest: +SKIP
+    >>> r = p.process(left, right)                       # doctest: +SKIP
+    >>> r.disparity, r.y, r.sigma, r.occlusion, r.timings  # doctest: +SKIP
+    """
+
+    def __init__(self, model=None, *, guide=None, **params):
+        grouped = {name: {} for name in STAGES}
+        matcher = {}
+        for key, value in params.items():
+            owner = next((n for n, cls in STAGES.items() if key in cls.field_names()), None)
+            if owner is not None:
+                grouped[owner][key] = value
+            elif key in _SGBMP_FIELDS:
+                matcher[key] = value
+            else:
+                raise ConfigError(f"Invalid field {key!r}: not a parameter of any pipeline stage "
+                                  "or of SGBMP")
+        try:
+            self.params = {n: STAGES[n].from_dict(v) for n, v in grouped.items()}
+            self._matcher_kw = matcher
+            SGBMP(**{"num_disparities": 16, **matcher})  # validate now, not on the first pair
+        except (ValueError, TypeError) as e:
+            raise ConfigError(str(e)) from e
+        self.guide = guide if guide is not None else make_guide(model, self.params["guidance"])
+
+    def describe(self):
+        """Parameters of every stage and of the matcher, as plain values (for the sidecar)."""
+        out = {n: p.as_dict() for n, p in self.params.items()}
+        out["sgbmp"] = dict(self._matcher_kw)
+        out["model"] = {"path": str(self.guide.path) if self.guide.path else None,
+                        "sha256": self.guide.sha256}
+        return out
+
+    def process(self, left, right, calib=None):
+        """Disparity (and depth, with ``calib``) of one rectified pair.
+
+        Parameters
+        ----------
+        left, right : (H, W[, 3]) uint8 or uint16 ndarray
+            Rectified views, RGB or grey.
+        calib : Calibration, optional
+
+        Returns
+        -------
+        Result
+
+        Raises
+        ------
+        ValueError, TypeError
+            Mismatched or unsupported images, or a calibration for another size.
+        """
+        t = {}
+        t0 = time.perf_counter()
+        check_pair(left, right)
+        check_calibration(calib, left.shape)
+        shape = left.shape[:2]
+        mark = time.perf_counter(); t["check"] = mark - t0
+
+        def lap(name):
+            nonlocal mark
+            now = time.perf_counter(); t[name] = now - mark; mark = now
+
+        low = guidance(self.guide, left, right); lap("guidance")
+        y, sigma = upsample(low.y, low.sigma, shape, low.scale, self.params["upsample"])
+        lap("upsample")
+        occ = occlusion_proposal(y, self.params["occlusion"]); lap("occlusion")
+        y, occ = guided_filter(y, occ, self.params["guided_filter"]); lap("guided_filter")
+        sigma = ppsr_sigma(sigma, occ, self.params["ppsr"]); lap("ppsr")
+        kw = dict(self._matcher_kw)
+        kw.setdefault("num_disparities", num_disparities(low.max_disparity,
+                                                         kw.get("min_disparity", 0)))
+        m = SGBMP(**kw)
+        d = m.compute(left, right, y=y, sigma=sigma); lap("sgbmp")
+        z = None
+        if calib is not None:
+            z = depth(d, calib, self.params["depth"]); lap("depth")
+        t["total"] = time.perf_counter() - t0
+        _log.debug("pipeline %dx%d: %s", shape[1], shape[0],
+                   ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
+        return Result(d, y, sigma, occ, z, t, m.num_disparities, calib,
+                      {"scale": low.scale, "guide_max_disparity": low.max_disparity})
