@@ -1,0 +1,185 @@
+"""Every calibration format against a known depth; raw pairs, bad and inconsistent files."""
+import cv2
+import numpy as np
+import pytest
+
+from hrstereo.io import Calibration, read_opencv_yaml
+from hrstereo.pipeline import DepthParams, depth, point_cloud, read_calibration
+
+F, CX0, CX1, CY, B = 1000.0, 300.0, 320.0, 200.0, 0.1   # px, px, px, px, m
+W, H = 640, 400
+
+
+def write_middlebury(path):
+    path.write_text(f"cam0=[{F} 0 {CX0}; 0 {F} {CY}; 0 0 1]\ncam1=[{F} 0 {CX1}; 0 {F} {CY}; 0 0 1]\n"
+                    f"doffs={CX1 - CX0}\nbaseline={B * 1000}\nwidth={W}\nheight={H}\nndisp=256\n")
+    return path
+
+
+def write_q(path):
+    q = Calibration(F, CX0, CY, CX1, B).Q
+    path.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in q))
+    return path
+
+
+def write_yaml(path, **mats):
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+    for k, v in mats.items():
+        fs.write(k, v)
+    fs.release()
+    return path
+
+
+def raw_rig():
+    K1 = np.array([[F, 0, CX0], [0, F, CY], [0, 0, 1]])
+    K2 = np.array([[F * 1.01, 0, CX1], [0, F * 1.01, CY + 3], [0, 0, 1]])
+    D1 = np.array([[-0.05, 0.01, 0.001, -0.001, 0.0]])
+    D2 = np.array([[-0.04, 0.02, 0.0, 0.001, 0.0]])
+    R = cv2.Rodrigues(np.array([0.01, -0.02, 0.005]))[0]
+    T = np.array([[-B], [0.002], [0.001]])
+    return dict(K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T)
+
+
+def yaml_p(path):
+    P1 = np.array([[F, 0, CX0, 0], [0, F, CY, 0], [0, 0, 1, 0]])
+    P2 = np.array([[F, 0, CX1, -F * B], [0, F, CY, 0], [0, 0, 1, 0]])
+    return write_yaml(path, K1=P1[:, :3].copy(), D1=np.zeros((1, 5)), K2=P2[:, :3].copy(),
+                      D2=np.zeros((1, 5)), R1=np.eye(3), R2=np.eye(3), P1=P1, P2=P2,
+                      image_width=W, image_height=H)
+
+
+class TestFormats:
+    @pytest.mark.parametrize("fmt", ["middlebury", "q", "yaml_p"])
+    def test_known_depth(self, tmp_path, fmt):
+        path = {"middlebury": lambda: write_middlebury(tmp_path / "calib.txt"),
+                "q": lambda: write_q(tmp_path / "Q.dat"),
+                "yaml_p": lambda: yaml_p(tmp_path / "stereo.yaml")}[fmt]()
+        calib, _ = read_calibration(path)
+        d = np.array([[80.0, 180.0, np.nan, -20.0]], np.float32)
+        z = depth(d, calib)
+        # Z = f B / (d + doffs): 1000 * 0.1 / 100 = 1 m, / 200 = 0.5 m; d + doffs <= 0 -> invalid
+        np.testing.assert_allclose(z[0, :2], [1.0, 0.5], rtol=1e-6)
+        assert np.isnan(z[0, 2:]).all() and z.dtype == np.float32
+
+    def test_yaml_raw_pair_known_depth(self, tmp_path):
+        rig = raw_rig()
+        rect = read_opencv_yaml(write_yaml(tmp_path / "raw.yaml", image_width=W, image_height=H, **rig))
+        # An independent route to the rectified pixels: project a 3-D point into the raw cameras,
+        # then undistort/rectify the points as OpenCV does with the same convention.
+        R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(rig["K1"], rig["D1"], rig["K2"], rig["D2"], (W, H),
+                                                    rig["R"], rig["T"], flags=cv2.CALIB_ZERO_DISPARITY,
+                                                    alpha=0)
+        pts = np.array([[0.05, -0.02, 2.5], [-0.1, 0.05, 1.2], [0.0, 0.0, 4.0]])
+        zero = np.zeros(3)
+        pl = cv2.projectPoints(pts, zero, zero, rig["K1"], rig["D1"])[0]
+        pr = cv2.projectPoints(pts, cv2.Rodrigues(rig["R"])[0], rig["T"], rig["K2"], rig["D2"])[0]
+        ql = cv2.undistortPoints(pl, rig["K1"], rig["D1"], R=R1, P=P1)[:, 0]
+        qr = cv2.undistortPoints(pr, rig["K2"], rig["D2"], R=R2, P=P2)[:, 0]
+        assert np.abs(ql[:, 1] - qr[:, 1]).max() < 1e-3  # rectified: same row
+        calib = rect.calibration
+        z = depth((ql[:, 0] - qr[:, 0])[None].astype(np.float32), calib)
+        z_true = (R1 @ pts.T)[2]  # depth along the rectified left camera's axis
+        np.testing.assert_allclose(z[0], z_true, rtol=1e-4)
+        assert abs(calib.baseline - np.linalg.norm(rig["T"])) < 1e-9
+
+    def test_yaml_maps_are_cached_and_rectify(self, tmp_path):
+        path = write_yaml(tmp_path / "raw.yaml", image_width=W, image_height=H, **raw_rig())
+        assert read_opencv_yaml(path) is read_opencv_yaml(path)
+        rect = read_opencv_yaml(path)
+        img = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
+        a, b = rect.apply(img, img)
+        assert a.shape == img.shape and a.dtype == np.uint8 and not np.array_equal(a, b)
+        with pytest.raises(ValueError, match="calibration is for 640x400"):
+            rect.apply(img[:100], img[:100])
+
+    def test_point_cloud(self):
+        calib = Calibration(F, CX0, CY, CX1, B)
+        d = np.full((2, 3), np.nan, np.float32)
+        d[1, 2] = 80.0
+        z = depth(d, calib)
+        img = np.zeros((2, 3, 3), np.uint8)
+        img[1, 2] = (10, 20, 30)
+        pts, cols = point_cloud(z, calib, img)
+        np.testing.assert_allclose(pts, [[(2 - CX0) / F, (1 - CY) / F, 1.0]], rtol=1e-6)
+        np.testing.assert_array_equal(cols, [[10, 20, 30]])
+
+    def test_max_depth(self):
+        z = depth(np.array([[80.0, 1.0]], np.float32), Calibration(F, CX0, CY, CX1, B),
+                  DepthParams(max_depth=2.0))
+        assert z[0, 0] == pytest.approx(1.0) and np.isnan(z[0, 1])
+
+
+class TestRealFiles:
+    def test_middlebury_calib(self, middlebury_q):
+        from hrstereo.io import read_pfm
+        scene = middlebury_q / "Adirondack"
+        calib, rect = read_calibration(scene / "calib.txt")
+        gt = read_pfm(scene / "disp0GT.pfm")
+        text = dict(ln.split("=", 1) for ln in (scene / "calib.txt").read_text().splitlines() if "=" in ln)
+        f = float(text["cam0"].strip("[").split()[0])
+        assert rect is None and calib.width == gt.shape[1]
+        z = depth(np.where(np.isfinite(gt), gt, np.nan).astype(np.float32), calib)
+        ok = np.isfinite(z)
+        ref = calib.f * calib.baseline / (gt[ok] + float(text["doffs"]))
+        np.testing.assert_allclose(z[ok], ref, rtol=1e-5)
+        assert f == calib.f and calib.baseline == pytest.approx(float(text["baseline"]) / 1000)
+
+    def test_q_dat(self, shared_data):
+        path = shared_data / "MiddEval3" / "trainingH" / "Teddy" / "Q.dat"
+        if not path.exists():
+            pytest.skip(f"{path} not found")
+        q = np.loadtxt(path).reshape(4, 4)
+        calib, _ = read_calibration(path)
+        # through Q directly: [X Y Z W] = Q [x y d 1]
+        v = q @ np.array([100.0, 50.0, 40.0, 1.0])
+        assert depth(np.array([[40.0]], np.float32), calib)[0, 0] == pytest.approx(v[2] / v[3], rel=1e-6)
+
+
+class TestErrors:
+    def test_error_missing_file(self, tmp_path):
+        with pytest.raises(ValueError, match="cannot read calibration"):
+            read_calibration(tmp_path / "none.txt")
+
+    def test_error_garbage(self, tmp_path):
+        p = tmp_path / "x.dat"
+        p.write_text("1 2 3")
+        with pytest.raises(ValueError, match="not a calib.txt, Q matrix or OpenCV YAML"):
+            read_calibration(p)
+
+    def test_error_inconsistent_middlebury(self, tmp_path):
+        p = write_middlebury(tmp_path / "calib.txt")
+        p.write_text(p.read_text().replace("doffs=20.0", "doffs=35"))
+        with pytest.raises(ValueError, match="doffs"):
+            read_calibration(p)
+
+    def test_error_yaml_missing_field(self, tmp_path):
+        rig = raw_rig()
+        del rig["T"]
+        with pytest.raises(ValueError, match="needs either R and T"):
+            read_calibration(write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **rig))
+
+    def test_error_yaml_unknown_field(self, tmp_path):
+        with pytest.raises(ValueError, match="invalid field 'Rx'"):
+            read_calibration(write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H,
+                                        Rx=np.eye(3), **raw_rig()))
+
+    def test_error_yaml_bad_shape(self, tmp_path):
+        rig = raw_rig()
+        rig["K1"] = np.eye(4)
+        with pytest.raises(ValueError, match="K1 must be 3x3"):
+            read_calibration(write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **rig))
+
+    def test_error_yaml_vertical_rig(self, tmp_path):
+        rig = raw_rig()
+        rig["T"] = np.array([[0.0], [-B], [0.0]])
+        with pytest.raises(ValueError, match="vertically"):
+            read_calibration(write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **rig))
+
+    def test_error_yaml_p_sign(self, tmp_path):
+        p = yaml_p(tmp_path / "s.yaml")
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        mats = {k: fs.getNode(k).mat() for k in ("K1", "D1", "K2", "D2", "R1", "R2", "P1", "P2")}
+        fs.release()
+        mats["P2"][0, 3] *= -1
+        with pytest.raises(ValueError, match="right camera on the right"):
+            read_calibration(write_yaml(tmp_path / "b.yaml", image_width=W, image_height=H, **mats))

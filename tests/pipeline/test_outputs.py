@@ -1,0 +1,83 @@
+"""Per-pair outputs: round trips through the files, the sidecar, and crash-safe writes."""
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from hrstereo.guidance import FixedGuide, simulated_guide
+from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
+from hrstereo.pipeline import Pipeline, write_outputs
+from hrstereo.synthetic import make_scene
+
+
+@pytest.fixture(scope="module")
+def result():
+    s = make_scene(96, 128, seed=2)
+    y, sigma = simulated_guide(s.disparity_visible, seed=2)
+    p = Pipeline(guide=FixedGuide(y, sigma))
+    calib = Calibration(f=300.0, cx0=64.0, cy=48.0, cx1=64.0, baseline=0.3)
+    return p, p.process(s.left, s.right, calib), s
+
+
+def test_files_round_trip(tmp_path, result):
+    p, r, s = result
+    side = write_outputs(tmp_path, r, s.left, params=p.describe(), inputs={"left": "l.png"}, ply=True)
+    d = read_pfm(tmp_path / "disparity.pfm")
+    np.testing.assert_array_equal(np.isinf(d), np.isnan(r.disparity))
+    np.testing.assert_array_equal(d[np.isfinite(d)], r.disparity[np.isfinite(r.disparity)])
+    z = read_depth_png(tmp_path / "depth.png")
+    ok = np.isfinite(r.depth)
+    np.testing.assert_array_equal(np.isfinite(z), ok)
+    assert np.abs(z[ok] - r.depth[ok]).max() <= 0.0005 + 1e-6  # millimetres
+    zf = read_pfm(tmp_path / "depth.pfm")
+    np.testing.assert_array_equal(zf[ok], r.depth[ok])
+    pts, cols = read_ply(tmp_path / "cloud.ply")
+    assert len(pts) == ok.sum() and cols.dtype == np.uint8
+    np.testing.assert_allclose(pts[:, 2], r.depth[ok], rtol=1e-6)
+    on_disk = json.loads((tmp_path / "result.json").read_text())
+    assert on_disk == side
+    assert on_disk["valid_pct"] == pytest.approx(100 * np.isfinite(r.disparity).mean(), abs=1e-3)
+    assert set(on_disk["timings_s"]) >= {"guidance", "sgbmp", "depth"}
+    assert on_disk["calibration"]["f"] == 300.0 and on_disk["software"]["hrstereo"]
+    assert {"disparity", "depth_png", "depth", "sigma", "valid", "occlusion", "preview", "cloud"} \
+        == set(on_disk["files"])
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+_CHILD = textwrap.dedent("""
+    import sys, time
+    from hrstereo.io import atomic_write
+    with atomic_write(sys.argv[1], "wb") as f:
+        f.write(b"x" * 100000)
+        f.flush()
+        print("half", flush=True)
+        time.sleep(60)
+        f.write(b"y" * 100000)
+""")
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_killed_mid_write_leaves_no_partial_file(tmp_path, existing):
+    target = tmp_path / "disparity.pfm"
+    if existing:
+        target.write_bytes(b"old complete content")
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(target)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "half"
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    finally:
+        child.kill()
+        child.stdout.close()
+    assert child.returncode == -signal.SIGKILL
+    if existing:
+        assert target.read_bytes() == b"old complete content"
+    else:
+        assert not target.exists()
+    # only a hidden temporary sibling can remain, never the target name
+    assert all(p.name.startswith(".disparity.pfm.") and p.name.endswith(".tmp")
+               for p in tmp_path.iterdir() if p != target)

@@ -1,0 +1,139 @@
+"""The Pipeline API end to end on small generated scenes, and each bad input's one clear error."""
+import cv2
+import numpy as np
+import pytest
+
+from hrstereo.errors import ConfigError, ModelError
+from hrstereo.guidance import FixedGuide, simulated_guide
+from hrstereo.io import Calibration
+from hrstereo.pipeline import Pipeline, PPSRParams, load_pair, ppsr_sigma
+from hrstereo.synthetic import make_scene
+
+
+def errors(d, gt):
+    vis = np.isfinite(gt)
+    est = vis & np.isfinite(d)
+    err = np.abs(d - gt)[est]
+    return est.sum() / vis.sum(), float((err > 2).mean()), float(err.mean())
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    return make_scene(192, 256, seed=7)
+
+
+class TestEndToEnd:
+    def test_simulated_guide(self, small_scene):
+        s = small_scene
+        y, sigma = simulated_guide(s.disparity_visible, seed=7)
+        r = Pipeline(guide=FixedGuide(y, sigma)).process(s.left, s.right)
+        valid, bad2, avg = errors(r.disparity, s.disparity)
+        assert valid > 0.9 and bad2 < 0.03 and avg < 0.6
+        assert r.disparity.dtype == r.y.dtype == r.sigma.dtype == np.float32
+        assert r.occlusion.dtype == bool and r.disparity.shape == (192, 256)
+        assert set(r.timings) == {"check", "guidance", "upsample", "occlusion", "guided_filter",
+                                  "ppsr", "sgbmp", "total"}
+        # the proposal finds most of the true occlusion
+        assert (r.occlusion & s.occlusion).sum() > 0.7 * s.occlusion.sum()
+
+    def test_onnx_model_with_depth(self, small_scene, tiny_model):
+        # A constant guide at the middle of the range with a wide sigma: the pipeline's
+        # plumbing (resize, pad, crop, scale, PPSR) must still let SGBMP find the truth.
+        s = small_scene
+        W = 256
+        w_low = round(W * min(64 / 192, 96 / 256))  # 85 -> scale 256/85... computed as the guide does
+        scale = W / w_low
+        mid = float(np.nanmean(s.disparity))
+        model = tiny_model(disparity=mid / scale, log_variance=2 * np.log(14 / scale), max_disparity=32)
+        calib = Calibration(f=500.0, cx0=128.0, cy=96.0, cx1=130.0, baseline=0.2, width=256, height=192)
+        r = Pipeline(model=model, threads=1).process(s.left, s.right, calib)
+        valid, bad2, avg = errors(r.disparity, s.disparity)
+        assert valid > 0.85 and bad2 < 0.05 and avg < 0.8
+        np.testing.assert_allclose(np.nanmedian(r.y), mid, rtol=1e-4)
+        ok = np.isfinite(r.disparity)
+        np.testing.assert_allclose(r.depth[ok], 500 * 0.2 / (r.disparity[ok] + 2), rtol=1e-5)
+        assert "depth" in r.timings
+
+    def test_params_reach_their_stage(self, small_scene):
+        s = small_scene
+        y, sigma = simulated_guide(s.disparity_visible)
+        p = Pipeline(guide=FixedGuide(y, sigma), occlusion_sigma=4.0, lambda_b=2.0, guided_filter=False)
+        assert p.params["ppsr"].occlusion_sigma == 4.0 and p.describe()["sgbmp"] == {"lambda_b": 2.0}
+        assert p.params["guided_filter"].guided_filter is False
+
+
+class TestPPSR:
+    def test_occlusion_widens_sigma(self):
+        sigma = np.array([[0.1, 2.0, 30.0, np.nan]], np.float32)
+        occ = np.array([[False, True, True, False]])
+        out = ppsr_sigma(sigma, occ, PPSRParams(occlusion_sigma=16.0, min_sigma=0.5))
+        np.testing.assert_array_equal(out[0, :3], [0.5, 16.0, 30.0])
+        assert np.isnan(out[0, 3])  # NaN keeps meaning "no guide: full range"
+
+    def test_error_params(self):
+        with pytest.raises(ConfigError, match="occlusion_sigma"):
+            PPSRParams(occlusion_sigma=-1)
+
+
+class TestErrors:
+    @pytest.fixture
+    def pipe(self):
+        return Pipeline(guide=FixedGuide(np.full((32, 48), 5, np.float32), np.ones((32, 48), np.float32)))
+
+    def test_error_unknown_parameter(self):
+        with pytest.raises(ConfigError, match="Invalid field 'lamda_b'"):
+            Pipeline(guide=FixedGuide(np.zeros((4, 4)), np.ones((4, 4))), lamda_b=3)
+
+    def test_error_bad_matcher_value(self):
+        with pytest.raises(ConfigError, match="block_size must be odd"):
+            Pipeline(guide=FixedGuide(np.zeros((4, 4)), np.ones((4, 4))), block_size=4)
+
+    def test_error_missing_builtin_model(self, monkeypatch, tmp_path):
+        import hrstereo.guidance.onnx_guide as og
+        monkeypatch.setattr(og, "DEFAULT_MODEL", tmp_path / "psmnu_small.onnx")
+        with pytest.raises(ModelError, match="built-in model has not been installed"):
+            Pipeline()
+
+    def test_error_mismatched_arrays(self, pipe):
+        a = np.zeros((32, 48, 3), np.uint8)
+        with pytest.raises(ValueError, match="left is 48x32x3 but right is 40x32x3"):
+            pipe.process(a, a[:, :40])
+        with pytest.raises(TypeError, match="convert the image to uint8 or uint16"):
+            pipe.process(a.astype(np.float32), a.astype(np.float32))
+
+    def test_error_calibration_size(self, pipe):
+        a = np.zeros((32, 48), np.uint8)
+        calib = Calibration(f=1.0, cx0=0, cy=0, cx1=0, baseline=1, width=64, height=48)
+        with pytest.raises(ValueError, match="calibration is for 64x48 images, the pair is 48x32"):
+            pipe.process(a, a, calib)
+
+
+class TestLoad:
+    def test_loads_and_checks(self, tmp_path, small_scene):
+        cv2.imwrite(str(tmp_path / "l.png"), small_scene.left[:, :, ::-1])
+        cv2.imwrite(str(tmp_path / "r.tiff"), small_scene.right[:, :, ::-1])
+        pair = load_pair(tmp_path / "l.png", tmp_path / "r.tiff")
+        np.testing.assert_array_equal(pair.left, small_scene.left)
+        assert pair.calibration is None and not pair.rectified_here
+
+    def test_error_corrupt_image(self, tmp_path):
+        (tmp_path / "l.png").write_bytes(b"\x89PNG garbage")
+        cv2.imwrite(str(tmp_path / "r.png"), np.zeros((8, 8), np.uint8))
+        with pytest.raises(ValueError, match=r"cannot read image .*l\.png"):
+            load_pair(tmp_path / "l.png", tmp_path / "r.png")
+
+    def test_error_mismatched_files(self, tmp_path):
+        cv2.imwrite(str(tmp_path / "l.png"), np.zeros((8, 8), np.uint8))
+        cv2.imwrite(str(tmp_path / "r.png"), np.zeros((8, 9), np.uint8))
+        with pytest.raises(ValueError, match=r"l\.png is 8x8 but .*r\.png is 9x8"):
+            load_pair(tmp_path / "l.png", tmp_path / "r.png")
+        cv2.imwrite(str(tmp_path / "r16.png"), np.zeros((8, 8), np.uint16))
+        with pytest.raises(ValueError, match="uint8 but .* uint16"):
+            load_pair(tmp_path / "l.png", tmp_path / "r16.png")
+
+    def test_error_wrong_calibration(self, tmp_path):
+        cv2.imwrite(str(tmp_path / "l.png"), np.zeros((8, 8), np.uint8))
+        (tmp_path / "calib.txt").write_text("cam0=[1 0 0; 0 1 0; 0 0 1]\ncam1=[1 0 0; 0 1 0; 0 0 1]\n"
+                                            "baseline=100\nwidth=640\nheight=480\n")
+        with pytest.raises(ValueError, match="calibration is for 640x480 images, the pair is 8x8"):
+            load_pair(tmp_path / "l.png", tmp_path / "l.png", tmp_path / "calib.txt")
