@@ -11,17 +11,20 @@ from hrstereo.log import setup_logging
 
 
 def test_demo_writes_results(tmp_path):
-    assert main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "3"]) == 0
-    for name in ("left.png", "right.png", "disp0GT.pfm", "disparity.pfm", "disparity.png", "summary.json"):
+    assert main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "3", "--guide", "simulated"]) == 0
+    for name in ("left.png", "right.png", "disp0GT.pfm", "disparity.pfm", "disparity.png", "summary.json",
+                 "result.json", "depth.png", "depth.pfm", "sigma.pfm", "valid.png", "occlusion.png", "cloud.ply"):
         assert (tmp_path / name).stat().st_size > 0
     summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["guide"] == "simulated"
     assert summary["valid_pct"] > 80 and summary["bad2_pct"] < 5
+    assert set(summary["timings_s"]) >= {"guidance", "upsample", "occlusion", "guided_filter", "sgbmp", "depth"}
     d = read_pfm(tmp_path / "disparity.pfm")
     assert d.shape == (240, 320) and np.isinf(d).any()  # PFM stores invalid as inf
 
 
 def test_match_runs_on_files_and_matches_the_api(tmp_path):
-    main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "4"])
+    main(["demo", "--out", str(tmp_path), "--size", "320x240", "--seed", "4", "--guide", "simulated", "--no-ply"])
     out = tmp_path / "m.pfm"
     rc = main(["match", str(tmp_path / "left.png"), str(tmp_path / "right.png"), "-o", str(out),
                "--num-disparities", "64", "--preview", str(tmp_path / "m.png")])
@@ -41,7 +44,7 @@ def test_missing_file_is_one_clear_error(tmp_path, capsys):
 
 
 def test_bad_matcher_option_is_reported(tmp_path, capsys):
-    main(["demo", "--out", str(tmp_path), "--size", "320x240"])
+    main(["demo", "--out", str(tmp_path), "--size", "320x240", "--guide", "simulated", "--no-ply"])
     rc = main(["match", str(tmp_path / "left.png"), str(tmp_path / "right.png"), "-o", str(tmp_path / "x.pfm"),
                "--block-size", "4"])
     assert rc == 2

@@ -1,7 +1,9 @@
 """The ``hrstereo`` command: argument parsing only; the work lives in the modules it calls.
 
-    hrstereo demo  [--out DIR]               SGBMP on a generated scene, with its ground truth
-    hrstereo match LEFT RIGHT -o OUT.pfm     SGBMP on a rectified pair (optionally guided)
+    hrstereo demo  [--out DIR]                          the pipeline on a generated 4K scene
+    hrstereo run   LEFT RIGHT --calib F --out DIR       the pipeline on one pair
+    hrstereo batch INPUT --out DIR                      the pipeline on many pairs, resumable
+    hrstereo match LEFT RIGHT -o OUT.pfm                SGBMP alone on a rectified pair
 """
 from __future__ import annotations
 
@@ -12,11 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from . import __version__
 from .io import read_image, read_pfm, write_disparity_preview, write_pfm
+from .errors import HRStereoError
 from .log import setup_logging
 
 _log = logging.getLogger("hrstereo.cli")
@@ -54,37 +56,75 @@ def _parse_size(text):
     return w, h
 
 
+def _param(text):
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--param must be KEY=VALUE, got {text!r}")
+    try:
+        value = json.loads(value)
+    except json.JSONDecodeError:
+        pass  # a bare word stays a string: --param upsample_interpolation=cubic
+    return key, value
+
+
+def _add_pipeline_options(p):
+    g = p.add_argument_group("pipeline")
+    g.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
+    g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
+    g.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
+                   help="any stage parameter, e.g. occlusion_sigma=12 (repeatable)")
+    g.add_argument("--ply", action="store_true", help="also write a coloured point cloud")
+    _add_matcher_options(p)
+
+
+def _pipeline_params(args):
+    params = {k: getattr(args, k) for k in _MATCHER_OPTIONS if getattr(args, k) is not None}
+    if args.no_prior:
+        params["prior"] = False
+    if args.threads is not None:
+        params["threads"] = args.threads
+    params.update(dict(args.param))
+    return params
+
+
+def _pipeline(args):
+    from .pipeline import Pipeline
+    return Pipeline(model=args.model, **_pipeline_params(args))
+
+
 def cmd_demo(args):
-    from .guidance import simulated_guide
-    from .synthetic import make_scene
-    w, h = args.size
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    _log.info("generating a %dx%d scene (seed %d)", w, h, args.seed)
-    scene = make_scene(h, w, seed=args.seed)
-    dmax = int(np.nanmax(scene.disparity_visible)) + 1
-    num = max(16, -(-dmax // 16) * 16)
-    y, sigma = simulated_guide(scene.disparity_visible, seed=args.seed)
-    m = _matcher(args, num_disparities=num)
-    _log.info("SGBMP over y +- %.1f sigma of a simulated guide, %d disparities", m.lambda_b, m.num_disparities)
-    t0 = time.perf_counter()
-    d = m.compute(scene.left, scene.right, y=y, sigma=sigma)
-    wall = time.perf_counter() - t0
-    cv2.imwrite(str(out / "left.png"), cv2.cvtColor(scene.left, cv2.COLOR_RGB2BGR))
-    cv2.imwrite(str(out / "right.png"), cv2.cvtColor(scene.right, cv2.COLOR_RGB2BGR))
-    write_pfm(out / "disp0GT.pfm", scene.disparity)
-    write_pfm(out / "disparity.pfm", d)
-    write_disparity_preview(out / "disparity.png", d, num)
-    gt = scene.disparity
-    vis = np.isfinite(gt)
-    est = vis & np.isfinite(d)
-    err = np.abs(d - gt)[est]
-    summary = {"size": [w, h], "seconds": round(wall, 3), "valid_pct": round(100 * est.sum() / vis.sum(), 2),
-               "bad2_pct": round(100 * float((err > 2).mean()), 2), "avg_err_px": round(float(err.mean()), 3)}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    _log.info("done in %.2f s: %.1f%% valid, bad2 %.2f%%, avgErr %.3f px; wrote %s",
-              wall, summary["valid_pct"], summary["bad2_pct"], summary["avg_err_px"], out)
+    from .demo import run_demo
+    s = run_demo(args.out, size=args.size, seed=args.seed, model=args.model, guide=args.guide,
+                 ply=not args.no_ply, **_pipeline_params(args))
+    for stage, sec in s["timings_s"].items():
+        _log.info("  %-14s %8.3f s", stage, sec)
+    _log.info("%dx%d with a %s guide: %.1f s; %.2f%% valid, bad2 %.2f%%, avgErr %.3f px; wrote %s",
+              *s["size"], s["guide"], s["seconds"], s["valid_pct"], s["bad2_pct"] or 0,
+              s["avg_err_px"] or 0, args.out)
     return 0
+
+
+def cmd_run(args):
+    from .pipeline.files import PairSpec, process_pair
+    spec = PairSpec(Path(args.left).stem, Path(args.left), Path(args.right),
+                    Path(args.calib) if args.calib else None)
+    side = process_pair(_pipeline(args), spec, args.out, ply=args.ply)
+    _log.info("%dx%d in %.2f s, %.1f%% valid; wrote %s", *side["size"], side["timings_s"]["total"],
+              side["valid_pct"], args.out)
+    return 0
+
+
+def cmd_batch(args):
+    from tqdm import tqdm
+
+    from .pipeline.files import find_pairs, run_batch
+    pairs = find_pairs(args.input, args.calib)
+    pipe = _pipeline(args)
+    bar = lambda items: tqdm(items, desc="pairs", unit="pair", file=sys.stderr,  # noqa: E731
+                             disable=args.quiet or None)
+    summary = run_batch(pipe, pairs, args.out, ply=args.ply, resume=not args.force, progress=bar)
+    (_log.error if summary.failed else _log.info)("%s", summary.line())
+    return 1 if summary.failed else 0
 
 
 def cmd_match(args):
@@ -116,12 +156,32 @@ def build_parser():
     ap.add_argument("-q", "--quiet", action="store_true")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="run on a generated scene with exact ground truth")
+    p = sub.add_parser("demo", help="the whole pipeline on a generated 4K scene with exact ground truth")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    p.add_argument("--size", type=_parse_size, default=(1028, 752), help="WIDTHxHEIGHT (default 1028x752)")
-    p.add_argument("--seed", type=int, default=0)
-    _add_matcher_options(p)
+    p.add_argument("--size", type=_parse_size, default=(4112, 3008),
+                   help="WIDTHxHEIGHT (default 4112x3008)")
+    p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--guide", choices=["auto", "model", "simulated"], default="auto",
+                   help="auto (default): the model if installed, else a simulated guide")
+    p.add_argument("--no-ply", action="store_true", help="skip the point cloud")
+    _add_pipeline_options(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("run", help="the whole pipeline on one rectified (or raw + YAML) pair")
+    p.add_argument("left")
+    p.add_argument("right")
+    p.add_argument("--calib", help="calib.txt, Q.dat or OpenCV YAML (raw pairs are rectified)")
+    p.add_argument("--out", required=True, help="output folder")
+    _add_pipeline_options(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("batch", help="the whole pipeline on a folder or list of pairs")
+    p.add_argument("input", help="Middlebury-style folder, folder with left/ and right/, or list file")
+    p.add_argument("--out", required=True, help="output folder (one sub-folder per pair)")
+    p.add_argument("--calib", help="one calibration for every pair")
+    p.add_argument("--force", action="store_true", help="redo finished pairs (default: resume)")
+    _add_pipeline_options(p)
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("match", help="SGBMP on one rectified pair")
     p.add_argument("left")
@@ -140,7 +200,7 @@ def main(argv=None):
     setup_logging(-1 if args.quiet else args.verbose)
     try:
         return args.func(args)
-    except (ValueError, TypeError, OSError) as e:
+    except (ValueError, TypeError, OSError, HRStereoError) as e:
         _log.error("%s", e)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,98 @@
+"""The demo: a deterministic 4112x3008 inspection-like scene through the whole pipeline.
+
+Concrete-like textured slanted planes, a beam and a pillar crossing the image, and objects in
+front, with disparities of about 100-1000 px and exact ground truth (:mod:`hrstereo.synthetic`).
+Guidance comes from the built-in PSMNU model; where it is not installed (or ``guide="simulated"``)
+from a simulated guide, and the summary says so.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import ModelError
+from .guidance import FixedGuide, simulated_guide
+from .io import Calibration, atomic_write, write_pfm
+from .pipeline import Pipeline, write_outputs
+from .synthetic import make_scene
+
+_log = logging.getLogger(__name__)
+
+DEMO_SIZE = (4112, 3008)
+DEMO_SEED = 11
+#: A plausible inspection rig: 4112 px wide, f = 3300 px, 0.35 m baseline (1 m at 1155 px).
+_DEMO_F, _DEMO_BASELINE = 3300.0, 0.35
+
+
+def errors_against(d, gt):
+    """valid %, bad1/bad2 % (own valid), bad2 % counting invalid as bad, avgErr; gt NaN = unknown."""
+    vis = np.isfinite(gt)
+    est = vis & np.isfinite(d)
+    err = np.abs(d - gt)[est]
+    n = max(int(vis.sum()), 1)
+    return {"valid_pct": round(100 * est.sum() / n, 3),
+            "bad1_pct": round(100 * float((err > 1).mean()), 3) if err.size else None,
+            "bad2_pct": round(100 * float((err > 2).mean()), 3) if err.size else None,
+            "bad2_all_pct": round(100 * ((err > 2).sum() + (vis & ~est).sum()) / n, 3),
+            "avg_err_px": round(float(err.mean()), 4) if err.size else None}
+
+
+def _write_rgb(path, img):
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=True, **params):
+    """Generate the scene, run the pipeline, write every output; returns the summary dict.
+
+    Parameters
+    ----------
+    guide : {"auto", "model", "simulated"}
+        "auto": the model if it can be loaded, else the simulated guide (with a warning).
+    """
+    if guide not in ("auto", "model", "simulated"):
+        raise ValueError(f"guide must be auto, model or simulated, got {guide!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    w, h = size
+    t0 = time.perf_counter()
+    scene = make_scene(h, w, seed=seed)
+    t_scene = time.perf_counter() - t0
+    _log.info("generated a %dx%d scene (seed %d) in %.1f s", w, h, seed, t_scene)
+    pipe, kind = None, "simulated"
+    if guide != "simulated":
+        try:
+            pipe, kind = Pipeline(model=model, **params), "psmnu"
+        except ModelError as e:
+            if guide == "model":
+                raise
+            _log.warning("%s; the demo uses a simulated guide instead (ground truth spoiled like an "
+                         "up-sampled network output)", e)
+    if pipe is None:
+        y, sigma = simulated_guide(scene.disparity_visible, seed=seed)
+        pipe = Pipeline(guide=FixedGuide(y, sigma), **params)
+    calib = Calibration(f=_DEMO_F * w / DEMO_SIZE[0], cx0=(w - 1) / 2, cy=(h - 1) / 2,
+                        cx1=(w - 1) / 2, baseline=_DEMO_BASELINE, width=w, height=h)
+    r = pipe.process(scene.left, scene.right, calib)
+    errs = errors_against(r.disparity, scene.disparity)
+    errs_guide = errors_against(r.y, scene.disparity)
+    _write_rgb(out / "left.png", scene.left)
+    _write_rgb(out / "right.png", scene.right)
+    write_pfm(out / "disp0GT.pfm", scene.disparity)
+    summary = {"size": [w, h], "seed": seed, "guide": kind, "scene_s": round(t_scene, 3),
+               "seconds": round(r.timings["total"], 3), **errs,
+               "guide_errors": errs_guide,
+               "timings_s": {k: round(v, 4) for k, v in r.timings.items()}}
+    side = write_outputs(out, r, scene.left, params=pipe.describe(), ply=ply,
+                         inputs={"scene": f"make_scene({h}, {w}, seed={seed})", "guide": kind},
+                         extra={"ground_truth": summary})
+    summary["write_s"] = side["write_s"]
+    with atomic_write(out / "summary.json", "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary

@@ -1,0 +1,134 @@
+"""Pairs on disk: find them, process one into its output folder, or a whole batch with resume.
+
+A pair's folder is complete once its ``result.json`` exists (written last, atomically), so a batch
+that is stopped and started again skips finished pairs and redoes at most the interrupted one.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import ConfigError, HRStereoError
+from .load import LoadParams, load_pair
+from .outputs import SIDECAR, write_outputs
+
+_log = logging.getLogger(__name__)
+
+_IMAGE_EXT = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+_CALIB_NAMES = ("calib.txt", "Q.dat", "calib.yaml", "calib.yml", "stereo.yaml", "stereo.yml")
+
+
+@dataclass(frozen=True)
+class PairSpec:
+    """One pair to process: a name (its output folder), the two images and a calibration."""
+
+    name: str
+    left: Path
+    right: Path
+    calib: Path | None = None
+
+
+def _folder_calib(folder):
+    return next((folder / n for n in _CALIB_NAMES if (folder / n).is_file()), None)
+
+
+def _middlebury_image(folder, stem):
+    return next((folder / (stem + e) for e in _IMAGE_EXT if (folder / (stem + e)).is_file()), None)
+
+
+def find_pairs(source, calib=None):
+    """The pairs in ``source``, sorted by name.
+
+    Layouts: a Middlebury folder of scene folders (``im0.*``, ``im1.*``, optional ``calib.txt``
+    or ``Q.dat``); ``left/`` and ``right/`` folders with the same file names (a calibration file
+    beside them applies to all); or a text file with one ``LEFT RIGHT [CALIB]`` per line (paths
+    relative to the file; ``#`` starts a comment). ``calib`` overrides every pair's calibration.
+
+    Raises
+    ------
+    ConfigError
+        If ``source`` holds none of these layouts, or a list line is malformed.
+    """
+    src = Path(source)
+    override = Path(calib) if calib is not None else None
+    pairs = []
+    if src.is_file():
+        for no, line in enumerate(src.read_text().splitlines(), 1):
+            parts = line.split("#", 1)[0].split()
+            if not parts:
+                continue
+            if len(parts) not in (2, 3):
+                raise ConfigError(f"{src}:{no}: expected 'LEFT RIGHT [CALIB]', got {line.strip()!r}")
+            left, right = (src.parent / p for p in parts[:2])
+            c = src.parent / parts[2] if len(parts) == 3 else None
+            pairs.append(PairSpec(f"{no:05d}_{left.stem}", left, right, override or c))
+    elif (src / "left").is_dir() and (src / "right").is_dir():
+        shared = override or _folder_calib(src)
+        for left in sorted((src / "left").iterdir()):
+            if left.suffix.lower() in _IMAGE_EXT:
+                pairs.append(PairSpec(left.stem, left, src / "right" / left.name, shared))
+    elif src.is_dir():
+        for scene in sorted(p for p in src.iterdir() if p.is_dir()):
+            left = _middlebury_image(scene, "im0")
+            if left is not None:
+                right = _middlebury_image(scene, "im1") or scene / ("im1" + left.suffix)
+                pairs.append(PairSpec(scene.name, left, right, override or _folder_calib(scene)))
+    else:
+        raise ConfigError(f"batch input {src} does not exist")
+    if not pairs:
+        raise ConfigError(f"no stereo pairs in {src}: expected scene folders with im0/im1, "
+                          "left/ and right/ folders, or a list file")
+    return pairs
+
+
+def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams()):
+    """Load, process and write one pair into ``out``; returns the sidecar dict."""
+    pair = load_pair(spec.left, spec.right, spec.calib, load_params)
+    result = pipeline.process(pair.left, pair.right, pair.calibration)
+    inputs = {"left": str(spec.left), "right": str(spec.right),
+              "calibration": str(spec.calib) if spec.calib else None,
+              "rectified_here": pair.rectified_here}
+    return write_outputs(out, result, pair.left, params=pipeline.describe(), inputs=inputs, ply=ply)
+
+
+@dataclass
+class BatchSummary:
+    done: list
+    skipped: list
+    failed: list  # (name, message)
+
+    def line(self):
+        total = len(self.done) + len(self.skipped) + len(self.failed)
+        text = (f"{total} pairs: {len(self.done)} processed, {len(self.skipped)} already done, "
+                f"{len(self.failed)} failed")
+        return text + "".join(f"\n  {n}: {m}" for n, m in self.failed)
+
+
+def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
+    """Process ``pairs`` into ``out/<name>/``; a bad pair is logged and skipped.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Wraps the pair list for display (for example ``tqdm``).
+
+    Returns
+    -------
+    BatchSummary
+    """
+    out = Path(out)
+    summary = BatchSummary([], [], [])
+    for spec in (progress(pairs) if progress else pairs):
+        folder = out / spec.name
+        if resume and (folder / SIDECAR).is_file():
+            summary.skipped.append(spec.name)
+            continue
+        try:
+            process_pair(pipeline, spec, folder, ply=ply)
+        except (ValueError, TypeError, OSError, HRStereoError) as e:
+            _log.error("pair %s failed: %s", spec.name, e)
+            summary.failed.append((spec.name, str(e)))
+        else:
+            summary.done.append(spec.name)
+    return summary

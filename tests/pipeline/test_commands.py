@@ -1,0 +1,100 @@
+"""hrstereo run and batch on files: outputs, resume, a bad pair, exit codes, one clear error."""
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from hrstereo.cli import main
+from hrstereo.io import Calibration
+from hrstereo.synthetic import make_scene
+
+
+@pytest.fixture(scope="module")
+def pair_dir(tmp_path_factory):
+    """A Middlebury-style folder: two good scenes with calib.txt and one with a broken image."""
+    root = tmp_path_factory.mktemp("pairs")
+    for i, name in enumerate(("a_scene", "b_scene")):
+        s = make_scene(96, 128, seed=20 + i)
+        d = root / name
+        d.mkdir()
+        cv2.imwrite(str(d / "im0.png"), s.left[:, :, ::-1])
+        cv2.imwrite(str(d / "im1.png"), s.right[:, :, ::-1])
+        (d / "calib.txt").write_text("cam0=[300 0 64; 0 300 48; 0 0 1]\ncam1=[300 0 66; 0 300 48; 0 0 1]\n"
+                                     "doffs=2\nbaseline=200\nwidth=128\nheight=96\nndisp=64\n")
+    bad = root / "c_broken"
+    bad.mkdir()
+    shutil.copy(root / "a_scene" / "im0.png", bad / "im0.png")
+    (bad / "im1.png").write_bytes(b"truncated")
+    return root
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    from conftest_models import build_model
+    # a constant guide at 24 px (full resolution) with sigma ~ 10 px
+    scale = 128 / 96
+    return build_model(tmp_path_factory.mktemp("m") / "m.onnx", disparity=24 / scale,
+                       log_variance=2 * np.log(10 / scale), max_disparity=48)
+
+
+def test_run_writes_every_output(tmp_path, pair_dir, model):
+    scene = pair_dir / "a_scene"
+    rc = main(["run", str(scene / "im0.png"), str(scene / "im1.png"), "--calib", str(scene / "calib.txt"),
+               "--model", str(model), "--out", str(tmp_path), "--ply", "--threads", "1",
+               "--param", "occlusion_sigma=8"])
+    assert rc == 0
+    side = json.loads((tmp_path / "result.json").read_text())
+    for f in side["files"].values():
+        assert (tmp_path / f).stat().st_size > 0
+    assert side["params"]["ppsr"]["occlusion_sigma"] == 8
+    assert len(side["params"]["model"]["sha256"]) == 64
+    assert side["calibration"]["baseline"] == pytest.approx(0.2) and side["valid_pct"] > 50
+
+
+def test_run_missing_model_is_one_clear_error(tmp_path, pair_dir, capsys):
+    scene = pair_dir / "a_scene"
+    rc = main(["run", str(scene / "im0.png"), str(scene / "im1.png"), "--model", str(tmp_path / "x.onnx"),
+               "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no PSMNU model at" in err[0]
+
+
+def test_run_bad_param(tmp_path, pair_dir, model, capsys):
+    scene = pair_dir / "a_scene"
+    rc = main(["run", str(scene / "im0.png"), str(scene / "im1.png"), "--model", str(model),
+               "--out", str(tmp_path), "--param", "lamda_b=3"])
+    assert rc == 2 and "Invalid field 'lamda_b'" in capsys.readouterr().err
+
+
+def test_batch_resumes_and_reports_the_bad_pair(tmp_path, pair_dir, model, capsys):
+    args = ["batch", str(pair_dir), "--out", str(tmp_path), "--model", str(model), "--threads", "1"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "3 pairs: 2 processed, 0 already done, 1 failed" in err and "c_broken" in err
+    assert (tmp_path / "a_scene" / "result.json").exists() and not (tmp_path / "c_broken" / "result.json").exists()
+    stamp = (tmp_path / "a_scene" / "result.json").stat().st_mtime_ns
+    assert main(args) == 1
+    assert "2 already done, 1 failed" in capsys.readouterr().err
+    assert (tmp_path / "a_scene" / "result.json").stat().st_mtime_ns == stamp
+
+
+def test_batch_left_right_folders_and_list(tmp_path, pair_dir, model):
+    lr = tmp_path / "lr"
+    (lr / "left").mkdir(parents=True)
+    (lr / "right").mkdir()
+    shutil.copy(pair_dir / "a_scene" / "im0.png", lr / "left" / "0001.png")
+    shutil.copy(pair_dir / "a_scene" / "im1.png", lr / "right" / "0001.png")
+    assert main(["batch", str(lr), "--out", str(tmp_path / "o1"), "--model", str(model)]) == 0
+    assert (tmp_path / "o1" / "0001" / "result.json").exists()
+    lst = tmp_path / "pairs.txt"
+    lst.write_text("# left right calib\nlr/left/0001.png lr/right/0001.png\n")
+    assert main(["batch", str(lst), "--out", str(tmp_path / "o2"), "--model", str(model)]) == 0
+    assert len(list((tmp_path / "o2").glob("*/result.json"))) == 1
+
+
+def test_batch_empty_input(tmp_path, model, capsys):
+    assert main(["batch", str(tmp_path), "--out", str(tmp_path / "o"), "--model", str(model)]) == 2
+    assert "no stereo pairs" in capsys.readouterr().err
