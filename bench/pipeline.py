@@ -1,0 +1,203 @@
+"""Benchmark the whole pipeline against OpenCV's StereoSGBM on the demo's 4112x3008 scene.
+
+On the same pair, in the same run, each method in its own process (so peak memory is its own):
+
+- ``pipeline``: :class:`hrstereo.pipeline.Pipeline`, guidance included, with the built-in PSMNU
+  model (or ``--model``); where no model is installed, the simulated guide of the demo, and the
+  table says so;
+- ``MODE_SGBM`` and ``MODE_SGBM_3WAY``: ``cv2.StereoSGBM`` with the paper's parameters over
+  1024 disparities.
+
+Reports time and peak RSS per stage of the pipeline (RSS sampled every 5 ms), the methods' times
+as ratios to MODE_SGBM, and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
+among the pixels visible in both views). The training process in ``runs/train.pid`` (if any) is
+paused with SIGSTOP while timing and always resumed. Writes ``bench/results/pipeline.json``.
+
+    python bench/pipeline.py
+    python bench/pipeline.py --size 1028x752      # a quick run
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+PAPER = dict(blockSize=7, P1=1000, P2=4000, disp12MaxDiff=2, preFilterCap=31, uniquenessRatio=10,
+             speckleWindowSize=39, speckleRange=4)
+OPENCV_MODES = {"MODE_SGBM": cv2.STEREO_SGBM_MODE_SGBM, "MODE_SGBM_3WAY": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
+TRAIN_PID = Path(__file__).resolve().parent.parent / "runs" / "train.pid"
+
+
+def make_case(size, seed, cache):
+    """The demo scene (and its simulated guide) cached as .npz."""
+    from hrstereo.guidance import simulated_guide
+    from hrstereo.synthetic import make_scene
+    w, h = size
+    path = cache / f"demo-{w}x{h}-{seed}.npz"
+    if not path.exists():
+        s = make_scene(h, w, seed=seed)
+        y, sigma = simulated_guide(s.disparity_visible, seed=seed)
+        np.savez(path, left=s.left, right=s.right, gt=s.disparity, y=y, sigma=sigma)
+    return path
+
+
+class RssSampler(threading.Thread):
+    """Samples this process's resident memory every ``period`` s into ``samples`` (t, bytes)."""
+
+    def __init__(self, period=0.005):
+        super().__init__(daemon=True)
+        self.period, self.samples, self.stop = period, [], threading.Event()
+        self.page = os.sysconf("SC_PAGE_SIZE")
+
+    def run(self):
+        with open("/proc/self/statm") as f:
+            while not self.stop.is_set():
+                f.seek(0)
+                self.samples.append((time.perf_counter(), int(f.read().split()[1]) * self.page))
+                time.sleep(self.period)
+
+
+def _peak(samples, a, b):
+    """Largest sample within [a, b]; for a stage shorter than the period, the one just before b."""
+    inside = [m for t, m in samples if a <= t <= b]
+    return max(inside) if inside else next((m for t, m in reversed(samples) if t <= b), 0)
+
+
+def child(case_path, method, model, out_path):
+    """Run one method; save its disparity; print time and memory as JSON."""
+    data = np.load(case_path)
+    left, right = data["left"], data["right"]
+    num = 1024 if left.shape[1] >= 2048 else -(-int(np.nanmax(data["gt"]) + 1) // 16) * 16
+    sampler = RssSampler()
+    sampler.start()
+    row = {}
+    if method in OPENCV_MODES:
+        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, mode=OPENCV_MODES[method],
+                                     **PAPER)
+        t0 = time.perf_counter()
+        raw = sgbm.compute(left, right)
+        wall = time.perf_counter() - t0
+        d = raw.astype(np.float32) / 16
+        d[raw < 0] = np.nan
+    else:
+        from hrstereo.errors import ModelError
+        from hrstereo.guidance import FixedGuide
+        from hrstereo.pipeline import Pipeline
+        try:
+            pipe, guide = Pipeline(model=model), "psmnu"
+        except ModelError as e:
+            print(f"no model ({e}); using the simulated guide", file=sys.stderr)
+            pipe, guide = Pipeline(guide=FixedGuide(data["y"], data["sigma"])), "simulated"
+        small = (slice(0, 256), slice(0, 320))  # warm-up: sessions, thread pools, page faults
+        if guide == "psmnu":
+            pipe.process(np.ascontiguousarray(left[small]), np.ascontiguousarray(right[small]))
+        t0 = time.perf_counter()
+        r = pipe.process(left, right)
+        wall = time.perf_counter() - t0
+        d = r.disparity
+        edges, acc = {}, t0
+        for stage, sec in r.timings.items():
+            if stage != "total":
+                edges[stage] = (acc, acc + sec)
+                acc += sec
+        row["guide"] = guide
+        row["num_disparities"] = r.num_disparities
+        row["stages"] = {k: {"s": b - a, "peak_rss_mb": _peak(sampler.samples, a, b) / 2**20}
+                         for k, (a, b) in edges.items()}
+    sampler.stop.set()
+    sampler.join()
+    row.update(wall_s=wall, peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    np.save(out_path, d)
+    print(json.dumps(row))
+
+
+def _signal(pid, sig):
+    try:
+        os.kill(pid, sig)
+        return True
+    except (ProcessLookupError, PermissionError):
+        return False
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", default="4112x3008")
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
+    ap.add_argument("--methods", default="pipeline,MODE_SGBM,MODE_SGBM_3WAY")
+    ap.add_argument("--json", default="bench/results/pipeline.json")
+    ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
+    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        case, method, model, out = args.child
+        return child(case, method, None if model == "-" else model, out)
+
+    from hrstereo.demo import errors_against
+    size = tuple(int(v) for v in args.size.lower().split("x"))
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    case = make_case(size, args.seed, cache)
+    gt = np.load(case)["gt"]
+    methods = args.methods.split(",")
+    pid = int(TRAIN_PID.read_text()) if TRAIN_PID.exists() else None
+    paused = pid is not None and _signal(pid, signal.SIGSTOP)
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # so the finally below still runs
+    rows = {}
+    try:
+        load = os.getloadavg()
+        with tempfile.TemporaryDirectory() as tmp:
+            for m in methods:
+                print(f"{m} ...", file=sys.stderr, flush=True)
+                out = Path(tmp) / f"{m}.npy"
+                res = subprocess.run([sys.executable, __file__, "--child", str(case), m, args.model or "-",
+                                      str(out)], check=True, capture_output=True, text=True)
+                sys.stderr.write(res.stderr)
+                row = json.loads(res.stdout.strip().splitlines()[-1])
+                row.update(errors_against(np.load(out), gt))
+                rows[m] = row
+    finally:
+        if paused:
+            _signal(pid, signal.SIGCONT)
+    ref = rows.get("MODE_SGBM")
+    for r in rows.values():
+        r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
+    print(f"\n{size[0]}x{size[1]}, seed {args.seed}; training paused: {paused}")
+    head = (f"{'method':<26}{'time s':>8}{'x SGBM':>8}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}"
+            f"{'bad2 %':>8}{'bad2+inv %':>11}{'avgErr':>8}")
+    print(head + "\n" + "-" * len(head))
+    for name, r in rows.items():
+        label = f"{name} ({r['guide']} guide)" if "guide" in r else name
+        ratio = f"{r['x_MODE_SGBM']:.3f}" if r["x_MODE_SGBM"] is not None else "-"
+        print(f"{label:<26}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
+              f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
+    if "pipeline" in rows:
+        print(f"\n{'pipeline stage':<16}{'time s':>8}{'peak MB':>9}")
+        for k, v in rows["pipeline"]["stages"].items():
+            print(f"{k:<16}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    result = {"size": list(size), "seed": args.seed, "commit": commit, "training_paused": paused,
+              "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                          "loadavg_at_start": load, "python": platform.python_version(),
+                          "opencv": cv2.__version__, "numpy": np.__version__},
+              "methods": rows}
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
