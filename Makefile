@@ -35,6 +35,7 @@ test: build $(DEV)
 
 bench: build
 	$(PY) bench/sgbmp.py
+	$(PY) bench/pipeline.py
 
 clean:
 	rm -rf build cython_ext/*.c runtime/hrstereo/*.so
