@@ -34,9 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-PAPER = dict(blockSize=7, P1=1000, P2=4000, disp12MaxDiff=2, preFilterCap=31, uniquenessRatio=10,
-             speckleWindowSize=39, speckleRange=4)
-OPENCV_MODES = {"MODE_SGBM": cv2.STEREO_SGBM_MODE_SGBM, "MODE_SGBM_3WAY": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
+OPENCV_MODES = ("MODE_SGBM", "MODE_SGBM_3WAY")
 TRAIN_PID = Path(__file__).resolve().parent.parent / "runs" / "train.pid"
 
 
@@ -80,42 +78,37 @@ def child(case_path, method, model, out_path):
     data = np.load(case_path)
     left, right = data["left"], data["right"]
     num = 1024 if left.shape[1] >= 2048 else -(-int(np.nanmax(data["gt"]) + 1) // 16) * 16
+    if method in OPENCV_MODES:
+        # the same OpenCV run as bench/sgbmp.py (paper's parameters); it saves and prints itself
+        import sgbmp as sgbmp_bench  # bench/sgbmp.py: this script's folder is sys.path[0]
+        return sgbmp_bench.run_one(case_path, method, num, out_path)
+    from hrstereo.errors import ModelError
+    from hrstereo.guidance import FixedGuide
+    from hrstereo.pipeline import Pipeline
     sampler = RssSampler()
     sampler.start()
     row = {}
-    if method in OPENCV_MODES:
-        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, mode=OPENCV_MODES[method],
-                                     **PAPER)
-        t0 = time.perf_counter()
-        raw = sgbm.compute(left, right)
-        wall = time.perf_counter() - t0
-        d = raw.astype(np.float32) / 16
-        d[raw < 0] = np.nan
-    else:
-        from hrstereo.errors import ModelError
-        from hrstereo.guidance import FixedGuide
-        from hrstereo.pipeline import Pipeline
-        try:
-            pipe, guide = Pipeline(model=model), "psmnu"
-        except ModelError as e:
-            print(f"no model ({e}); using the simulated guide", file=sys.stderr)
-            pipe, guide = Pipeline(guide=FixedGuide(data["y"], data["sigma"])), "simulated"
-        small = (slice(0, 256), slice(0, 320))  # warm-up: sessions, thread pools, page faults
-        if guide == "psmnu":
-            pipe.process(np.ascontiguousarray(left[small]), np.ascontiguousarray(right[small]))
-        t0 = time.perf_counter()
-        r = pipe.process(left, right)
-        wall = time.perf_counter() - t0
-        d = r.disparity
-        edges, acc = {}, t0
-        for stage, sec in r.timings.items():
-            if stage != "total":
-                edges[stage] = (acc, acc + sec)
-                acc += sec
-        row["guide"] = guide
-        row["num_disparities"] = r.num_disparities
-        row["stages"] = {k: {"s": b - a, "peak_rss_mb": _peak(sampler.samples, a, b) / 2**20}
-                         for k, (a, b) in edges.items()}
+    try:
+        pipe, guide = Pipeline(model=model), "psmnu"
+    except ModelError as e:
+        print(f"no model ({e}); using the simulated guide", file=sys.stderr)
+        pipe, guide = Pipeline(guide=FixedGuide(data["y"], data["sigma"])), "simulated"
+    small = (slice(0, 256), slice(0, 320))  # warm-up: sessions, thread pools, page faults
+    if guide == "psmnu":
+        pipe.process(np.ascontiguousarray(left[small]), np.ascontiguousarray(right[small]))
+    t0 = time.perf_counter()
+    r = pipe.process(left, right)
+    wall = time.perf_counter() - t0
+    d = r.disparity
+    edges, acc = {}, t0
+    for stage, sec in r.timings.items():
+        if stage != "total":
+            edges[stage] = (acc, acc + sec)
+            acc += sec
+    row["guide"] = guide
+    row["num_disparities"] = r.num_disparities
+    row["stages"] = {k: {"s": b - a, "peak_rss_mb": _peak(sampler.samples, a, b) / 2**20}
+                     for k, (a, b) in edges.items()}
     sampler.stop.set()
     sampler.join()
     row.update(wall_s=wall, peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)

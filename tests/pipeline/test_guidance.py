@@ -105,4 +105,4 @@ class TestUpsample:
 
     def test_error_params(self):
         with pytest.raises(ConfigError, match="upsample_interpolation"):
-            UpsampleParams(upsample_interpolation="area")
+            UpsampleParams(upsample_interpolation="area")  # not a resampling name

@@ -4,7 +4,14 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
+
 from ..errors import ConfigError
+
+
+#: Resampling methods a stage may offer, by name.
+INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC,
+                 "lanczos": cv2.INTER_LANCZOS4}
 
 
 class StageParams:

@@ -9,26 +9,23 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
-from ._params import StageParams, check_choice
+from ._params import INTERPOLATION, StageParams, check_choice
 
 _log = logging.getLogger(__name__)
-
-_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "lanczos": cv2.INTER_LANCZOS4}
 
 
 @dataclass(frozen=True)
 class LoadParams(StageParams):
-    """``rectify_interpolation``: how raw pairs are resampled ("linear", "cubic", "lanczos")."""
+    """``rectify_interpolation``: how raw pairs are resampled (a name in ``INTERPOLATION``)."""
 
     rectify_interpolation: str = "linear"
 
     def __post_init__(self):
         check_choice("LoadParams", "rectify_interpolation", self.rectify_interpolation,
-                     tuple(_INTERPOLATION))
+                     tuple(INTERPOLATION))
 
 
 @dataclass(frozen=True)
@@ -118,5 +115,5 @@ def load_pair(left_path, right_path, calib_path=None, params=LoadParams()):
     calib, rect = read_calibration(calib_path) if calib_path is not None else (None, None)
     check_calibration(calib, left.shape)
     if rect is not None:
-        left, right = rect.apply(left, right, _INTERPOLATION[params.rectify_interpolation])
+        left, right = rect.apply(left, right, INTERPOLATION[params.rectify_interpolation])
     return LoadedPair(left, right, calib, rect is not None)

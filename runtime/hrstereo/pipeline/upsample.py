@@ -6,20 +6,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._params import StageParams, check_choice
-
-_INTERPOLATION = {"linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST, "cubic": cv2.INTER_CUBIC}
+from ._params import INTERPOLATION, StageParams, check_choice
 
 
 @dataclass(frozen=True)
 class UpsampleParams(StageParams):
-    """``upsample_interpolation``: "linear" (default), "nearest" or "cubic"."""
+    """``upsample_interpolation``: a name in ``INTERPOLATION`` (default "linear")."""
 
     upsample_interpolation: str = "linear"
 
     def __post_init__(self):
         check_choice("UpsampleParams", "upsample_interpolation", self.upsample_interpolation,
-                     tuple(_INTERPOLATION))
+                     tuple(INTERPOLATION))
 
 
 def upsample(y, sigma, shape, scale, params=UpsampleParams()):
@@ -48,7 +46,7 @@ def upsample(y, sigma, shape, scale, params=UpsampleParams()):
     H, W = shape
     if scale <= 0:
         raise ValueError(f"scale must be > 0, got {scale}")
-    how = _INTERPOLATION[params.upsample_interpolation]
+    how = INTERPOLATION[params.upsample_interpolation]
     out = []
     for a in (y, sigma):
         a = np.asarray(a, np.float32)
@@ -58,6 +56,6 @@ def upsample(y, sigma, shape, scale, params=UpsampleParams()):
             a = a.copy()
         a *= np.float32(scale)
         out.append(a)
-    if how == cv2.INTER_CUBIC:  # cubic overshoots; a standard deviation stays >= 0
+    if how in (cv2.INTER_CUBIC, cv2.INTER_LANCZOS4):  # overshoot: keep sigma >= 0
         np.maximum(out[1], 0, out=out[1])
     return out[0], out[1]
