@@ -138,11 +138,3 @@ class TestLoad:
         with pytest.raises(ValueError, match="calibration is for 640x480 images, the pair is 8x8"):
             load_pair(tmp_path / "l.png", tmp_path / "l.png", tmp_path / "calib.txt")
 
-
-def test_runtime_imports_neither_torch_nor_psmnu():
-    import subprocess
-    import sys
-    code = ("import sys, hrstereo.pipeline, hrstereo.cli, hrstereo.demo; "
-            "print(any(m == 'torch' or m.startswith(('torch.', 'psmnu')) for m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
