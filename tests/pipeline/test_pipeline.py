@@ -7,6 +7,7 @@ from hrstereo.errors import ConfigError, ModelError
 from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration
 from hrstereo.pipeline import Pipeline, PPSRParams, load_pair, ppsr_sigma
+from hrstereo.pipeline.ppsr import band_cap
 from hrstereo.synthetic import make_scene
 
 
@@ -46,7 +47,7 @@ class TestEndToEnd:
         mid = float(np.nanmean(s.disparity))
         model = tiny_model(disparity=mid / scale, log_variance=2 * np.log(14 / scale), max_disparity=32)
         calib = Calibration(f=500.0, cx0=128.0, cy=96.0, cx1=130.0, baseline=0.2, width=256, height=192)
-        r = Pipeline(model=model, threads=1).process(s.left, s.right, calib)
+        r = Pipeline(model=model, threads=1, max_mean_band=None).process(s.left, s.right, calib)
         valid, bad2, avg = errors(r.disparity, s.disparity)
         assert valid > 0.85 and bad2 < 0.05 and avg < 0.8
         np.testing.assert_allclose(np.nanmedian(r.y), mid, rtol=1e-4)
@@ -70,9 +71,28 @@ class TestPPSR:
         np.testing.assert_array_equal(out[0, :3], [0.5, 16.0, 30.0])
         assert np.isnan(out[0, 3])  # NaN keeps meaning "no guide: full range"
 
+    @pytest.mark.parametrize("budget", [3, 10, 20.5, 40, 200, None])
+    def test_band_cap_meets_the_budget(self, budget):
+        w = np.random.default_rng(0).integers(0, 129, (50, 60)).astype(np.int32)
+        cap = band_cap(w, budget, 128)
+        means = {c: np.minimum(w, c).mean() for c in range(3, 129)}
+        if budget is None or budget >= 128:
+            assert cap == 128
+        else:  # the largest cap within the budget (3 at the least)
+            assert cap == max([c for c, m in means.items() if m <= budget], default=3)
+
+    def test_unsure_guide_is_capped(self, small_scene):
+        s = small_scene
+        y = np.full(s.disparity.shape, 40, np.float32)
+        p = Pipeline(guide=FixedGuide(y, np.full_like(y, 30)), max_mean_band=20)
+        r = p.process(s.left, s.right)
+        assert r.meta["mean_band"] > 20 and r.meta["max_band"] <= 21
+
     def test_error_params(self):
         with pytest.raises(ConfigError, match="occlusion_sigma"):
             PPSRParams(occlusion_sigma=-1)
+        with pytest.raises(ConfigError, match="max_mean_band"):
+            PPSRParams(max_mean_band=1)
 
 
 class TestErrors:

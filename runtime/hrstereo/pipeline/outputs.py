@@ -100,6 +100,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "valid_pct": round(100.0 * float(valid.mean()), 3),
         "occlusion_pct": round(100.0 * float(result.occlusion.mean()), 3),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
+        "guide": dict(result.meta),
         "write_s": None,
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},

@@ -16,7 +16,7 @@ from .guidance import GuidanceParams, guidance, make_guide
 from .guided_filter import GuidedFilterParams, guided_filter
 from .load import LoadParams, check_calibration, check_pair
 from .occlusion import OcclusionParams, occlusion_proposal
-from .ppsr import PPSRParams, num_disparities, ppsr_sigma
+from .ppsr import PPSRParams, band_cap, num_disparities, ppsr_sigma
 from .upsample import UpsampleParams, upsample
 
 _log = logging.getLogger(__name__)
@@ -149,11 +149,20 @@ class Pipeline:
         lap("upsample")
         occ = occlusion_proposal(y, self.params["occlusion"]); lap("occlusion")
         y, occ = guided_filter(y, occ, self.params["guided_filter"]); lap("guided_filter")
-        sigma = ppsr_sigma(sigma, occ, self.params["ppsr"]); lap("ppsr")
+        sigma = ppsr_sigma(sigma, occ, self.params["ppsr"])
         kw = dict(self._matcher_kw)
         kw.setdefault("num_disparities", num_disparities(low.max_disparity,
                                                          kw.get("min_disparity", 0)))
         m = SGBMP(**kw)
+        lo, hi = m.ranges(*shape, y, sigma)
+        cap = band_cap(hi - lo, self.params["ppsr"].max_mean_band, m.max_band)
+        mean_band = float((hi - lo).mean())
+        del lo, hi
+        if cap < m.max_band:
+            _log.info("mean band %.1f > budget %.0f: bands capped at %d (of %d)", mean_band,
+                      self.params["ppsr"].max_mean_band, cap, m.max_band)
+            m = dataclasses.replace(m, max_band=cap)
+        lap("ppsr")
         d = m.compute(left, right, y=y, sigma=sigma); lap("sgbmp")
         z = None
         if calib is not None:
@@ -162,4 +171,5 @@ class Pipeline:
         _log.debug("pipeline %dx%d: %s", shape[1], shape[0],
                    ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
         return Result(d, y, sigma, occ, z, t, m.num_disparities, calib,
-                      {"scale": low.scale, "guide_max_disparity": low.max_disparity})
+                      {"scale": low.scale, "guide_max_disparity": low.max_disparity,
+                       "mean_band": mean_band, "max_band": m.max_band})

@@ -6,6 +6,12 @@ drop the prior: sigma is raised to at least ``occlusion_sigma``. SGBMP's prior w
 also makes the prior nearly flat there (a 16 px sigma leaves a pull of at most 0.3% per px),
 and it needs no per-pixel switch in the matcher. Occluded pixels have no true match; their
 result is whatever survives SGBMP's left-right check, as in OpenCV.
+
+A memory and time budget. SGBMP stores two 16-bit costs per band entry, so its memory and time
+follow the total band width: a guide that is unsure everywhere (sigma of 20+ px, an early or
+out-of-domain model) would fill every band to ``max_band`` (128 entries: 6 GB at 4112x3008).
+``max_mean_band`` bounds the mean entries per pixel: when the bands would exceed it, the widest
+are capped (SGBMP centres a capped band on y) at the largest width that meets the budget.
 """
 from __future__ import annotations
 
@@ -24,10 +30,14 @@ class PPSRParams(StageParams):
 
     occlusion_sigma: float = 16.0
     min_sigma: float = 0.5
+    #: mean band entries per pixel at most (None: no budget); 48 keeps a 4K pair under ~2.5 GB
+    max_mean_band: float | None = 48.0
 
     def __post_init__(self):
         check_number("PPSRParams", "occlusion_sigma", self.occlusion_sigma, 0, 1024)
         check_number("PPSRParams", "min_sigma", self.min_sigma, 0, 1024)
+        if self.max_mean_band is not None:
+            check_number("PPSRParams", "max_mean_band", self.max_mean_band, 3, 4096)
 
 
 def ppsr_sigma(sigma, occlusion, params=PPSRParams()):
@@ -60,3 +70,30 @@ def num_disparities(max_disparity, min_disparity=0):
     """Smallest multiple of 16 that covers ``[min_disparity, max_disparity]`` (16..4096)."""
     span = max(16.0, float(max_disparity) - min_disparity + 1)
     return int(min(4096, -(-int(np.ceil(span)) // 16) * 16))
+
+
+def band_cap(widths, max_mean_band, max_band):
+    """Largest band width cap (3..max_band) whose capped widths average at most ``max_mean_band``.
+
+    Parameters
+    ----------
+    widths : int ndarray
+        Each pixel's band width as SGBMP would search it (``hi - lo`` of :meth:`SGBMP.ranges`).
+    max_mean_band : float or None
+        The budget; None returns ``max_band``.
+    max_band : int
+        SGBMP's own cap.
+
+    Returns
+    -------
+    int
+    """
+    if max_mean_band is None or widths.size == 0:
+        return int(max_band)
+    counts = np.bincount(np.minimum(widths.ravel(), max_band), minlength=max_band + 1)
+    k = np.arange(max_band + 1)
+    below = np.concatenate([[0], np.cumsum(counts * k)[:-1]])        # sum of widths < c
+    at_or_above = widths.size - np.concatenate([[0], np.cumsum(counts)[:-1]])
+    mean = (below + k * at_or_above) / widths.size                     # mean of min(w, c), c = k
+    ok = np.nonzero(mean <= max_mean_band)[0]
+    return int(max(3, ok[-1] if ok.size else 3))
