@@ -30,8 +30,9 @@ class PPSRParams(StageParams):
 
     occlusion_sigma: float = 16.0
     min_sigma: float = 0.5
-    #: mean band entries per pixel at most (None: no budget); 48 keeps a 4K pair under ~2.5 GB
-    max_mean_band: float | None = 48.0
+    #: mean band entries per pixel at most (None: no budget). SGBMP needs ~4.1 bytes per entry
+    #: plus ~0.7 GB at 4112x3008, so 40 keeps the whole pipeline near 2.7 GB there.
+    max_mean_band: float | None = 40.0
 
     def __post_init__(self):
         check_number("PPSRParams", "occlusion_sigma", self.occlusion_sigma, 0, 1024)
