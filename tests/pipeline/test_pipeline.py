@@ -158,3 +158,14 @@ class TestLoad:
         with pytest.raises(ValueError, match="calibration is for 640x480 images, the pair is 8x8"):
             load_pair(tmp_path / "l.png", tmp_path / "l.png", tmp_path / "calib.txt")
 
+
+
+def test_load_raw_pair_with_yaml_is_rectified(tmp_path):
+    from test_calibration import H, W, raw_rig, write_yaml
+    img = np.random.default_rng(1).integers(0, 255, (H, W), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "l.png"), img)
+    cv2.imwrite(str(tmp_path / "r.png"), img)
+    calib = write_yaml(tmp_path / "rig.yaml", image_width=W, image_height=H, **raw_rig())
+    pair = load_pair(tmp_path / "l.png", tmp_path / "r.png", calib)
+    assert pair.rectified_here and pair.left.shape == (H, W) and pair.calibration.width == W
+    assert not np.array_equal(pair.left, img)
