@@ -65,3 +65,14 @@ class TestAtomicWrite:
                 proc.wait()
         assert proc.returncode == -signal.SIGKILL
         assert not dest.exists()
+
+
+def test_atomic_file_gets_the_usual_mode(tmp_path):
+    old = os.umask(0o022)
+    try:
+        target = tmp_path / "mode.bin"
+        with atomic_write(target) as f:
+            f.write(b"x")
+        assert (target.stat().st_mode & 0o777) == 0o644
+    finally:
+        os.umask(old)

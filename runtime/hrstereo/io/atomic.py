@@ -24,6 +24,21 @@ def _fsync_dir(directory):
         os.close(fd)
 
 
+def _umask():
+    # Read without changing it where the kernel says it: os.umask() sets the
+    # process-wide mask, a race with threads that create files meanwhile.
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode="wb"):
     """Open a temporary file that replaces ``path`` only if the block completes.
@@ -65,6 +80,8 @@ def atomic_write(path, mode="wb"):
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
                                dir=directory)
     try:
+        # mkstemp makes the file owner-only; give it the mode open() would (0666 less umask)
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
