@@ -130,7 +130,8 @@ def evaluate_cli(opts):
         torch.save(pred.state, out)
         result["sigma_scale"] = scale
         print(f"sigma scale {scale:.4f} -> {out}")
-    result["synthetic"] = evaluate_synthetic(pred, opts.synth_scenes, tuple(opts.size))
+    if opts.synth_scenes > 0:
+        result["synthetic"] = evaluate_synthetic(pred, opts.synth_scenes, tuple(opts.size))
     if opts.middlebury:
         result["middlebury"] = evaluate_middlebury(pred, opts.middlebury)
     for key in ("synthetic", "middlebury"):
