@@ -1,6 +1,6 @@
 """PSMNU inference benchmark: onnxruntime (CPU EP) vs torch eager, per configuration, size and precision.
 
-Each measurement runs in its own child process so its peak resident memory (ru_maxrss) is clean;
+Each measurement runs in its own child process so its peak resident memory (VmHWM) is its own;
 onnxruntime uses 2 intra-op threads with spinning off, torch eager 2 threads, same input. Training
 (runs/train.pid) is paused with SIGSTOP for the duration and resumed with SIGCONT.
 
@@ -12,7 +12,6 @@ import argparse
 import contextlib
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -21,6 +20,10 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+if sys.path and os.path.abspath(sys.path[0] or ".") == HERE:
+    # Run as a script, this file's folder comes first on sys.path and "psmnu" would import this
+    # file instead of the package; drop that entry (only that one).
+    sys.path.pop(0)
 RESULTS = os.path.join(HERE, "results")
 
 
@@ -51,7 +54,9 @@ def _child(engine, path, h, w, repeats, threads):
         t = time.perf_counter()
         run()
         times.append(time.perf_counter() - t)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # VmHWM belongs to this exec'd image; ru_maxrss can carry the parent's peak across fork.
+    with open("/proc/self/status") as f:
+        peak = next(int(line.split()[1]) for line in f if line.startswith("VmHWM")) / 1024.0
     print(json.dumps({"seconds": float(np.median(times)), "peak_rss_mb": peak}))
 
 

@@ -40,7 +40,8 @@ def _add_export(sub):
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--out", required=True, help="ONNX file to write")
     p.add_argument("--size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))
-    p.add_argument("--opset", type=int, default=17)
+    p.add_argument("--opset", type=int, default=18,
+                   help="ONNX opset (>= 17; torch's exporter writes 18 and cannot down-convert Pad to 17)")
     p.add_argument("--sigma-scale", type=float, default=None,
                    help="sigma calibration factor to store (default: from the checkpoint if fitted)")
     p.add_argument("--real-pair", default=None,
