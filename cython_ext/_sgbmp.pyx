@@ -16,7 +16,6 @@ preFilterCap, block size and disp12MaxDiff mean the same thing:
 """
 from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
-from libc.string cimport memset, memcpy
 from libc.math cimport exp, floor, ceil, rint
 from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
 

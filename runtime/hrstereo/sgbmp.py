@@ -219,7 +219,9 @@ class SGBMP:
         np.cumsum(width.ravel(), out=off[1:])
         total = int(off[-1])
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
-        C = np.zeros(total + _sgbmp.CHUNK, np.uint16)  # slack for the chunked loops
+        # block_cost writes every band entry; only the slack the chunked loops read needs zeros
+        C = np.empty(total + _sgbmp.CHUNK, np.uint16)
+        C[total:] = 0
         S = np.zeros(total, np.uint16)
         row_max = int(np.diff(off[::w]).max(initial=0))
         max_w = int(width.max(initial=0))
@@ -229,16 +231,11 @@ class SGBMP:
         _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
                          row_max, max_w)
         del C
-        if guided:
-            py = np.ascontiguousarray(y, np.float32)
-            ps = np.ascontiguousarray(sigma, np.float32)
-        else:
-            py = ps = np.zeros((1, 1), np.float32)
-        use_prior = bool(guided and self.prior)
+        if not guided:  # select reads a guide per pixel; an unused one is zeros
+            y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
         disp = np.empty((h, w), np.int16)
-        _sgbmp.select(S, lo, hi, off, py if guided else np.zeros((h, w), np.float32),
-                      ps if guided else np.zeros((h, w), np.float32), use_prior,
+        _sgbmp.select(S, lo, hi, off, y, sigma, bool(guided and self.prior),
                       float(self.lambda_s), float(self.lambda_d), ratio,
                       int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
                       int(self.min_disparity), disp, max_w)
