@@ -4,7 +4,8 @@ Argument errors stay ``ValueError``/``TypeError``; these are for things that go 
 """
 from __future__ import annotations
 
-__all__ = ["HRStereoError", "ConfigError", "ModelError"]
+__all__ = ["HRStereoError", "ConfigError", "ModelError", "CameraError", "CameraTimeout",
+           "TriggerError"]
 
 
 class HRStereoError(RuntimeError):
@@ -17,3 +18,15 @@ class ConfigError(HRStereoError, ValueError):
 
 class ModelError(HRStereoError):
     """The guidance model is missing, unreadable or does not follow the PSMNU interface."""
+
+
+class CameraError(HRStereoError):
+    """A camera is missing, cannot be opened or configured, or delivered a failed grab."""
+
+
+class CameraTimeout(CameraError, TimeoutError):
+    """No frame arrived within the grab timeout."""
+
+
+class TriggerError(HRStereoError):
+    """The trigger board is unreachable or broke its line protocol."""
