@@ -1,0 +1,1 @@
+"""Evaluation: Middlebury disparity metrics and point-cloud accuracy against a reference scan."""
