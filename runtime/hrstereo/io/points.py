@@ -1,0 +1,74 @@
+"""Point clouds from any of the files a survey hands over: PLY, NumPy ``.npy`` or ASCII ``.xyz``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+from .ply import read_ply
+
+#: Suffixes :func:`read_points` understands (``.txt`` and ``.pts`` are read as ``.xyz``).
+SUFFIXES = (".ply", ".npy", ".xyz", ".txt", ".pts")
+
+
+def _read_npy(path):
+    try:
+        a = np.load(path, allow_pickle=False)
+    except ValueError as e:  # also a pickled object array, which we refuse to unpickle
+        raise ConfigError(f"{path}: not a readable .npy array ({e})") from None
+    if a.dtype.names and all(k in a.dtype.names for k in "xyz"):
+        return np.stack([a[k] for k in "xyz"], 1).astype(np.float64)
+    if a.ndim != 2 or a.shape[1] < 3 or a.dtype.kind not in "fiu":
+        raise ConfigError(f"{path}: a point .npy must be an (N, 3) (or wider, x y z first) numeric "
+                          f"array or have x/y/z fields, got {a.dtype} {a.shape}")
+    return a[:, :3].astype(np.float32 if a.dtype == np.float32 else np.float64)
+
+
+def _read_xyz(path):
+    # The separator is whatever the first data line uses: spaces, tabs or commas (CloudCompare).
+    with open(path, "rb") as f:
+        first = next((ln for ln in f if ln.strip() and not ln.lstrip().startswith(b"#")), b"")
+        f.seek(0)
+        delimiter = "," if b"," in first else None
+        try:
+            a = np.loadtxt(f, dtype=np.float64, comments="#", delimiter=delimiter,
+                           usecols=(0, 1, 2), ndmin=2) if first else np.empty((0, 3))
+        except ValueError as e:
+            raise ConfigError(f"{path}: malformed .xyz point file (lines of 'x y z ...'): {e}") \
+                from None
+    return a
+
+
+def read_points(path):
+    """Read the ``x, y, z`` of a point cloud file; colours and other columns are ignored.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.ply`` (binary or ASCII, see :func:`read_ply`), ``.npy`` ((N, 3) or wider numeric
+        array, or a structured array with ``x, y, z`` fields) or ``.xyz`` / ``.txt`` / ``.pts``
+        (one point per line, whitespace or comma separated, ``#`` comments, extra columns
+        ignored).
+
+    Returns
+    -------
+    (N, 3) float32 or float64 ndarray
+        As stored: float32 stays float32, anything else becomes float64. NaN is kept.
+
+    Raises
+    ------
+    ConfigError
+        If the suffix is unknown or the file is malformed.
+    OSError
+        If the file cannot be read.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix == ".ply":
+        return read_ply(path)[0]
+    if suffix == ".npy":
+        return _read_npy(path)
+    if suffix in (".xyz", ".txt", ".pts"):
+        return _read_xyz(path)
+    raise ConfigError(f"{path}: unknown point cloud format {suffix or '(no suffix)'!r}; "
+                      f"use one of {', '.join(SUFFIXES)}")

@@ -1,0 +1,156 @@
+"""PLY and point-file reading: files written by hand (struct, text), not by write_ply."""
+import struct
+
+import numpy as np
+import pytest
+
+from hrstereo.errors import ConfigError
+from hrstereo.io import read_ply, read_points, write_ply
+
+PTS = np.array([[0.5, -1.25, 3.0], [1e-3, 2.0, 7.5], [-4.0, 0.0, 1.0]])
+RGB = np.array([[255, 0, 10], [1, 2, 3], [128, 64, 32]], np.uint8)
+
+
+def _write(path, header, body=b""):
+    path.write_bytes(header.encode("ascii") + body)
+    return path
+
+
+class TestReadPly:
+    def test_round_trip_with_scalars(self, tmp_path):
+        write_ply(tmp_path / "c.ply", PTS, RGB, scalars={"error": np.array([0.1, np.nan, 2])})
+        pts, cols = read_ply(tmp_path / "c.ply")
+        assert pts.dtype == np.float32 and cols.dtype == np.uint8
+        np.testing.assert_array_equal(pts, PTS.astype(np.float32))
+        np.testing.assert_array_equal(cols, RGB)
+        assert b"property float error\n" in (tmp_path / "c.ply").read_bytes()[:400]
+
+    def test_ascii_with_extra_properties_faces_and_crlf(self, tmp_path):
+        head = ("ply\r\nformat ascii 1.0\r\ncomment scanner export\r\nelement vertex 3\r\n"
+                "property double x\r\nproperty double y\r\nproperty double z\r\n"
+                "property float nx\r\nproperty uchar red\r\nproperty uchar green\r\n"
+                "property uchar blue\r\nproperty float intensity\r\n"
+                "element face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n")
+        lines = "".join(f"{x!r} {y!r} {z!r} 0.5 {r} {g} {b} 7\r\n"
+                        for (x, y, z), (r, g, b) in zip(PTS.tolist(), RGB.tolist()))
+        pts, cols = read_ply(_write(tmp_path / "a.ply", head + lines + "3 0 1 2\r\n"))
+        assert pts.dtype == np.float64
+        np.testing.assert_array_equal(pts, PTS)
+        np.testing.assert_array_equal(cols, RGB)
+
+    def test_big_endian_doubles_without_colour_after_another_element(self, tmp_path):
+        head = ("ply\nformat binary_big_endian 1.0\nelement camera 1\nproperty float fx\n"
+                "property short id\nelement vertex 3\nproperty double x\nproperty double y\n"
+                "property double z\nproperty ushort flags\nend_header\n")
+        body = struct.pack(">fh", 3300.0, 7)
+        body += b"".join(struct.pack(">dddH", *p, 9) for p in PTS)
+        pts, cols = read_ply(_write(tmp_path / "b.ply", head, body))
+        assert cols is None and pts.dtype == np.float64
+        np.testing.assert_array_equal(pts, PTS)
+
+    @pytest.mark.parametrize("kind, scale", [("ushort", 257), ("float", 1 / 255)])
+    def test_wide_colours_become_8_bit(self, tmp_path, kind, scale):
+        code = {"ushort": "H", "float": "f"}[kind]
+        head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                "property float y\nproperty float z\n"
+                + "".join(f"property {kind} {c}\n" for c in ("red", "green", "blue")) + "end_header\n")
+        body = b"".join(struct.pack("<fff" + code * 3, *p, *(c * scale for c in rgb))
+                        for p, rgb in zip(PTS.tolist(), RGB.tolist()))
+        _, cols = read_ply(_write(tmp_path / "w.ply", head, body))
+        np.testing.assert_array_equal(cols, RGB)
+
+    def test_empty_cloud_reads_as_empty(self, tmp_path):
+        head = ("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                "property float z\nend_header\n")
+        pts, cols = read_ply(_write(tmp_path / "e.ply", head))
+        assert pts.shape == (0, 3) and cols is None
+
+    def test_error_not_ply(self, tmp_path):
+        with pytest.raises(ConfigError, match="not a PLY file"):
+            read_ply(_write(tmp_path / "x.ply", "solid stl\n"))
+
+    def test_error_no_end_header(self, tmp_path):
+        with pytest.raises(ConfigError, match="no end_header"):
+            read_ply(_write(tmp_path / "x.ply", "ply\nformat ascii 1.0\nelement vertex 1\n"))
+
+    def test_error_bad_header_line(self, tmp_path):
+        with pytest.raises(ConfigError, match="malformed PLY header line 'property quad x'"):
+            read_ply(_write(tmp_path / "x.ply", "ply\nformat ascii 1.0\nelement vertex 1\n"
+                                                "property quad x\nend_header\n"))
+
+    def test_error_no_format(self, tmp_path):
+        with pytest.raises(ConfigError, match="no 'format"):
+            read_ply(_write(tmp_path / "x.ply", "ply\nelement vertex 0\nend_header\n"))
+
+    def test_error_no_xyz(self, tmp_path):
+        with pytest.raises(ConfigError, match="no z property"):
+            read_ply(_write(tmp_path / "x.ply", "ply\nformat ascii 1.0\nelement vertex 1\n"
+                                                "property float x\nproperty float y\nend_header\n1 2\n"))
+
+    def test_error_truncated_binary(self, tmp_path):
+        head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                "property float y\nproperty float z\nend_header\n")
+        with pytest.raises(ConfigError, match="truncated PLY file: 3 vertices in the header, 2"):
+            read_ply(_write(tmp_path / "t.ply", head, struct.pack("<6f", *PTS[:2].ravel())))
+
+    def test_error_ascii_not_numbers(self, tmp_path):
+        head = ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                "property float z\nend_header\n")
+        with pytest.raises(ConfigError, match="malformed ASCII PLY vertex data"):
+            read_ply(_write(tmp_path / "n.ply", head, b"1 2 3\n4 five 6\n"))
+
+    def test_error_ascii_short_line(self, tmp_path):
+        head = ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                "property float z\nend_header\n")
+        with pytest.raises(ConfigError, match="malformed ASCII PLY vertex data"):
+            read_ply(_write(tmp_path / "s.ply", head, b"1 2 3\n4 5\n"))
+
+    def test_error_ascii_truncated(self, tmp_path):
+        head = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                "property float z\nend_header\n")
+        with pytest.raises(ConfigError, match="truncated"):
+            read_ply(_write(tmp_path / "s.ply", head, b"1 2 3\n4 5 6\n"))
+
+    def test_error_list_in_vertex(self, tmp_path):
+        head = ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+                "property float z\nproperty list uchar float tags\nend_header\n")
+        with pytest.raises(ConfigError, match="list properties"):
+            read_ply(_write(tmp_path / "l.ply", head, b"1 2 3 1 4\n"))
+
+
+class TestReadPoints:
+    def test_npy(self, tmp_path):
+        np.save(tmp_path / "p.npy", np.hstack([PTS, np.ones((3, 2))]).astype(np.float32))
+        pts = read_points(tmp_path / "p.npy")
+        assert pts.dtype == np.float32
+        np.testing.assert_array_equal(pts, PTS.astype(np.float32))
+
+    def test_npy_structured(self, tmp_path):
+        a = np.zeros(3, [("x", "f8"), ("y", "f8"), ("z", "f8"), ("i", "u2")])
+        a["x"], a["y"], a["z"] = PTS.T
+        np.save(tmp_path / "s.npy", a)
+        np.testing.assert_array_equal(read_points(tmp_path / "s.npy"), PTS)
+
+    @pytest.mark.parametrize("sep", [" ", "\t", ","])
+    def test_xyz(self, tmp_path, sep):
+        text = "# x y z r g b\n" + "".join(sep.join(map(repr, p)) + f"{sep}1{sep}2{sep}3\n" for p in PTS.tolist())
+        (tmp_path / "p.xyz").write_text(text)
+        np.testing.assert_array_equal(read_points(tmp_path / "p.xyz"), PTS)
+
+    def test_ply(self, tmp_path):
+        write_ply(tmp_path / "c.ply", PTS)
+        np.testing.assert_array_equal(read_points(tmp_path / "c.ply"), PTS.astype(np.float32))
+
+    def test_error_unknown_suffix(self, tmp_path):
+        with pytest.raises(ConfigError, match="unknown point cloud format '.las'"):
+            read_points(tmp_path / "scan.las")
+
+    def test_error_npy_shape(self, tmp_path):
+        np.save(tmp_path / "p.npy", np.zeros((4, 2)))
+        with pytest.raises(ConfigError, match=r"\(N, 3\)"):
+            read_points(tmp_path / "p.npy")
+
+    def test_error_xyz_malformed(self, tmp_path):
+        (tmp_path / "p.xyz").write_text("1 2 3\n4 5\n")
+        with pytest.raises(ConfigError, match="malformed .xyz"):
+            read_points(tmp_path / "p.xyz")
