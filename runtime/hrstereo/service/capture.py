@@ -1,0 +1,289 @@
+"""The capture side: trigger events and camera frames -> pairs -> raw pairs on disk.
+
+Threads, each stopped by an Event and each beating a :class:`Progress` so the watchdog only
+fires while all of them really go round:
+
+- the trigger reader takes pulse reports from the board (and, with ``software_trigger``, fires
+  both cameras for each pulse: the emulator, or rigs without trigger cables);
+- one grabber per camera turns buffers into frames and pairs them (``camera.pairing``); a
+  timeout or a failed grab is logged and counted, and the loop goes on;
+- the writer gives each pair its trigger event, checks the disk, saves it (``raw_store``) and
+  only then hands its name on to processing.
+"""
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+
+from ..camera.pairing import FramePairer, match_trigger
+from ..errors import CameraError, CameraTimeout
+
+__all__ = ["Capture", "Progress"]
+
+_log = logging.getLogger(__name__)
+
+#: A trigger pulse that no pair claimed within this many seconds is counted as missed.
+_EVENT_KEEP_S = 5.0
+#: Consecutive failed grabs after which a camera is closed and opened again.
+_REOPEN_AFTER = 3
+
+
+class Progress:
+    """Last time each loop went round; the watchdog beats only while none is stuck."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._last = {}
+
+    def beat(self, name):
+        with self._lock:
+            self._last[name] = time.monotonic()
+
+    def forget(self, name):
+        with self._lock:
+            self._last.pop(name, None)
+
+    def stuck(self, max_age):
+        """Names of loops that have not gone round for ``max_age`` seconds."""
+        now = time.monotonic()
+        with self._lock:
+            return sorted(n for n, t in self._last.items() if now - t > max_age)
+
+
+class Capture:
+    """Runs the capture threads.
+
+    Parameters
+    ----------
+    cameras : dict
+        ``{"left": Camera, "right": Camera}``, open and configured.
+    board : TriggerBoard
+        Open; its pulses are started by the caller.
+    store : RawStore
+    disk : DiskGuard
+    counters : Counters
+    on_pair : callable
+        Called with each saved :class:`RawPair` (the processing queue or the backlog).
+    session : str
+        Prefix of the pair names (the start time), so names never repeat across restarts.
+    camera_config : CameraSection
+    trigger_config : TriggerSection
+    camera_trigger : TriggerConfig
+        Re-applied when a camera is opened again after failures.
+    """
+
+    def __init__(self, cameras, board, store, disk, counters, on_pair, *, session,
+                 camera_config, trigger_config, camera_trigger, progress=None):
+        self.cameras, self.board, self.store, self.disk = cameras, board, store, disk
+        self.counters, self.on_pair, self.session = counters, on_pair, session
+        self.cam_cfg, self.trig_cfg, self.camera_trigger = camera_config, trigger_config, camera_trigger
+        self.progress = progress or Progress()
+        self.pairer = FramePairer(key=camera_config.pairing, tolerance=camera_config.pair_tolerance,
+                                  window=camera_config.pair_window)
+        self._pair_lock = threading.Lock()
+        self._pairs = queue.Queue(maxsize=64)
+        self._events = collections.deque()
+        self._events_lock = threading.Lock()
+        self._last_event = 0.0
+        self._shapes = {}
+        self._expected = None
+        self._unnamed = 0
+        self._stop_trigger = threading.Event()
+        self._stop_cameras = threading.Event()
+        self._stop_writer = threading.Event()
+        self._threads = []
+
+    # -- threads -----------------------------------------------------------------------------
+    def start(self):
+        self._threads = [threading.Thread(target=self._trigger_loop, name="trigger", daemon=True)]
+        self._threads += [threading.Thread(target=self._camera_loop, args=(side,),
+                                           name=f"camera-{side}", daemon=True)
+                          for side in self.cameras]
+        self._writer = threading.Thread(target=self._writer_loop, name="writer", daemon=True)
+        self._threads.append(self._writer)
+        for t in self._threads:
+            t.start()
+
+    def stop(self, timeout):
+        """Stop reading pulses, let frames in flight arrive, save every pair already grabbed."""
+        deadline = time.monotonic() + timeout
+        self._stop_trigger.set()
+        self._join("trigger", deadline)
+        # frames of the last pulses are still on their way: one grab timeout at most
+        time.sleep(min(self.cam_cfg.grab_timeout, 0.5, max(0.0, deadline - time.monotonic())))
+        self._stop_cameras.set()
+        for side in self.cameras:
+            self._join(f"camera-{side}", deadline)
+        self._stop_writer.set()
+        self._join("writer", deadline)
+        return not any(t.is_alive() for t in self._threads)
+
+    def _join(self, name, deadline):
+        for t in self._threads:
+            if t.name == name:
+                t.join(max(0.0, deadline - time.monotonic()))
+                if t.is_alive():
+                    _log.error("%s thread did not stop in time", name)
+                self.progress.forget(name)
+
+    def _trigger_loop(self):
+        while not self._stop_trigger.is_set():
+            self.progress.beat("trigger")
+            try:
+                ev = self.board.read_event(self.trig_cfg.read_timeout)
+            except Exception:  # read_event logs and reconnects itself; anything else is a bug
+                _log.exception("trigger reader failed; going on")
+                self.counters.add("errors")
+                time.sleep(self.trig_cfg.read_timeout)
+                continue
+            if ev is None:
+                continue
+            self.counters.add("triggered")
+            self._last_event = time.monotonic()
+            if self.trig_cfg.software_trigger:
+                for side, cam in self.cameras.items():
+                    try:
+                        cam.software_trigger()
+                    except CameraError as e:
+                        _log.error("camera %s: software trigger for seq %d failed: %s", side,
+                                   ev.seq, e)
+                        self.counters.add("errors")
+            with self._events_lock:
+                self._events.append(ev)
+                self._expire_events(time.time())
+
+    def _expire_events(self, now):
+        while self._events and now - self._events[0].received > _EVENT_KEEP_S:
+            ev = self._events.popleft()
+            self.counters.add("missed")
+            _log.warning("trigger seq %d: no pair arrived for it within %.0f s", ev.seq,
+                         _EVENT_KEEP_S)
+
+    def _expecting_frames(self):
+        if self.camera_trigger.mode == "Off":
+            return True
+        return time.monotonic() - self._last_event < 2 * self.cam_cfg.grab_timeout
+
+    def _camera_loop(self, side):
+        cam = self.cameras[side]
+        failures = 0
+        name = f"camera-{side}"
+        while not self._stop_cameras.is_set():
+            self.progress.beat(name)
+            try:
+                frame = cam.grab(self.cam_cfg.grab_timeout)
+            except CameraTimeout:
+                if self._expecting_frames():
+                    self.counters.add("timeouts")
+                    _log.warning("camera %s (%s): no frame within %.2f s although the board is "
+                                 "triggering", side, cam.name, self.cam_cfg.grab_timeout)
+                continue
+            except CameraError as e:
+                failures += 1
+                self.counters.add("errors")
+                self.counters.add("corrupt")
+                _log.error("camera %s (%s): failed grab, frame dropped: %s", side, cam.name, e)
+                if failures >= _REOPEN_AFTER:
+                    failures = 0 if self._reopen(side, cam) else failures
+                continue
+            failures = 0
+            if not self._check_shape(side, frame):
+                continue
+            with self._pair_lock:
+                pairs = self.pairer.push(side, frame)
+                self.counters.set("unmatched", self.pairer.unmatched)
+            for left, right in pairs:
+                try:
+                    self._pairs.put((left, right), timeout=self.cam_cfg.grab_timeout)
+                except queue.Full:
+                    self.counters.add("errors")
+                    _log.error("raw writer %d pairs behind (disk too slow?): pair with frame %s "
+                               "dropped", self._pairs.maxsize, left.frame_id)
+
+    def _check_shape(self, side, frame):
+        # a frame of another size than the camera's first one is a corrupt buffer, not data
+        shape = (frame.image.shape, frame.image.dtype)
+        first = self._shapes.setdefault(side, shape)
+        if shape != first:
+            self.counters.add("errors")
+            self.counters.add("corrupt")
+            _log.error("camera %s: corrupt frame %s: %s %s instead of %s %s; dropped", side,
+                       frame.frame_id, frame.image.dtype, frame.image.shape, first[1], first[0])
+            return False
+        return True
+
+    def _reopen(self, side, cam):
+        _log.warning("camera %s (%s): %d failed grabs in a row, opening it again", side,
+                     cam.name, _REOPEN_AFTER)
+        try:
+            cam.close()
+            cam.open()
+            cam.configure(self.camera_trigger)
+        except CameraError as e:
+            _log.error("camera %s: cannot open it again: %s", side, e)
+            self._stop_cameras.wait(1.0)
+            return False
+        return True
+
+    def _writer_loop(self):
+        while True:
+            self.progress.beat("writer")
+            try:
+                left, right = self._pairs.get(timeout=0.2)
+            except queue.Empty:
+                if self._stop_writer.is_set():
+                    return
+                continue
+            try:
+                self._save(left, right)
+            except Exception:
+                # a bug on one pair must not stop capture; the pair's frames are logged
+                self.counters.add("errors")
+                _log.exception("raw pair (frames %s, %s) could not be saved", left.frame_id,
+                               right.frame_id)
+
+    # -- one pair ----------------------------------------------------------------------------
+    def _take_event(self, left, right):
+        with self._events_lock:
+            ev = match_trigger(min(left.host_time, right.host_time), list(self._events),
+                               self.trig_cfg.match_tolerance)
+            if ev is not None:
+                self._events.remove(ev)
+            return ev
+
+    def _name(self, ev, left):
+        if ev is not None:
+            return f"{self.session}_{ev.seq:08d}"
+        self._unnamed += 1
+        fid = left.frame_id if left.frame_id is not None else self._unnamed
+        return f"{self.session}_f{fid:08d}"
+
+    def _save(self, left, right):
+        ev = self._take_event(left, right)
+        if ev is None:
+            _log.warning("pair of frames %s/%s matches no trigger pulse within %.3f s; saved "
+                         "without a seq", left.frame_id, right.frame_id,
+                         self.trig_cfg.match_tolerance)
+        name = self._name(ev, left)
+        expected = self._expected or (left.image.nbytes + right.image.nbytes)
+        if not self.disk.capture_allowed() or not self.disk.room_for(expected):
+            self.disk.state(force=True)
+            self.counters.add("disk_refused")
+            _log.debug("pair %s not saved: disk below capture_min_free", name)
+            return
+        try:
+            raw = self.store.save(name, left, right, ev)
+        except OSError as e:
+            self.counters.add("errors")
+            self.disk.state(force=True)
+            _log.error("raw pair %s NOT saved: %s", name, e)
+            return
+        self._expected = int(raw.nbytes * 1.25)
+        self.counters.add("captured")
+        if ev is not None:
+            _log.debug("raw pair %s saved %.0f ms after its trigger", name,
+                       1e3 * (time.time() - ev.host_time))
+        self.on_pair(raw)

@@ -1,0 +1,36 @@
+"""``hrstereo serve``'s arguments and entry point (cli.py only delegates here)."""
+from __future__ import annotations
+
+import logging
+
+from .config import load_config
+
+__all__ = ["add_parser", "cmd_serve"]
+
+_log = logging.getLogger(__name__)
+
+
+def add_parser(sub):
+    """Add the ``serve`` subcommand to ``cli.py``'s subparsers."""
+    p = sub.add_parser("serve", help="the onboard service: triggered capture, raw pairs first, "
+                                     "depth maps from a queue (systemd Type=notify)")
+    p.add_argument("--config", required=True,
+                   help="TOML configuration (see systemd/config.example.toml)")
+    p.add_argument("--check", action="store_true",
+                   help="check the configuration and exit (0 if it is valid)")
+    p.set_defaults(func=cmd_serve)
+    return p
+
+
+def cmd_serve(args):
+    config = load_config(args.config)
+    if args.check:
+        _log.info("%s: configuration valid; data in %s", args.config, config.data_dir)
+        return 0
+    from .service import Service
+    service = Service(config)
+    try:
+        return service.run()
+    except Exception:
+        service.notifier.status("failed to start; see the journal")
+        raise

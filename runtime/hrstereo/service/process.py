@@ -1,0 +1,102 @@
+"""The processing side: the pipeline on queued raw pairs, one at a time, in its own thread.
+
+It reads each pair back from its raw folder (so what is processed is exactly what was saved) and
+writes the depth products to ``depth/<name>/`` with ``hrstereo batch``'s code, so the service and
+a later batch run give the same files. A pair that fails is logged, counted and put in the
+backlog; the next one goes on. Below the disk's first watermark pairs go to the backlog instead.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from ..pipeline.files import PairSpec, process_pair
+
+__all__ = ["Processor"]
+
+_log = logging.getLogger(__name__)
+
+
+class Processor:
+    """Takes pair names from a :class:`WorkQueue` and runs the pipeline on them.
+
+    Parameters
+    ----------
+    pipeline : hrstereo.pipeline.Pipeline
+    work : WorkQueue
+    store : RawStore
+    backlog : Backlog
+    disk : DiskGuard
+    counters : Counters
+    out_root : pathlib.Path
+        ``<out_root>/<name>/`` receives each pair's outputs.
+    ply : bool
+    """
+
+    def __init__(self, pipeline, work, store, backlog, disk, counters, out_root, *, ply=False):
+        self.pipeline, self.work, self.store, self.backlog = pipeline, work, store, backlog
+        self.disk, self.counters, self.out_root, self.ply = disk, counters, out_root, ply
+        self.current = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="process", daemon=True)
+
+    def start(self):
+        self._thread.start()
+
+    def to_backlog(self, name, why):
+        if self.backlog.add(name):
+            self.counters.add("backlog")
+            _log.debug("pair %s to the backlog: %s", name, why)
+
+    def _loop(self):
+        while not self._stop.is_set():
+            name = self.work.get(0.2)
+            self.counters.set("queued", len(self.work))
+            if name is None:
+                continue
+            self.current = name
+            try:
+                self._one(name)
+            finally:
+                self.current = None
+
+    def _one(self, name):
+        if not self.disk.derived_allowed():
+            self.to_backlog(name, "disk below derived_min_free")
+            return
+        t0 = time.perf_counter()
+        try:
+            raw = self.store.pair(name)
+            spec = PairSpec(name, raw.left, raw.right, raw.calib)
+            side = process_pair(self.pipeline, spec, self.out_root / name, ply=self.ply)
+        except Exception as e:  # one bad pair (or a bug on it) must not stop the service
+            self.counters.add("errors")
+            _log.error("pair %s: processing failed, kept in the backlog: %s: %s", name,
+                       type(e).__name__, e, exc_info=_log.isEnabledFor(logging.DEBUG))
+            self.to_backlog(name, "processing failed")
+            if isinstance(e, OSError):
+                self.disk.state(force=True)
+            return
+        self.counters.add("processed")
+        _log.info("pair %s: depth in %.2f s, %.1f%% valid", name, time.perf_counter() - t0,
+                  side["valid_pct"])
+
+    def stop(self, timeout):
+        """Finish the pair in progress if it fits in ``timeout``; queued pairs go to the backlog.
+
+        Returns True if the thread ended; otherwise the pair in progress is backlogged too (its
+        outputs lack ``result.json``, so ``hrstereo batch`` redoes it).
+        """
+        self._stop.set()
+        self._thread.join(timeout)
+        left = self.work.drain()
+        current = self.current if self._thread.is_alive() else None
+        for name in left + ([current] if current else []):
+            self.to_backlog(name, "service stopping")
+        if left or current:
+            _log.info("stopping: %d queued pairs put in the backlog", len(left) + bool(current))
+        if current:
+            _log.warning("pair %s was still processing at the stop timeout; it is in the "
+                         "backlog", current)
+        return not self._thread.is_alive()

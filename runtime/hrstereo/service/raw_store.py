@@ -1,0 +1,246 @@
+"""Raw pairs on disk, saved before anything else touches them.
+
+Each pair gets a folder ``raw/<name>/`` laid out as a Middlebury scene, so ``hrstereo batch`` reads
+it as it is: ``im0.png`` (left), ``im1.png`` (right), lossless (PNG, or TIFF), a copy of the
+calibration, and ``meta.json`` (trigger seq, host and camera timestamps, exposure, gain). Every
+file is written atomically (temporary sibling, fsync, rename, directory fsync) and ``meta.json``
+last: a folder with ``meta.json`` is a complete, acknowledged pair. After it, one line goes to
+``raw/acks.log`` (appended, fsynced), the record of what was acknowledged.
+
+After a crash, :meth:`RawStore.recover` deletes leftover temporary files and moves folders
+without ``meta.json`` (never acknowledged) to ``incomplete/``, so no partial pair is left among
+the raw pairs.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..io import atomic_write
+from ..io.atomic import _fsync_dir
+
+__all__ = ["RawStore", "RawPair", "META", "ACKS"]
+
+_log = logging.getLogger(__name__)
+
+META = "meta.json"
+ACKS = "acks.log"
+#: atomic_write's temporary files: "." + target name + random + ".tmp"
+_TEMP_SUFFIX = ".tmp"
+_CALIB_NAME = {".txt": "calib.txt", ".dat": "Q.dat", ".yaml": "calib.yaml", ".yml": "calib.yaml"}
+
+
+@dataclass(frozen=True)
+class RawPair:
+    """One acknowledged raw pair: its name, folder and the two image files."""
+
+    name: str
+    folder: Path
+    left: Path
+    right: Path
+    calib: Path | None
+    nbytes: int
+
+
+def _frame_meta(frame):
+    img = frame.image
+    return {"camera": frame.camera, "frame_id": frame.frame_id,
+            "camera_time_ns": frame.camera_time_ns, "host_time": frame.host_time,
+            "exposure_us": frame.exposure_us, "gain_db": frame.gain_db,
+            "width": int(img.shape[1]), "height": int(img.shape[0]),
+            "channels": 1 if img.ndim == 2 else int(img.shape[2]), "dtype": str(img.dtype)}
+
+
+def _event_meta(event):
+    if event is None:
+        return None
+    return {"seq": event.seq, "board_time_us": event.board_time_us,
+            "host_time": event.host_time, "received": event.received}
+
+
+class RawStore:
+    """Writes and recovers raw pairs under ``root``.
+
+    Parameters
+    ----------
+    root : str or os.PathLike
+        The ``raw`` folder (created).
+    calibration : str or os.PathLike, optional
+        Copied into every pair folder, so each pair can be processed on its own later.
+    fmt : {"png", "tiff"}
+        Lossless image format. PNG level 1 is about as fast as TIFF and much smaller.
+    png_compression : int
+        0-9 (OpenCV's IMWRITE_PNG_COMPRESSION).
+    """
+
+    def __init__(self, root, calibration=None, fmt="png", png_compression=1):
+        if fmt not in ("png", "tiff"):
+            raise ValueError(f"fmt must be 'png' or 'tiff', got {fmt!r}")
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.incomplete = self.root.parent / "incomplete"
+        self.ext = ".png" if fmt == "png" else ".tiff"
+        self._params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)] if fmt == "png" else []
+        self._calib_bytes = None
+        self._calib_name = None
+        if calibration is not None:
+            calibration = Path(calibration)
+            self._calib_bytes = calibration.read_bytes()
+            self._calib_name = _CALIB_NAME.get(calibration.suffix.lower(), "calib.txt")
+
+    def _encode(self, image, what):
+        img = np.ascontiguousarray(image)
+        ok, buf = cv2.imencode(self.ext, img, self._params)
+        if not ok:
+            raise ValueError(f"cannot encode the {what} image ({img.dtype}, shape {img.shape})")
+        return buf
+
+    def save(self, name, left, right, event=None, extra=None):
+        """Write one pair; returns its :class:`RawPair` once it is durable (the acknowledgement).
+
+        Parameters
+        ----------
+        name : str
+            Folder name (unique; an existing complete pair is never overwritten).
+        left, right : Frame
+            ``hrstereo.camera.Frame`` (image BGR or grey, as OpenCV writes it).
+        event : TriggerEvent, optional
+            The trigger pulse the pair belongs to.
+        extra : dict, optional
+            More metadata.
+
+        Raises
+        ------
+        FileExistsError
+            If ``name`` is already a complete pair.
+        OSError
+            On a write failure (disk full); the folder then holds no ``meta.json``.
+        """
+        folder = self.root / name
+        if (folder / META).exists():
+            raise FileExistsError(f"raw pair {name} already exists in {self.root}")
+        bufs = {"im0" + self.ext: self._encode(left.image, "left"),
+                "im1" + self.ext: self._encode(right.image, "right")}
+        folder.mkdir(exist_ok=True)
+        _fsync_dir(self.root)
+        try:
+            nbytes, calib = self._write_files(folder, bufs)
+        except OSError:
+            # not acknowledged: leave no partial pair behind (a full disk gets its space back)
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        meta = {"name": name, "trigger": _event_meta(event), "left": _frame_meta(left),
+                "right": _frame_meta(right), "files": {"left": "im0" + self.ext,
+                                                        "right": "im1" + self.ext,
+                                                        "calibration": self._calib_name},
+                "written": time.time(), **(extra or {})}
+        try:
+            with atomic_write(folder / META, "w") as f:
+                json.dump(meta, f, indent=1)
+        except OSError:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        acked = time.time()
+        try:
+            self._journal({"name": name, "seq": event.seq if event else None,
+                           "trigger_time": event.host_time if event else None, "acked": acked})
+        except OSError as e:  # the pair itself is safe (meta.json is durable); say so and go on
+            _log.error("raw pair %s saved, but %s could not record it: %s", name, ACKS, e)
+        return RawPair(name, folder, folder / ("im0" + self.ext), folder / ("im1" + self.ext),
+                       calib, nbytes)
+
+    def _write_files(self, folder, bufs):
+        nbytes = 0
+        for fname, buf in bufs.items():
+            with atomic_write(folder / fname) as f:
+                f.write(buf.tobytes())
+            nbytes += buf.size
+        calib = None
+        if self._calib_bytes is not None:
+            calib = folder / self._calib_name
+            with atomic_write(calib) as f:
+                f.write(self._calib_bytes)
+        return nbytes, calib
+
+    def _journal(self, record):
+        fd = os.open(self.root / ACKS, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            os.write(fd, (json.dumps(record) + "\n").encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    def _end_journal(self):
+        # a kill during the append leaves a torn last line: end it, so the next record is whole
+        path = self.root / ACKS
+        if path.exists() and path.stat().st_size:
+            with open(path, "rb+") as f:
+                f.seek(-1, os.SEEK_END)
+                if f.read(1) != b"\n":
+                    f.write(b"\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+
+    def acks(self):
+        """The acknowledgement records in ``acks.log``, oldest first (a torn line is skipped)."""
+        path = self.root / ACKS
+        out = []
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    out.append(json.loads(line))
+                except ValueError:
+                    continue
+        return out
+
+    def pair(self, name):
+        """The :class:`RawPair` of an acknowledged pair ``name`` (KeyError if it is not one)."""
+        folder = self.root / name
+        try:
+            meta = json.loads((folder / META).read_text())
+        except (OSError, ValueError) as e:
+            raise KeyError(f"no acknowledged raw pair {name}") from e
+        files = meta["files"]
+        calib = folder / files["calibration"] if files.get("calibration") else None
+        left, right = folder / files["left"], folder / files["right"]
+        return RawPair(name, folder, left, right, calib,
+                       left.stat().st_size + right.stat().st_size)
+
+    def names(self):
+        """Names of every acknowledged pair, sorted."""
+        with os.scandir(self.root) as it:
+            return sorted(e.name for e in it if e.is_dir() and os.path.exists(
+                os.path.join(e.path, META)))
+
+    def recover(self):
+        """Clean up after a crash: delete temporary files, set unacknowledged folders aside.
+
+        Returns the number of (temporary files removed, folders moved to ``incomplete/``).
+        """
+        temps = moved = 0
+        for folder in sorted(p for p in self.root.iterdir() if p.is_dir()):
+            for tmp in folder.glob("." + "*" + _TEMP_SUFFIX):
+                tmp.unlink(missing_ok=True)
+                temps += 1
+            if not (folder / META).exists():
+                self.incomplete.mkdir(exist_ok=True)
+                target = self.incomplete / folder.name
+                if target.exists():
+                    shutil.rmtree(target)
+                os.replace(folder, target)
+                moved += 1
+        self._end_journal()
+        if temps or moved:
+            _fsync_dir(self.root)
+            _log.warning("recovered %s after an unclean stop: %d temporary files removed, %d "
+                         "unacknowledged pair folders moved to %s", self.root, temps, moved,
+                         self.incomplete)
+        return temps, moved

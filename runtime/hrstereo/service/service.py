@@ -1,0 +1,208 @@
+"""``hrstereo serve``: the wiring of capture, raw store, queue, processing, disk and systemd.
+
+Start-up order: data folders, crash recovery (raw store, backlog), the model, the cameras, the
+trigger board; READY=1 only then. The main thread afterwards sends the STATUS= line and the
+counters to the log every ``status_interval``, and WATCHDOG=1 while every capture loop goes round.
+SIGTERM (or SIGINT) stops pulses, saves the pairs in flight, backlogs the queue, sends
+STOPPING=1 and returns 0 within ``stop_timeout``.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+
+from ..camera import TriggerConfig
+from ..camera.factory import open_camera
+from ..errors import HRStereoError, TriggerError
+from ..trigger.board import TriggerBoard
+from .backlog import Backlog
+from .capture import Capture, Progress
+from .disk import DiskGuard
+from .notify import Notifier, watchdog_interval
+from .process import Processor
+from .raw_store import RawStore
+from .work_queue import Counters, WorkQueue
+
+__all__ = ["Service"]
+
+_log = logging.getLogger(__name__)
+
+
+def _session_name():
+    now = time.time()
+    return time.strftime("%Y%m%dT%H%M%S", time.gmtime(now)) + f"{int(now * 1000) % 1000:03d}"
+
+
+class Service:
+    """The onboard service for one :class:`~hrstereo.service.config.Config`.
+
+    Parameters
+    ----------
+    config : Config
+    cameras : dict, optional
+        ``{"left": Camera, "right": Camera}`` not yet opened; default: from ``[camera.*]``.
+    board : TriggerBoard, optional
+        Not yet opened; default: from ``[trigger]``.
+    pipeline : Pipeline, optional
+        Default: from ``[pipeline]``.
+    notifier : Notifier, optional
+        Default: ``$NOTIFY_SOCKET``.
+    """
+
+    def __init__(self, config, *, cameras=None, board=None, pipeline=None, notifier=None):
+        self.config = config
+        self.cameras = cameras
+        self.board = board
+        self.pipeline = pipeline
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.counters = Counters()
+        self.progress = Progress()
+        self.stop_requested = threading.Event()
+        self.capture = self.processor = None
+        svc = config.service
+        self.raw_root = config.data_dir / "raw"
+        self.out_root = config.data_dir / "depth"
+        self.work = WorkQueue(svc.queue_size, svc.queue_policy)
+        self._opened = []
+
+    # -- start -------------------------------------------------------------------------------
+    def open(self):
+        """Recover the data folder, load the model, open cameras and board (in that order)."""
+        cfg = self.config
+        self.notifier.status("starting: recovering data")
+        self.store = RawStore(self.raw_root, cfg.pipeline.calibration, cfg.service.raw_format,
+                              cfg.service.png_compression)
+        self.store.recover()
+        self.backlog = Backlog(cfg.data_dir / "backlog", self.raw_root, self.out_root)
+        self.backlog.reconcile(self.store.names())
+        self.counters.set("backlog", len(self.backlog))
+        self.disk = DiskGuard(cfg.data_dir, cfg.disk.derived_min_free, cfg.disk.capture_min_free,
+                              cfg.disk.check_interval)
+        self.disk.state(force=True)
+        if cfg.service.process:
+            self.notifier.status("starting: loading the model")
+            if self.pipeline is None:
+                from ..pipeline import Pipeline
+                self.pipeline = Pipeline(model=cfg.pipeline.model, **cfg.pipeline.params)
+            _log.info("model loaded: %s", self.pipeline.guide.path or "fixed guide")
+        self.notifier.status("starting: opening the cameras")
+        cam = cfg.camera
+        self.camera_trigger = TriggerConfig(mode=cam.mode, source=cam.source,
+                                            activation=cam.activation,
+                                            exposure_us=cam.exposure_us, gain_db=cam.gain_db)
+        if self.cameras is None:
+            self.cameras = {side: open_camera(getattr(cam, side)) for side in ("left", "right")}
+        for side, c in self.cameras.items():
+            c.open()
+            self._opened.append(c)
+            c.configure(self.camera_trigger)
+            _log.info("camera %s: %s open, trigger %s from %s", side, c.name, cam.mode, cam.source)
+        self.notifier.status("starting: opening the trigger board")
+        trig = cfg.trigger
+        if self.board is None:
+            self.board = TriggerBoard(trig.port, baudrate=trig.baudrate,
+                                      read_timeout=trig.read_timeout)
+        self.board.open()
+        self._opened.append(self.board)
+        if trig.control:
+            self.board.set_rate(trig.rate_hz)
+            self.board.start()
+            _log.info("trigger board %s: pulsing at %g Hz", trig.port, trig.rate_hz)
+
+    def _on_pair(self, raw):
+        # capture hands every saved pair here: to processing, or straight to the backlog
+        if not self.config.service.process or not self.disk.derived_allowed():
+            self.processor_or_backlog(raw.name, "processing off or disk low")
+            return
+        skipped = self.work.put(raw.name)
+        self.counters.set("queued", len(self.work))
+        if skipped is not None:
+            self.processor_or_backlog(skipped, "queue full")
+
+    def processor_or_backlog(self, name, why):
+        if self.backlog.add(name):
+            self.counters.add("backlog")
+            _log.debug("pair %s to the backlog: %s", name, why)
+
+    def start(self):
+        """Open everything and start the threads; READY=1 when done."""
+        self.open()
+        self.capture = Capture(self.cameras, self.board, self.store, self.disk, self.counters,
+                               self._on_pair, session=_session_name(),
+                               camera_config=self.config.camera,
+                               trigger_config=self.config.trigger,
+                               camera_trigger=self.camera_trigger, progress=self.progress)
+        if self.config.service.process:
+            self.processor = Processor(self.pipeline, self.work, self.store, self.backlog,
+                                       self.disk, self.counters, self.out_root,
+                                       ply=self.config.pipeline.ply)
+            self.processor.start()
+        self.capture.start()
+        self.notifier.ready("running: " + self.counters.line())
+        _log.info("ready: data in %s (raw/, depth/, backlog/)", self.config.data_dir)
+
+    # -- run ---------------------------------------------------------------------------------
+    def run(self, install_signals=True):
+        """Start, serve until SIGTERM/SIGINT (or :meth:`request_stop`), stop. Returns 0."""
+        if install_signals:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: self.request_stop())
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        wd = watchdog_interval()
+        max_age = max(wd / 2 if wd else 0, 2 * self.config.camera.grab_timeout + 1.0)
+        tick = min(self.config.service.status_interval, wd / 4 if wd else 1.0, 1.0)
+        next_status = time.monotonic() + self.config.service.status_interval
+        while not self.stop_requested.wait(tick):
+            stuck = self.progress.stuck(max_age)
+            if not stuck:
+                if wd:
+                    self.notifier.watchdog()
+            else:
+                _log.error("no progress in %s for %.0f s: watchdog not fed", ", ".join(stuck),
+                           max_age)
+            self.disk.state()
+            if time.monotonic() >= next_status:
+                next_status += self.config.service.status_interval
+                self._status()
+        self.stop()
+        return 0
+
+    def _status(self):
+        line = self.counters.line()
+        self.notifier.status(line)
+        _log.info("%s", line)
+
+    def request_stop(self):
+        self.stop_requested.set()
+
+    def stop(self):
+        """Stop within ``stop_timeout``: pulses off, frames in flight saved, queue backlogged."""
+        deadline = time.monotonic() + self.config.service.stop_timeout
+        self.notifier.stopping("stopping: " + self.counters.line())
+        _log.info("stopping (SIGTERM): saving the pairs in flight")
+        if self.config.trigger.control and self.board is not None:
+            try:
+                self.board.stop()
+            except TriggerError as e:
+                _log.warning("trigger board: stop not confirmed: %s", e)
+        remaining = lambda: max(0.0, deadline - time.monotonic() - 0.5)  # noqa: E731
+        if self.capture is not None:
+            self.capture.stop(remaining() * 0.5)
+        if self.processor is not None:
+            self.processor.stop(remaining())
+        self.close()
+        _log.info("stopped: %s", self.counters.line())
+
+    def close(self):
+        for dev in reversed(self._opened):
+            try:
+                dev.close()
+            except HRStereoError as e:
+                _log.warning("closing %r: %s", dev, e)
+        self._opened = []
