@@ -1,0 +1,165 @@
+"""FramePairer and match_trigger: interleaved, out-of-order and dropped frames."""
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from hrstereo.camera import Frame
+from hrstereo.camera.pairing import FramePairer, match_trigger
+
+PERIOD = 0.2  # trigger period, s
+
+
+def frame(cam, shot, frame_id=None, jitter=0.0, camera_time_ns=None):
+    """A frame of trigger shot ``shot``; its image holds the shot number, so a test can tell
+    which instant each camera saw."""
+    image = np.full((2, 2), shot, np.uint8)
+    return Frame(image, cam, shot if frame_id is None else frame_id, camera_time_ns,
+                 100.0 + shot * PERIOD + jitter)
+
+
+def feed(pairer, arrivals):
+    pairs = []
+    for side, f in arrivals:
+        pairs += pairer.push(side, f)
+    return pairs
+
+
+def shots(pairs):
+    return [(int(l.image[0, 0]), int(r.image[0, 0])) for l, r in pairs]
+
+
+class TestFrameIdPairing:
+    def test_interleaved_arrival(self):
+        arrivals = [("left", frame("L", 0)), ("left", frame("L", 1)), ("right", frame("R", 0)),
+                    ("left", frame("L", 2)), ("right", frame("R", 1)), ("right", frame("R", 2))]
+        p = FramePairer()
+        pairs = feed(p, arrivals)
+        assert shots(pairs) == [(0, 0), (1, 1), (2, 2)]
+        assert (p.pairs, p.unmatched, p.pending) == (3, 0, 0)
+
+    def test_per_camera_offset_from_first_pair(self):
+        # the right camera had counted 5 frames before the trigger board started
+        arrivals = [("right", frame("R", 0, 5)), ("left", frame("L", 0, 0)),
+                    ("right", frame("R", 1, 6)), ("left", frame("L", 1, 1))]
+        p = FramePairer()
+        assert shots(feed(p, arrivals)) == [(0, 0), (1, 1)]
+        assert p.offset == 5
+
+    def test_dropped_frame_is_unmatched_and_later_pairs_stay_correct(self, caplog):
+        # the right camera drops shot 2; pairing by arrival order would join L2 with R3 and
+        # every later left frame with the next right one
+        arrivals = []
+        for shot in range(6):
+            arrivals.append(("left", frame("L", shot, jitter=0.001)))
+            if shot != 2:
+                arrivals.append(("right", frame("R", shot, jitter=0.004)))
+        # out of order across cameras: the right camera's frames arrive late in bursts
+        arrivals[3], arrivals[4] = arrivals[4], arrivals[3]
+        p = FramePairer()
+        with caplog.at_level(logging.WARNING, logger="hrstereo.camera.pairing"):
+            pairs = feed(p, arrivals)
+        assert shots(pairs) == [(0, 0), (1, 1), (3, 3), (4, 4), (5, 5)]
+        assert all(l.frame_id == r.frame_id for l, r in pairs)
+        assert (p.unmatched, p.unmatched_by_side) == (1, {"left": 1, "right": 0})
+        assert [r.levelname for r in caplog.records] == ["WARNING"]
+        assert "unmatched left frame 2 from L" in caplog.text
+
+    def test_first_frame_dropped_on_one_side(self):
+        # R0 lost: the offset must come from frames taken at the same instant, not the first two
+        arrivals = [("left", frame("L", 0)), ("right", frame("R", 1, 0)),
+                    ("left", frame("L", 1)), ("right", frame("R", 2, 1)), ("left", frame("L", 2))]
+        p = FramePairer(tolerance=0.05)
+        assert shots(feed(p, arrivals)) == [(1, 1), (2, 2)]
+        assert p.offset == -1 and p.unmatched == 1
+
+    def test_counter_restart_resynchronises(self, caplog):
+        arrivals = [("left", frame("L", 0)), ("right", frame("R", 0)),
+                    ("left", frame("L", 1)),                      # R1 lost as the camera resets
+                    ("right", frame("R", 2, 0)), ("left", frame("L", 2)),
+                    ("left", frame("L", 3)), ("right", frame("R", 3, 1))]
+        p = FramePairer()
+        with caplog.at_level(logging.WARNING):
+            pairs = feed(p, arrivals)
+        assert shots(pairs) == [(0, 0), (2, 2), (3, 3)]
+        assert p.unmatched == 1 and p.offset == -2
+        assert "frame counter went back from 0 to 0" in caplog.text
+
+    def test_silent_camera_bounded_by_window(self):
+        p = FramePairer(window=4)
+        for shot in range(10):
+            assert p.push("left", frame("L", shot)) == []
+        assert p.pending == 4 and p.unmatched == 6
+        assert p.flush() == 4 and p.unmatched == 10 and p.pending == 0
+
+    def test_error_frame_without_counter(self):
+        f = Frame(np.zeros((2, 2), np.uint8), "cam", None, None, 1.0)
+        with pytest.raises(ValueError, match="key='timestamp'"):
+            FramePairer().push("left", f)
+
+
+class TestTimestampPairing:
+    def test_host_time_with_jitter_and_drop(self):
+        arrivals = [("left", frame("L", 0, 100)), ("right", frame("R", 0, 7, jitter=0.02)),
+                    ("right", frame("R", 1, 8, jitter=-0.01)),     # L1 lost
+                    ("right", frame("R", 2, 9, jitter=0.03)), ("left", frame("L", 2, 102)),
+                    ("left", frame("L", 3, 103)), ("right", frame("R", 3, 10))]
+        p = FramePairer(key="timestamp", tolerance=0.05)
+        assert shots(feed(p, arrivals)) == [(0, 0), (2, 2), (3, 3)]
+        assert p.unmatched_by_side == {"left": 0, "right": 1}
+
+    def test_camera_clock_used_when_both_have_it(self):
+        # host times disagree by 80 ms (a late USB transfer); the PTP-synced camera clocks agree
+        arrivals = [("left", frame("L", 0, camera_time_ns=5_000_000_000)),
+                    ("right", frame("R", 0, jitter=0.08, camera_time_ns=5_000_100_000))]
+        assert shots(feed(FramePairer(key="timestamp", tolerance=0.01), arrivals)) == [(0, 0)]
+        p = FramePairer(key="timestamp", tolerance=0.01, clock="host")
+        assert feed(p, arrivals) == [] and p.unmatched == 1
+
+    def test_error_camera_clock_missing(self):
+        p = FramePairer(key="timestamp", clock="camera")
+        p.push("left", frame("L", 0))
+        with pytest.raises(ValueError, match="camera_time_ns"):
+            p.push("right", frame("R", 0))
+
+
+class TestPairerArguments:
+    @pytest.mark.parametrize("kw, msg", [({"key": "arrival"}, "key"), ({"tolerance": 0}, "tol"),
+                                         ({"window": 0}, "window"), ({"clock": "gps"}, "clock")])
+    def test_error_arguments(self, kw, msg):
+        with pytest.raises(ValueError, match=msg):
+            FramePairer(**kw)
+
+    def test_error_side_and_type(self):
+        with pytest.raises(ValueError, match="side"):
+            FramePairer().push("centre", frame("L", 0))
+        with pytest.raises(TypeError, match="Frame"):
+            FramePairer().push("left", object())
+
+
+@dataclass(frozen=True)
+class Event:
+    seq: int
+    host_time: float
+
+
+class TestMatchTrigger:
+    events = [Event(seq, 100.0 + seq * PERIOD) for seq in range(5)]
+
+    def test_nearest_within_tolerance(self):
+        assert match_trigger(100.41, self.events, 0.05).seq == 2
+        assert match_trigger(101.5, self.events, 0.05) is None
+        assert match_trigger(100.4, [], 0.05) is None
+
+    def test_latency(self):
+        # frames arrive 150 ms after their pulse: without the latency the next pulse is nearer
+        assert match_trigger(100.55, self.events, 0.08).seq == 3
+        assert match_trigger(100.55, self.events, 0.08, latency=0.15).seq == 2
+
+    def test_error_arguments(self):
+        with pytest.raises(ValueError, match="tolerance"):
+            match_trigger(1.0, self.events, -1)
+        with pytest.raises(ValueError, match="latency"):
+            match_trigger(1.0, self.events, 0.1, latency=-0.1)
