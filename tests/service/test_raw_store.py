@@ -1,0 +1,79 @@
+"""Raw pairs: lossless, metadata complete, acknowledged only when durable, recovered after a crash."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+from conftest_service import make_event, make_frame
+
+from hrstereo.io import read_image
+from hrstereo.service.raw_store import ACKS, META, RawStore
+
+
+@pytest.mark.parametrize("fmt, shape, dtype", [("png", (48, 64, 3), np.uint8),
+                                               ("png", (48, 64), np.uint16),
+                                               ("tiff", (48, 64), np.uint8)])
+def test_lossless_with_metadata(tmp_path, fmt, shape, dtype):
+    calib = tmp_path / "stereo.yml"
+    calib.write_text("%YAML:1.0\n")
+    store = RawStore(tmp_path / "raw", calibration=calib, fmt=fmt)
+    rng = np.random.default_rng(0)
+    left, right = make_frame(1, "left"), make_frame(2, "right")
+    img = rng.integers(0, np.iinfo(dtype).max, shape).astype(dtype)
+    left = type(left)(img, left.camera, 7, 123, left.host_time, 1500.0, 2.0)
+    raw = store.save("p1", left, right, make_event(41))
+    back = cv2.imread(str(raw.left), cv2.IMREAD_UNCHANGED)
+    assert back.dtype == dtype and np.array_equal(back, img)
+    assert np.array_equal(read_image(raw.right)[..., ::-1], right.image)  # BGR in, RGB out
+    meta = json.loads((raw.folder / META).read_text())
+    assert meta["trigger"]["seq"] == 41 and meta["left"]["frame_id"] == 7
+    assert meta["left"]["camera_time_ns"] == 123 and meta["left"]["exposure_us"] == 1500.0
+    assert meta["left"]["gain_db"] == 2.0 and meta["right"]["host_time"] == right.host_time
+    assert raw.calib.name == "calib.yaml" and raw.calib.read_text() == "%YAML:1.0\n"
+    assert store.names() == ["p1"] and store.pair("p1") == raw
+    assert [a["name"] for a in store.acks()] == ["p1"] and store.acks()[0]["seq"] == 41
+    assert not list(raw.folder.glob(".*"))
+
+
+def test_error_existing_pair_is_never_overwritten(tmp_path):
+    store = RawStore(tmp_path)
+    store.save("a", make_frame(1), make_frame(2))
+    with pytest.raises(FileExistsError, match="raw pair a already exists"):
+        store.save("a", make_frame(3), make_frame(4))
+
+
+def test_error_unknown_pair_and_format(tmp_path):
+    with pytest.raises(ValueError, match="'png' or 'tiff'"):
+        RawStore(tmp_path, fmt="jpg")
+    with pytest.raises(KeyError, match="no acknowledged raw pair"):
+        RawStore(tmp_path).pair("nope")
+
+
+def test_recover_after_crash(tmp_path):
+    store = RawStore(tmp_path / "raw")
+    store.save("done", make_frame(1), make_frame(2), make_event(1))
+    # what a kill -9 leaves: a temporary file, a folder with one image and no meta.json,
+    # and a torn last line in the journal
+    half = tmp_path / "raw" / "half"
+    half.mkdir()
+    (half / "im0.png").write_bytes(b"\x89PNG")
+    (half / ".im1.png.abc123.tmp").write_bytes(b"partial")
+    (tmp_path / "raw" / "done" / ".meta.json.x.tmp").write_bytes(b"{")
+    with open(tmp_path / "raw" / ACKS, "a") as f:
+        f.write('{"name": "ha')
+    temps, moved = store.recover()
+    assert (temps, moved) == (2, 1)
+    assert store.names() == ["done"]
+    assert (tmp_path / "incomplete" / "half" / "im0.png").exists()
+    assert not list((tmp_path / "raw").rglob("*.tmp"))
+    store.save("next", make_frame(3), make_frame(4))
+    assert [a["name"] for a in store.acks()] == ["done", "next"]
+
+
+def test_error_full_disk_leaves_no_partial_pair(small_fs):
+    root = small_fs(64 * 1024)
+    store = RawStore(root / "raw", png_compression=0)
+    big = make_frame(1, shape=(200, 200, 3))  # 120 kB per image, more than the disk holds
+    with pytest.raises(OSError):
+        store.save("big", big, make_frame(2, shape=(200, 200, 3)))
+    assert list((root / "raw").iterdir()) == []
