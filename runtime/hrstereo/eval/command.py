@@ -1,0 +1,108 @@
+"""``hrstereo eval``: argument parsing and the run; the work is in the modules beside this one.
+
+    hrstereo eval DATA --methods sgbm,sgbmur,psmnu,sgbmp --report OUT [--realworld DIR]
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+
+_log = logging.getLogger(__name__)
+
+DEFAULT_METHODS = "sgbm,sgbmur,psmnu,sgbmp"
+
+
+def add_arguments(p):
+    """The ``eval`` subcommand's arguments, on the parser ``p``."""
+    p.add_argument("data", nargs="?",
+                   help="MiddEval3 folder (scene folders with disp0GT.pfm), KITTI 2015 folder "
+                        "(image_2/, image_3/, disp_occ_0/) or synthetic[:COUNT[:WxH]]")
+    p.add_argument("--methods", default=DEFAULT_METHODS,
+                   help=f"comma-separated (default {DEFAULT_METHODS}); --list-methods lists them")
+    p.add_argument("--list-methods", action="store_true", help="list the methods and exit")
+    p.add_argument("--report", help="report folder (created)")
+    p.add_argument("--cases", help="comma-separated case names (default: all)")
+    p.add_argument("--realworld", action="append", default=[], metavar="DIR",
+                   help="a folder with a field pair and its calibration (no ground truth): SGBM "
+                        "and SGBMP side by side with their valid %% (repeatable)")
+    p.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
+    p.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
+    p.add_argument("--tile-width", type=int, default=256, help="figure tile width, px (default 256)")
+    p.add_argument("--no-warmup", action="store_true",
+                   help="time the first call too (default: one untimed call per method first)")
+
+
+def _select(source, cases):
+    if not cases:
+        return source
+    wanted = [c.strip() for c in cases.split(",") if c.strip()]
+    missing = [c for c in wanted if c not in source.names]
+    if missing:
+        raise ConfigError(f"no case {', '.join(missing)} in {source.path}; cases: "
+                          f"{', '.join(source.names)}")
+    from dataclasses import replace
+    return replace(source, names=tuple(wanted))
+
+
+def _model_info(model):
+    from ..guidance import DEFAULT_MODEL
+    from ..guidance.onnx_guide import file_sha256
+    path = Path(model) if model else DEFAULT_MODEL
+    return {"path": str(path), "sha256": file_sha256(path) if path.is_file() else None}
+
+
+def main(args):
+    """Run ``hrstereo eval``; returns the exit status."""
+    from . import methods as registry
+    if args.list_methods:
+        for name, m in registry.METHODS.items():
+            print(f"{name:16s} {m.description}")
+        return 0
+    if not args.report:
+        raise ValueError("--report OUT is required")
+    if args.data is None and not args.realworld:
+        raise ValueError("give DATA, --realworld DIR, or both")
+    from tqdm import tqdm
+
+    from .datasets import open_cases
+    from .figures import GridFigure, write_png
+    from .report import FILES, write_report
+    from .runner import evaluate
+
+    out = Path(args.report)
+    options = {"model": args.model, "threads": args.threads}
+    rows, built, grid = [], {}, None
+    if args.data is not None:
+        source = _select(open_cases(args.data), args.cases)
+        built = registry.build(args.methods, **options)
+        grid = GridFigure(list(built), args.tile_width)
+        (out / "figures").mkdir(parents=True, exist_ok=True)
+
+        def draw(case, disparities, case_rows):
+            notes = {r["method"]: f"{r['method']} b1 {r['bad1']:.1f} inv {r['invalid']:.1f}"
+                     for r in case_rows if r["mask"] == "all"}
+            write_png(out / "figures" / f"{case.name}.png",
+                      grid.row(case.name, case.left, case.gt, disparities, notes))
+
+        _log.info("%s: %d %s cases, methods %s", args.data, len(source), source.kind,
+                  ", ".join(built))
+        bar = lambda cases: tqdm(cases, desc="cases", unit="case", total=len(source),  # noqa: E731
+                                 file=sys.stderr, disable=args.quiet or None)
+        rows = evaluate(source, built, progress=bar, warmup=not args.no_warmup, on_case=draw)
+        write_png(out / FILES["grid"], grid.image())
+    realworld = []
+    if args.realworld:
+        from .methods import make_pipeline
+        from .realworld import run_realworld
+        pipe = make_pipeline(args.model, args.threads)
+        for folder in args.realworld:
+            realworld.append(run_realworld(folder, out / "realworld", pipe))
+    meta = {"data": args.data, "model": _model_info(args.model), "methods_run": list(built),
+            "cases": list(dict.fromkeys(r["scene"] for r in rows))}
+    write_report(out, rows, methods={n: m for n, (m, _) in built.items()}, meta=meta,
+                 grid_written=grid is not None, realworld=realworld)
+    _log.info("report in %s (open %s)", out, out / FILES["html"])
+    return 0

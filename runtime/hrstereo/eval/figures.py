@@ -1,0 +1,154 @@
+"""Figure grids with OpenCV and numpy only (no matplotlib on the drone): one row per case.
+
+Columns: the left image, the ground truth, then each method's disparity and its error map.
+Disparities of a row share one colour scale, the ground truth's range (the paper's figure
+normalises every prediction "with respect to the true disparity"); predictions outside it
+saturate. Error maps share one scale everywhere, 0 to :data:`ERROR_TOP` px.
+Black: no ground truth (or no prediction, in a disparity tile); white in an error tile:
+no prediction where the ground truth is known.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..io import atomic_write
+
+__all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_disparity", "colour_error", "fit_width",
+           "label_tile", "write_png"]
+
+#: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
+ERROR_TOP = 4.0
+_HEADER_H = 28
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def colour_disparity(d, lo, hi):
+    """(H, W, 3) uint8 RGB: TURBO over ``[lo, hi]``, black where ``d`` is not finite."""
+    d = np.asarray(d, np.float32)
+    ok = np.isfinite(d)
+    t = np.clip((np.where(ok, d, lo) - lo) / max(hi - lo, 1e-6), 0, 1)
+    rgb = cv2.applyColorMap((t * 255 + 0.5).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+    rgb = np.ascontiguousarray(rgb)
+    rgb[~ok] = 0
+    return rgb
+
+
+def colour_error(d, gt, top=ERROR_TOP):
+    """(H, W, 3) uint8 RGB of ``|d - gt|``: VIRIDIS over ``[0, top]``; black where the ground
+    truth is unknown, white where it is known and nothing was predicted."""
+    known = np.isfinite(gt)
+    pred = np.isfinite(d)
+    err = np.where(known & pred, np.abs(d - gt), 0).astype(np.float32)
+    t = np.clip(err / top, 0, 1)
+    rgb = np.ascontiguousarray(
+        cv2.applyColorMap((t * 255 + 0.5).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1])
+    rgb[~known] = 0
+    rgb[known & ~pred] = 255
+    return rgb
+
+
+def as_rgb(img):
+    """An image as (H, W, 3) uint8 RGB (grey repeated, 16-bit reduced to its top byte)."""
+    img = np.asarray(img)
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img
+
+
+def label_tile(tile, text, scale=0.45):
+    """Write ``text`` at the top left of ``tile`` on a dark band (in place)."""
+    (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
+    tile[:h + base + 6, :min(w + 8, tile.shape[1])] //= 3
+    cv2.putText(tile, text, (4, h + 3), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def fit_width(img, width):
+    """``img`` resized to ``width`` px wide, aspect kept."""
+    h, w = img.shape[:2]
+    if w == width:
+        return img.copy()
+    return cv2.resize(img, (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA
+                      if width < w else cv2.INTER_NEAREST)
+
+
+class GridFigure:
+    """Rows added one case at a time; :meth:`image` stacks them under a column header.
+
+    Parameters
+    ----------
+    methods : list of str
+        Method names, in column order.
+    tile_width : int
+        Every tile is resized to this width (nearest-neighbour never invents values when
+        up-sizing; area-averaging when down-sizing).
+    """
+
+    def __init__(self, methods, tile_width=256):
+        if not methods:
+            raise ValueError("a grid needs at least one method")
+        if not 32 <= tile_width <= 4096:
+            raise ValueError(f"tile_width must be in [32, 4096], got {tile_width}")
+        self.methods = list(methods)
+        self.tile_width = int(tile_width)
+        self.columns = ["left", "ground truth"] + [
+            f"{m}{s}" for m in self.methods for s in ("", f" error 0..{ERROR_TOP:g} px")]
+        self.rows = []
+
+    def row(self, name, left, gt, disparities, notes=None):
+        """Draw and keep one case's row; returns it as (h, W, 3) uint8 RGB.
+
+        Parameters
+        ----------
+        name : str
+        left : (H, W[, 3]) ndarray
+        gt : (H, W) float ndarray, NaN = unknown
+        disparities : dict of method name to (H, W) float ndarray
+        notes : dict of method name to str, optional
+            A short line for the method's tile (e.g. its bad1 and invalid).
+        """
+        notes = notes or {}
+        lo, hi = (float(np.nanmin(gt)), float(np.nanmax(gt))) if np.isfinite(gt).any() \
+            else (0.0, 1.0)
+        tiles = [(as_rgb(left), f"{name}"), (colour_disparity(gt, lo, hi), f"{lo:.0f}..{hi:.0f} px")]
+        for m in self.methods:
+            d = disparities[m]
+            tiles.append((colour_disparity(d, lo, hi), notes.get(m, m)))
+            tiles.append((colour_error(d, gt), None))
+        out = []
+        for img, text in tiles:
+            t = fit_width(img, self.tile_width)
+            if text:
+                label_tile(t, text)
+            out.append(t)
+        h = max(t.shape[0] for t in out)
+        out = [np.pad(t, ((0, h - t.shape[0]), (0, 0), (0, 0))) for t in out]
+        row = np.concatenate(out, axis=1)
+        self.rows.append(row)
+        return row
+
+    def header(self):
+        band = np.full((_HEADER_H, self.tile_width * len(self.columns), 3), 255, np.uint8)
+        for i, text in enumerate(self.columns):
+            cv2.putText(band, text, (i * self.tile_width + 6, _HEADER_H - 9), _FONT, 0.5,
+                        (0, 0, 0), 1, cv2.LINE_AA)
+        return band
+
+    def image(self):
+        """The header and every row so far, (H, W, 3) uint8 RGB; rows split by a white line."""
+        if not self.rows:
+            raise ValueError("no rows yet")
+        sep = np.full((2, self.rows[0].shape[1], 3), 255, np.uint8)
+        parts = [self.header()]
+        for r in self.rows:
+            parts += [r, sep]
+        return np.concatenate(parts[:-1], axis=0)
+
+
+def write_png(path, rgb):
+    """Write an RGB uint8 image as PNG, atomically."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise ValueError(f"cannot encode {path} as PNG")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())

@@ -1,0 +1,93 @@
+"""Run every method on every case and score it: one row per (case, method, mask)."""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from .metrics import MASKS, METRIC_KEYS, disparity_metrics
+
+_log = logging.getLogger(__name__)
+
+#: Keys of a result row, in the order results.json and metrics.csv give them.
+ROW_KEYS = ("scene", "method", "mask", "bad0.5", "bad1", "bad2", "bad4", "invalid", "avgErr",
+            "rms", "stdErr", "A50", "A90", "A99", "time")
+
+
+def _run(method, run, case):
+    if method.needs_gt:
+        return run(case.left, case.right, case.num_disparities, gt=case.gt)
+    return run(case.left, case.right, case.num_disparities)
+
+
+def run_method(method, run, case):
+    """``(disparity, seconds)`` of one method on one case; checks what the method returned.
+
+    Raises
+    ------
+    ValueError
+        If the method returns anything but an (H, W) float disparity of the case's size.
+    """
+    t0 = time.perf_counter()
+    d = _run(method, run, case)
+    seconds = time.perf_counter() - t0
+    if not isinstance(d, np.ndarray) or d.shape != case.gt.shape or d.dtype.kind != "f":
+        raise ValueError(f"method {method.name} returned {type(d).__name__} "
+                         f"{getattr(d, 'shape', '')} {getattr(d, 'dtype', '')} for {case.name}; "
+                         f"expected an {case.gt.shape} float disparity")
+    return d.astype(np.float32, copy=False), seconds
+
+
+def score(case, method_name, disparity, seconds):
+    """The rows (one per mask) of one disparity map; predictions clipped to the case's range as
+    the Middlebury SDK clips to ``ndisp``."""
+    rows = []
+    for which in MASKS:
+        m = disparity_metrics(disparity, case.gt, case.mask, which,
+                              max_disparity=case.num_disparities)
+        row = {"scene": case.name, "method": method_name, "mask": which}
+        row.update({k: m[k] for k in METRIC_KEYS})
+        row["time"] = seconds
+        row["n"] = m["n"]
+        rows.append(row)
+    return rows
+
+
+def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
+    """Score ``methods`` on every case of ``source``.
+
+    Parameters
+    ----------
+    source : iterable of Case, with ``len``
+    methods : dict of name to (Method, run)
+        As :func:`hrstereo.eval.methods.build` returns.
+    progress : callable, optional
+        Wraps the iteration over cases (e.g. ``tqdm``).
+    warmup : bool
+        Run each method once on the first case before timing it, so one-time costs (model
+        session start, first allocations) stay out of the time column.
+    on_case : callable, optional
+        ``on_case(case, {name: disparity}, rows)`` after each case, with that case's rows
+        (figures are drawn from it, so the disparities of earlier cases need not be kept).
+
+    Returns
+    -------
+    list of dict
+        Keys :data:`ROW_KEYS` plus ``n`` (evaluated pixels).
+    """
+    rows = []
+    cases = progress(source) if progress is not None else source
+    for i, case in enumerate(cases):
+        out, mine = {}, []
+        for name, (method, run) in methods.items():
+            if warmup and i == 0:
+                run_method(method, run, case)
+            d, seconds = run_method(method, run, case)
+            out[name] = d
+            mine.extend(score(case, name, d, seconds))
+            _log.debug("%s %s: %.2f s", case.name, name, seconds)
+        rows.extend(mine)
+        if on_case is not None:
+            on_case(case, out, mine)
+    return rows

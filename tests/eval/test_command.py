@@ -1,0 +1,105 @@
+"""``hrstereo eval`` end to end on generated scenes: every report file, the schema, the ordering."""
+import csv
+import json
+
+import cv2
+import pytest
+
+from hrstereo import __version__
+from hrstereo.cli import main
+from hrstereo.eval.runner import ROW_KEYS
+
+SCENES = "synthetic:2:128x96"
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    assert main(["-q", "eval", SCENES, "--methods", "gt,gt-noisy,sgbm,sgbmur", "--report",
+                 str(out), "--tile-width", "64"]) == 0
+    return out
+
+
+def test_every_file(report):
+    for f in ("results.json", "table1.md", "metrics.csv", "table1_all.csv", "table1_nonocc.csv",
+              "index.html", "figures/grid.png", "figures/scene000.png", "figures/scene001.png"):
+        assert (report / f).is_file(), f
+
+
+def test_results_schema(report):
+    r = json.loads((report / "results.json").read_text())
+    assert r["software"]["hrstereo"] == __version__
+    assert len(r["model"]["sha256"]) == 64
+    assert r["data"] == SCENES and r["cases"] == ["scene000", "scene001"]
+    rows = r["results"]
+    assert len(rows) == 2 * 4 * 2
+    assert all(list(row) == list(ROW_KEYS) for row in rows)
+    assert {row["mask"] for row in rows} == {"all", "nonocc"}
+    assert all(isinstance(row[k], (int, float)) for row in rows for k in ROW_KEYS[3:])
+    assert r["counts"]["all"] is None  # no sgbmp in this run
+
+
+def test_ground_truth_beats_noisy(report):
+    rows = json.loads((report / "results.json").read_text())["results"]
+    by = {(x["scene"], x["method"], x["mask"]): x for x in rows}
+    for scene in ("scene000", "scene001"):
+        for mask in ("all", "nonocc"):
+            gt, noisy = by[(scene, "gt", mask)], by[(scene, "gt-noisy", mask)]
+            assert all(gt[k] == 0 for k in ROW_KEYS[3:-1])
+            for k in ("bad0.5", "bad1", "invalid", "avgErr", "rms", "stdErr", "A50"):
+                assert gt[k] < noisy[k], (scene, mask, k)
+            assert noisy["avgErr"] == pytest.approx(0.8, abs=0.05)  # E|N(0, 1)|
+            # OpenCV leaves its leftmost columns and occlusions invalid
+            assert by[(scene, "sgbm", mask)]["invalid"] > noisy["invalid"]
+
+
+def test_tables_and_csv(report):
+    md = (report / "table1.md").read_text()
+    assert md.count("## Table I") == 2 and "| scene000 | gt | **0.00** |" in md
+    with open(report / "table1_all.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["scene", "method", "bad1", "invalid", "avgErr", "stdErr", "time"]
+    assert len(rows) == 3 * 4 and rows[-1]["scene"] == "average"
+    with open(report / "metrics.csv") as f:
+        assert len(list(csv.DictReader(f))) == 16
+    html = (report / "index.html").read_text()
+    assert "figures/grid.png" in html and html.count("<table>") == 2
+
+
+def test_grid_layout(report):
+    grid = cv2.imread(str(report / "figures/grid.png"))
+    row = cv2.imread(str(report / "figures/scene000.png"))
+    assert grid.shape[1] == row.shape[1] == 64 * (2 + 2 * 4)
+    assert grid.shape[0] == 28 + 2 * row.shape[0] + 2  # header, two rows, one separator
+
+
+@pytest.mark.slow
+def test_pipeline_methods(tmp_path):
+    # the built-in model on one small scene; both guided methods and the guide alone
+    assert main(["-q", "eval", "synthetic:1:160x96", "--methods", "psmnu,sgbmp,sgbmp-noprior,sgbm",
+                 "--report", str(tmp_path), "--no-warmup", "--threads", "1"]) == 0
+    r = json.loads((tmp_path / "results.json").read_text())
+    by = {(x["method"], x["mask"]): x for x in r["results"]}
+    assert by[("psmnu", "all")]["invalid"] == 0       # dense
+    assert by[("sgbmp", "all")]["invalid"] < 100 and by[("sgbmp", "all")]["time"] > 0
+    assert r["counts"]["all"]["rivals"] == ["psmnu", "sgbm"]
+
+
+def test_list_methods(capsys):
+    assert main(["eval", "--list-methods"]) == 0
+    assert "sgbmp-noprior" in capsys.readouterr().out
+
+
+def test_error_unknown_method(tmp_path, capsys):
+    assert main(["eval", SCENES, "--methods", "sgbm,nope", "--report", str(tmp_path)]) == 2
+    assert "unknown method 'nope'" in capsys.readouterr().err
+
+
+def test_error_unknown_case(tmp_path, capsys):
+    assert main(["eval", SCENES, "--cases", "scene009", "--report", str(tmp_path)]) == 2
+    assert "no case scene009" in capsys.readouterr().err
+
+
+def test_error_no_report(capsys):
+    assert main(["eval", SCENES]) == 2
+    assert "--report OUT is required" in capsys.readouterr().err

@@ -1,0 +1,78 @@
+"""The method registry and the OpenCV methods' parameters."""
+import cv2
+import numpy as np
+import pytest
+
+from hrstereo.eval import methods as reg
+from hrstereo.synthetic import make_scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(96, 160, seed=7, min_disparity=4, max_disparity=40)
+
+
+def test_sgbm_is_opencv_with_the_papers_parameters(scene):
+    d = reg.sgbm_disparity(scene.left, scene.right, 41)
+    ref = cv2.StereoSGBM_create(0, 48, 7, P1=1000, P2=4000, disp12MaxDiff=2, preFilterCap=31,
+                                uniquenessRatio=10, speckleWindowSize=39,
+                                speckleRange=4).compute(scene.left, scene.right)
+    assert d.dtype == np.float32 and d.shape == scene.disparity.shape
+    assert np.array_equal(np.isnan(d), ref < 0)
+    assert np.array_equal(d[ref >= 0], ref[ref >= 0] / 16.0)
+
+
+def test_sgbmur_keeps_more(scene):
+    built = reg.build("sgbm,sgbmur")
+    d10 = built["sgbm"][1](scene.left, scene.right, 48)
+    d0 = built["sgbmur"][1](scene.left, scene.right, 48)
+    assert np.isfinite(d0).sum() > np.isfinite(d10).sum()
+
+
+def test_gt_methods(scene):
+    built = reg.build(["gt", "gt-noisy"])
+    gt = scene.disparity_visible
+    assert np.array_equal(built["gt"][1](None, None, 48, gt=gt), gt)
+    noisy = built["gt-noisy"][1](None, None, 48, gt=gt)
+    assert 0.02 < np.isnan(noisy).mean() < 0.08
+    assert np.nanstd(noisy - gt) == pytest.approx(1.0, rel=0.1)
+    assert built["gt"][0].needs_gt and built["gt"][0].dense
+
+
+def test_registry_extends():
+    @reg.register("test-const", "a constant disparity")
+    def _const(**_):
+        return lambda left, right, num_disparities: np.full(left.shape[:2], 3, np.float32)
+    try:
+        (m, run), = reg.build("test-const", model=None, threads=None).values()
+        assert m.description == "a constant disparity" and not m.dense
+        assert run(np.zeros((4, 5), np.uint8), None, 16).shape == (4, 5)
+        with pytest.raises(ValueError, match="already registered"):
+            reg.register("test-const", "again")(_const)
+    finally:
+        del reg.METHODS["test-const"]
+
+
+def test_paper_methods_registered():
+    assert {"sgbm", "sgbmur", "psmnu", "sgbmp", "sgbmp-noprior"} <= set(reg.METHODS)
+    assert reg.METHODS["psmnu"].dense and not reg.METHODS["sgbmp"].dense
+
+
+def test_error_unknown_method():
+    with pytest.raises(ValueError, match="unknown method 'sgmb'; known: sgbm"):
+        reg.build("sgmb")
+
+
+def test_error_repeated_method():
+    with pytest.raises(ValueError, match="given twice"):
+        reg.build("sgbm,sgbm")
+
+
+def test_error_no_method():
+    with pytest.raises(ValueError, match="no method"):
+        reg.build(" , ")
+
+
+def test_error_unknown_opencv_parameter(scene):
+    with pytest.raises(ValueError, match="uniqueness"):
+        reg.sgbm_disparity(scene.left, scene.right, 48, uniqueness=0)

@@ -1,0 +1,110 @@
+"""Middlebury v3 metrics on hand-built arrays; every expected value is worked out by hand."""
+import math
+
+import numpy as np
+import pytest
+
+from hrstereo.eval.metrics import METRIC_KEYS, disparity_metrics, evaluation_mask
+from hrstereo.synthetic import make_scene
+
+INF, NAN = np.inf, np.nan
+# 8 pixels with ground truth (one inf); 6 predicted, |err| = 0, .6, 1.5, 3, 5, .2
+GT = np.array([[10, 10, 10], [10, 10, INF], [10, 10, 10]], np.float64)
+D = np.array([[10, 10.6, 11.5], [13, NAN, 5], [15, 10.2, NAN]], np.float64)
+MASK = np.array([[255, 255, 128], [255, 255, 0], [128, 255, 255]], np.uint8)
+
+
+class TestDisparityMetrics:
+    def test_all_by_hand(self):
+        m = disparity_metrics(D, GT)
+        assert m["n"] == 8 and m["coverage"] == pytest.approx(100 * 8 / 9)
+        # bad: % of all 8 evaluated pixels, predicted and over the threshold
+        assert m["bad0.5"] == pytest.approx(50.0)     # .6 1.5 3 5
+        assert m["bad1"] == pytest.approx(37.5)       # 1.5 3 5
+        assert m["bad2"] == pytest.approx(25.0)       # 3 5
+        assert m["bad4"] == pytest.approx(12.5)       # 5
+        assert m["invalid"] == pytest.approx(25.0)    # 2 of 8
+        assert m["totbad1"] == pytest.approx(62.5)
+        assert m["totbad0.5"] == pytest.approx(75.0)
+        # over the 6 predicted pixels
+        assert m["avgErr"] == pytest.approx(10.3 / 6)
+        assert m["rms"] == pytest.approx(math.sqrt(36.65 / 6))
+        assert m["stdErr"] == pytest.approx(math.sqrt(36.65 / 6 - (10.3 / 6) ** 2))
+        # sorted 0 .2 .6 1.5 3 5, linear interpolation at q * (6 - 1)
+        assert m["A50"] == pytest.approx(1.05)
+        assert m["A90"] == pytest.approx(4.0)
+        assert m["A99"] == pytest.approx(4.9)
+        assert set(METRIC_KEYS) <= set(m)
+        assert all(type(m[k]) is float for k in METRIC_KEYS)
+
+    def test_nonocc_by_hand(self):
+        m = disparity_metrics(D, GT, MASK, "nonocc")
+        # mask 255 at (0,0) (0,1) (1,0) (1,1) (2,1) (2,2): |err| 0 .6 3 - .2 -
+        assert m["n"] == 6
+        assert m["invalid"] == pytest.approx(100 * 2 / 6)
+        assert m["bad1"] == pytest.approx(100 * 1 / 6)
+        assert m["bad0.5"] == pytest.approx(100 * 2 / 6)
+        assert m["avgErr"] == pytest.approx(3.8 / 4)
+
+    def test_all_with_mask_drops_mask_zero(self):
+        m = disparity_metrics(D, GT, MASK, "all")
+        assert m["n"] == 8  # the mask's 0 is where the ground truth is inf anyway
+        mask = MASK.copy()
+        mask[2, 0] = 0      # drop the |err| = 5 pixel
+        m = disparity_metrics(D, GT, mask, "all")
+        assert m["n"] == 7 and m["bad4"] == 0.0 and m["avgErr"] == pytest.approx(5.3 / 5)
+
+    def test_clipping_to_range_as_the_sdk(self):
+        m = disparity_metrics(D, GT, max_disparity=12)
+        # 13 and 15 become 12: |err| 0 .6 1.5 2 2 .2
+        assert m["bad2"] == 0.0 and m["bad1"] == pytest.approx(37.5)
+        assert m["avgErr"] == pytest.approx(6.3 / 6)
+        d = np.full_like(GT, -3.0)
+        assert disparity_metrics(d, GT, max_disparity=12)["avgErr"] == pytest.approx(10.0)
+
+    @pytest.mark.parametrize("dtype", [np.float32, np.float64])
+    def test_ground_truth_scores_zero(self, dtype):
+        s = make_scene(64, 96, seed=3)
+        mask = np.where(s.occlusion, 128, 255).astype(np.uint8)
+        for which in ("all", "nonocc"):
+            m = disparity_metrics(s.disparity_visible.astype(dtype), s.disparity_visible, mask,
+                                  which)
+            assert all(m[k] == 0.0 for k in METRIC_KEYS), m
+            assert m["n"] == (mask == 255).sum() if which == "nonocc" else m["n"] == mask.size
+
+    def test_nothing_predicted(self):
+        m = disparity_metrics(np.full_like(GT, NAN), GT)
+        assert m["invalid"] == 100.0 and m["bad1"] == 0.0 and m["totbad1"] == 100.0
+        assert math.isnan(m["avgErr"]) and math.isnan(m["A50"])
+
+    def test_inf_prediction_is_invalid(self):
+        d = D.copy()
+        d[np.isnan(d)] = INF
+        assert disparity_metrics(d, GT)["invalid"] == pytest.approx(25.0)
+
+    def test_error_no_pixel(self):
+        with pytest.raises(ValueError, match="no pixel to evaluate"):
+            disparity_metrics(D, np.full_like(GT, INF))
+
+    def test_error_shape(self):
+        with pytest.raises(ValueError, match="shape"):
+            disparity_metrics(D[:2], GT)
+
+
+class TestEvaluationMask:
+    def test_masks(self):
+        assert evaluation_mask(GT).sum() == 8
+        assert evaluation_mask(GT, MASK, "nonocc").sum() == 6
+        assert evaluation_mask(GT, None, "nonocc").sum() == 8  # no mask: nothing to tell apart
+
+    def test_error_which(self):
+        with pytest.raises(ValueError, match="which must be one of"):
+            evaluation_mask(GT, MASK, "occ")
+
+    def test_error_mask_shape(self):
+        with pytest.raises(ValueError, match="mask has shape"):
+            evaluation_mask(GT, MASK[:2])
+
+    def test_error_gt_ndim(self):
+        with pytest.raises(ValueError, match=r"gt must be \(H, W\)"):
+            evaluation_mask(np.zeros((2, 2, 3)))
