@@ -4,6 +4,7 @@
     hrstereo run   LEFT RIGHT --calib F --out DIR       the pipeline on one pair
     hrstereo batch INPUT --out DIR                      the pipeline on many pairs, resumable
     hrstereo match LEFT RIGHT -o OUT.pfm                SGBMP alone on a rectified pair
+    hrstereo eval  DATA --methods M,... --report OUT    methods vs ground truth: tables, figures
 """
 from __future__ import annotations
 
@@ -149,6 +150,11 @@ def cmd_match(args):
     return 0
 
 
+def cmd_eval(args):
+    from .eval.command import main as eval_main
+    return eval_main(args)
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="hrstereo", description="Onboard high-resolution stereo depth.")
     ap.add_argument("--version", action="version", version=f"hrstereo {__version__}")
@@ -192,6 +198,11 @@ def build_parser():
     p.add_argument("--preview", help="also write a colour PNG")
     _add_matcher_options(p)
     p.set_defaults(func=cmd_match)
+
+    from .eval.command import add_arguments as eval_arguments
+    p = sub.add_parser("eval", help="methods against ground truth: Table I, figures, HTML report")
+    eval_arguments(p)
+    p.set_defaults(func=cmd_eval)
     return ap
 
 
