@@ -544,3 +544,76 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
         best = _imax(best, rowmax[r])
     free(rowmax)
     return best
+
+
+def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
+                  const int64_t[::1] off, int32_t[:, ::1] best_d, float[:, ::1] best_cost,
+                  float[:, ::1] second_cost, float[:, ::1] curvature, float[:, ::1] lr_diff):
+    """Per-pixel evidence of the aggregated cost S, for confidence measures.
+
+    For each pixel's band (no prior): the winning disparity ``best_d`` and its cost, the lowest
+    cost more than one disparity away from the winner (``second_cost``; the winner's own when
+    the band has no such entry), the curvature ``S[d-1] + S[d+1] - 2 S[d]`` at the winner (0 at
+    a band edge), and the left-right disagreement ``|d - d_right(x - d)|`` in whole disparities,
+    with the right view's winners taken along the same diagonals as :func:`select` does (-1
+    where the right pixel has no winner). Pixels with an empty band get best_d = INT32_MIN and
+    NaN everywhere else. Separate from :func:`select`, so the matcher's default path pays nothing.
+    """
+    cdef int H = lo.shape[0], W = lo.shape[1]
+    cdef int y, x, n, i, best, lo_p, xr, dr
+    cdef float minS, sec, v
+    cdef float *d2cost
+    cdef int32_t *d2
+    cdef const cost_t *Sp
+    cdef float nan = float("nan")
+    with nogil, parallel(num_threads=_num_threads):
+        d2cost = <float*>malloc(W * sizeof(float))
+        d2 = <int32_t*>malloc(W * sizeof(int32_t))
+        for y in prange(H, schedule='dynamic'):
+            for x in range(W):
+                d2[x] = -2147483647 - 1
+                d2cost[x] = 3.0e38
+            for x in range(W - 1, -1, -1):
+                n = hi[y, x] - lo[y, x]
+                if n <= 0:
+                    best_d[y, x] = -2147483647 - 1
+                    best_cost[y, x] = nan
+                    second_cost[y, x] = nan
+                    curvature[y, x] = nan
+                    continue
+                lo_p = lo[y, x]
+                Sp = &S[off[y * W + x]]
+                best = 0
+                minS = Sp[0]
+                for i in range(1, n):
+                    if Sp[i] < minS:
+                        minS = Sp[i]
+                        best = i
+                sec = 3.0e38
+                for i in range(n):
+                    if (i - best > 1 or best - i > 1) and Sp[i] < sec:
+                        sec = Sp[i]
+                best_d[y, x] = best + lo_p
+                best_cost[y, x] = minS
+                second_cost[y, x] = sec if sec < 1.0e38 else minS
+                if 0 < best < n - 1:
+                    v = <float>Sp[best - 1] + <float>Sp[best + 1] - 2 * minS
+                    curvature[y, x] = v
+                else:
+                    curvature[y, x] = 0
+                xr = x - (best + lo_p)
+                if 0 <= xr < W and d2cost[xr] > minS:
+                    d2cost[xr] = minS
+                    d2[xr] = best + lo_p
+            for x in range(W):
+                lr_diff[y, x] = nan
+                if hi[y, x] <= lo[y, x]:
+                    continue
+                xr = x - best_d[y, x]
+                if 0 <= xr < W and d2[xr] != -2147483647 - 1:
+                    dr = best_d[y, x] - d2[xr]
+                    lr_diff[y, x] = <float>(dr if dr >= 0 else -dr)
+                else:
+                    lr_diff[y, x] = -1
+        free(d2cost)
+        free(d2)

@@ -5,6 +5,7 @@
     hrstereo batch INPUT --out DIR                      the pipeline on many pairs, resumable
     hrstereo match LEFT RIGHT -o OUT.pfm                SGBMP alone on a rectified pair
     hrstereo eval  DATA --methods M,... --report OUT    methods vs ground truth: tables, figures
+    hrstereo serve --config FILE                        the onboard service (systemd)
 """
 from __future__ import annotations
 
@@ -68,9 +69,14 @@ def _param(text):
     return key, value
 
 
-def _add_pipeline_options(p):
+def _add_pipeline_options(p, guide=True):
+    from .guidance import DEFAULT_GUIDE, GUIDES
     g = p.add_argument_group("pipeline")
-    g.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
+    if guide:
+        g.add_argument("--guide", choices=GUIDES, default=None,
+                       help=f"guidance source (default: psmnu with --model, else {DEFAULT_GUIDE})")
+    g.add_argument("--model", help="PSMNU ONNX model for the psmnu and fused guides (default: "
+                   "the built-in one)")
     g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
                    help="any stage parameter, e.g. occlusion_sigma=12 (repeatable)")
@@ -90,7 +96,7 @@ def _pipeline_params(args):
 
 def _pipeline(args):
     from .pipeline import Pipeline
-    return Pipeline(model=args.model, **_pipeline_params(args))
+    return Pipeline(model=args.model, guide=args.guide, **_pipeline_params(args))
 
 
 def cmd_demo(args):
@@ -167,10 +173,11 @@ def build_parser():
     p.add_argument("--size", type=_parse_size, default=(4112, 3008),
                    help="WIDTHxHEIGHT (default 4112x3008)")
     p.add_argument("--seed", type=int, default=11)
-    p.add_argument("--guide", choices=["auto", "model", "simulated"], default="auto",
-                   help="auto (default): the model if installed, else a simulated guide")
+    p.add_argument("--guide", choices=["auto", "psmnu", "coarse", "fused", "model", "simulated"],
+                   default="auto", help="auto (default): the default guide, or a simulated one "
+                   "where that needs a model that is not installed; model = psmnu")
     p.add_argument("--no-ply", action="store_true", help="skip the point cloud")
-    _add_pipeline_options(p)
+    _add_pipeline_options(p, guide=False)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("run", help="the whole pipeline on one rectified (or raw + YAML) pair")
@@ -203,6 +210,9 @@ def build_parser():
     p = sub.add_parser("eval", help="methods against ground truth: Table I, figures, HTML report")
     eval_arguments(p)
     p.set_defaults(func=cmd_eval)
+
+    from .service.command import add_parser as add_serve_parser
+    add_serve_parser(sub)
     return ap
 
 

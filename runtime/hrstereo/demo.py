@@ -2,8 +2,9 @@
 
 Concrete-like textured slanted planes, a beam and a pillar crossing the image, and objects in
 front, with disparities of about 100-1000 px and exact ground truth (:mod:`hrstereo.synthetic`).
-Guidance comes from the built-in PSMNU model; where it is not installed (or ``guide="simulated"``)
-from a simulated guide, and the summary says so.
+Guidance comes from the default guide (:data:`hrstereo.guidance.DEFAULT_GUIDE`) or the one named;
+where a guide needs the PSMNU model and it is not installed, ``"auto"`` falls back to a simulated
+guide, and the summary says so.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
-from .guidance import FixedGuide, simulated_guide
+from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
 from .io import Calibration, atomic_write, write_pfm
 from .pipeline import Pipeline, write_outputs
 from .synthetic import make_scene
@@ -53,11 +54,14 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
 
     Parameters
     ----------
-    guide : {"auto", "model", "simulated"}
-        "auto": the model if it can be loaded, else the simulated guide (with a warning).
+    guide : {"auto", "psmnu", "coarse", "fused", "model", "simulated"}
+        "auto": the default guide, or the simulated one (with a warning) where that needs a model
+        that cannot be loaded; "model" is "psmnu".
     """
-    if guide not in ("auto", "model", "simulated"):
-        raise ValueError(f"guide must be auto, model or simulated, got {guide!r}")
+    choices = ("auto", *GUIDES, "model", "simulated")
+    if guide not in choices:
+        raise ValueError(f"guide must be one of {', '.join(choices)}, got {guide!r}")
+    name = {"auto": DEFAULT_GUIDE, "model": "psmnu"}.get(guide, guide)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = size
@@ -68,9 +72,9 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
     pipe, kind = None, "simulated"
     if guide != "simulated":
         try:
-            pipe, kind = Pipeline(model=model, **params), "psmnu"
+            pipe, kind = Pipeline(model=model, guide=name, **params), name
         except ModelError as e:
-            if guide == "model":
+            if guide != "auto":
                 raise
             _log.warning("%s; the demo uses a simulated guide instead (ground truth spoiled like an "
                          "up-sampled network output)", e)

@@ -180,6 +180,26 @@ class SGBMP:
         ValueError
             Mismatched shapes, negative sigma or an image too small for the block.
         """
+        return self._run(left, right, y, sigma, evidence=False)[0]
+
+    def compute_evidence(self, left, right, y=None, sigma=None):
+        """:meth:`compute`, plus the aggregated cost's evidence about each pixel's winner.
+
+        Returns
+        -------
+        disparity : (H, W) float32 ndarray
+            As :meth:`compute`.
+        evidence : dict of str to (H, W) ndarray
+            From the aggregated cost S of each band, without the prior: ``best`` (int32 winning
+            disparity), ``best_cost``, ``second_cost`` (lowest S more than one disparity from the
+            winner), ``curvature`` (``S[d-1] + S[d+1] - 2 S[d]``, 0 at a band edge) and
+            ``lr_diff`` (whole-disparity left-right disagreement, -1 where the right view has no
+            winner); float32, NaN where a pixel has no band. Costs are in S's units (they grow
+            with ``paths``, ``P1``/``P2`` and ``cost_scale``).
+        """
+        return self._run(left, right, y, sigma, evidence=True)
+
+    def _run(self, left, right, y, sigma, evidence):
         left8, right8 = _check_pair(left, right)
         h, w = left8.shape[:2]
         if min(h, w) < self.block_size:
@@ -188,8 +208,8 @@ class SGBMP:
         if guided:
             y, sigma = _check_guide(y, sigma, (h, w))
         lo, hi = self.ranges(h, w, y, sigma)
-        fixed = self._match(left8, right8, lo, hi, y, sigma, guided)
-        return self._postfilter(fixed)
+        fixed, ev = self._match(left8, right8, lo, hi, y, sigma, guided, evidence)
+        return self._postfilter(fixed), ev
 
     def ranges(self, h, w, y=None, sigma=None):
         """Per-pixel search ranges ``[lo, hi)`` as (H, W) int32 arrays.
@@ -206,7 +226,7 @@ class SGBMP:
                            int(self.min_disparity), int(self.max_disparity), lo, hi)
         return lo, hi
 
-    def _match(self, left8, right8, lo, hi, y, sigma, guided):
+    def _match(self, left8, right8, lo, hi, y, sigma, guided, evidence=False):
         h, w = lo.shape
         cn = 1 if left8.ndim == 2 else 3
         r = self.block_size // 2
@@ -239,7 +259,14 @@ class SGBMP:
                       float(self.lambda_s), float(self.lambda_d), ratio,
                       int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
                       int(self.min_disparity), disp, max_w)
-        return disp
+        ev = None
+        if evidence:
+            ev = {"best": np.empty((h, w), np.int32)}
+            for k in ("best_cost", "second_cost", "curvature", "lr_diff"):
+                ev[k] = np.empty((h, w), np.float32)
+            _sgbmp.cost_evidence(S, lo, hi, off, ev["best"], ev["best_cost"], ev["second_cost"],
+                                 ev["curvature"], ev["lr_diff"])
+        return disp, ev
 
     def _postfilter(self, fixed):
         invalid = (self.min_disparity - 1) * DISP_SCALE

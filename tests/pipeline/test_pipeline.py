@@ -112,7 +112,7 @@ class TestErrors:
         import hrstereo.guidance.onnx_guide as og
         monkeypatch.setattr(og, "DEFAULT_MODEL", tmp_path / "psmnu_small.onnx")
         with pytest.raises(ModelError, match="built-in model has not been installed"):
-            Pipeline()
+            Pipeline(guide="psmnu")
 
     def test_error_mismatched_arrays(self, pipe):
         a = np.zeros((32, 48, 3), np.uint8)

@@ -1,7 +1,11 @@
 """Sources of the guide (y, sigma) that SGBMP searches around."""
+from .coarse import CoarseGuide
 from .fixed import FixedGuide
+from .fused import FusedGuide, full_resolution, fuse
 from .onnx_guide import DEFAULT_MODEL, LowResGuide, OnnxGuide, available_providers
+from .registry import DEFAULT_GUIDE, GUIDES, make_guide
 from .simulated import simulated_guide
 
-__all__ = ["DEFAULT_MODEL", "FixedGuide", "LowResGuide", "OnnxGuide", "available_providers",
-           "simulated_guide"]
+__all__ = ["CoarseGuide", "DEFAULT_GUIDE", "DEFAULT_MODEL", "FixedGuide", "FusedGuide", "GUIDES",
+           "LowResGuide", "OnnxGuide", "available_providers", "full_resolution", "fuse",
+           "make_guide", "simulated_guide"]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..guidance import OnnxGuide
+from ..guidance import make_guide as _make_named_guide
 from ._params import StageParams, check_number
 
 
@@ -25,10 +25,12 @@ class GuidanceParams(StageParams):
             raise TypeError("GuidanceParams.providers must be a tuple of provider names")
 
 
-def make_guide(model=None, params=GuidanceParams()):
-    """The PSMNU guide for ``model`` (the built-in one when None). Raises ModelError."""
-    return OnnxGuide(model, threads=params.threads,
-                     providers=None if params.providers is None else tuple(params.providers))
+def make_guide(model=None, params=GuidanceParams(), name="psmnu", num_disparities=None):
+    """The guide called ``name`` ("psmnu", "coarse" or "fused"; PSMNU from ``model``, the
+    built-in one when None). Raises ModelError, or ValueError for an unknown name."""
+    return _make_named_guide(name, model=model, threads=params.threads,
+                             providers=None if params.providers is None else tuple(params.providers),
+                             num_disparities=num_disparities)
 
 
 def guidance(guide, left, right):

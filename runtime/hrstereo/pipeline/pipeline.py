@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
+from ..guidance import DEFAULT_GUIDE
 from ..sgbmp import SGBMP
 from .depth import DepthParams, depth
 from .guidance import GuidanceParams, guidance, make_guide
@@ -60,15 +61,16 @@ class Result:
 
 
 class Pipeline:
-    """PSMNU guidance and SGBMP for rectified pairs.
+    """Guidance and SGBMP for rectified pairs.
 
     Parameters
     ----------
     model : str or os.PathLike, optional
-        PSMNU ONNX model; the built-in one when None.
-    guide : object with ``predict(left, right) -> LowResGuide``, optional
-        Another guidance source (for example :class:`hrstereo.guidance.FixedGuide`); replaces
-        the model.
+        PSMNU ONNX model for the "psmnu" and "fused" guides; the built-in one when None.
+    guide : str, or object with ``predict(left, right) -> LowResGuide``, optional
+        A guide by name, "psmnu", "coarse" or "fused" (:mod:`hrstereo.guidance.registry`), or
+        any guidance source (for example :class:`hrstereo.guidance.FixedGuide`). Default: "psmnu"
+        when a model is given, else :data:`hrstereo.guidance.DEFAULT_GUIDE`.
     **params
         Any field of the stages' parameter classes (:data:`STAGES`) or of
         :class:`hrstereo.sgbmp.SGBMP` (``num_disparities`` defaults to the guide's range).
@@ -105,7 +107,15 @@ class Pipeline:
             SGBMP(**{"num_disparities": 16, **matcher})  # validate now, not on the first pair
         except (ValueError, TypeError) as e:
             raise ConfigError(str(e)) from e
-        self.guide = guide if guide is not None else make_guide(model, self.params["guidance"])
+        if guide is None:
+            guide = "psmnu" if model is not None else DEFAULT_GUIDE
+        if isinstance(guide, str):
+            try:
+                guide = make_guide(model, self.params["guidance"], guide,
+                                   matcher.get("num_disparities"))
+            except ValueError as e:
+                raise ConfigError(str(e)) from e
+        self.guide = guide
 
     def describe(self):
         """Parameters of every stage and of the matcher, as plain values (for the sidecar)."""
@@ -113,6 +123,7 @@ class Pipeline:
         out["sgbmp"] = dict(self._matcher_kw)
         out["model"] = {"path": str(self.guide.path) if self.guide.path else None,
                         "sha256": self.guide.sha256}
+        out["guide"] = getattr(self.guide, "name", type(self.guide).__name__)
         return out
 
     def process(self, left, right, calib=None):

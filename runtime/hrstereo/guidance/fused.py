@@ -1,0 +1,108 @@
+"""The ``fused`` guide: PSMNU and the coarse guide combined per pixel by their sigmas.
+
+Both guides are brought to one grid, the finer of their two (in that grid's pixels: a guide's y and
+sigma are multiplied by its old width over the new one). Then, per pixel, with ``d = |y1 - y2|``
+and ``s = sqrt(s1^2 + s2^2)``:
+
+- **agree** (``d <= K * s``, K = 3, the band's own lambda_b): inverse-variance weighting,
+  ``y = (y1/s1^2 + y2/s2^2) / (1/s1^2 + 1/s2^2)``, ``sigma = (1/s1^2 + 1/s2^2) ** -0.5``;
+- **disagree** (``d > K * s``): one of them is wrong and neither says which, so take the source
+  with the lower sigma and widen its sigma to ``max(s_low, d / K)``: the band ``y +- 3 sigma``
+  then still reaches the other source's ``y``. At the boundary ``d = K * s`` this is ``s``, at
+  least the lower sigma, so the band never shrinks by disagreeing;
+- **one source** where the other has NaN (no opinion): that one, unchanged; NaN where both are.
+
+A sigma of 0 counts as a very confident source (it is floored at 1e-6 before the weights).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .onnx_guide import LowResGuide
+
+#: Agreement threshold, in combined sigmas; equal to SGBMP's lambda_b.
+K = 3.0
+_TINY = np.float32(1e-6)
+
+
+def resample(low, shape):
+    """``low`` on another (h, w) grid, y and sigma in that grid's pixels (linear interpolation;
+    NaN spreads to the neighbours it touches, which then have no opinion either)."""
+    h, w = shape
+    if low.y.shape == (h, w):
+        return low
+    k = np.float32(w / low.y.shape[1])
+    y = cv2.resize(np.asarray(low.y, np.float32), (w, h), interpolation=cv2.INTER_LINEAR) * k
+    s = cv2.resize(np.asarray(low.sigma, np.float32), (w, h), interpolation=cv2.INTER_LINEAR) * k
+    return LowResGuide(y, s, low.scale * low.y.shape[1] / w, low.max_disparity)
+
+
+def full_resolution(low, shape):
+    """Full-resolution ``(y, sigma)`` (float32, full-resolution px) of a guide's output: what the
+    pipeline's linear up-sampling stage gives, for a guide used outside the pipeline."""
+    r = resample(low, shape)
+    return r.y * np.float32(r.scale), r.sigma * np.float32(r.scale)
+
+
+def fuse(y1, s1, y2, s2, k=K):
+    """The per-pixel fusion rule of the module docstring on two (y, sigma) pairs of one grid.
+
+    Returns ``(y, sigma, source)``: float32 maps and an int8 map of which rule applied
+    (1 or 2: that source alone or preferred on disagreement, 3: weighted, 0: neither).
+    """
+    y1, s1, y2, s2 = (np.asarray(a, np.float32) for a in (y1, s1, y2, s2))
+    if not y1.shape == s1.shape == y2.shape == s2.shape:
+        raise ValueError(f"fuse needs four maps of one shape, got {y1.shape}, {s1.shape}, "
+                         f"{y2.shape}, {s2.shape}")
+    ok1 = np.isfinite(y1) & np.isfinite(s1)
+    ok2 = np.isfinite(y2) & np.isfinite(s2)
+    a1 = np.maximum(np.where(ok1, s1, 1), _TINY)
+    a2 = np.maximum(np.where(ok2, s2, 1), _TINY)
+    b1, b2 = np.where(ok1, y1, 0), np.where(ok2, y2, 0)
+    w1, w2 = 1 / a1 ** 2, 1 / a2 ** 2
+    diff = np.abs(b1 - b2)
+    agree = ok1 & ok2 & (diff <= k * np.sqrt(a1 ** 2 + a2 ** 2))
+    pick1 = ok1 & (~ok2 | (~agree & (a1 <= a2)))
+    pick2 = ok2 & ~agree & ~pick1
+    y = np.full(y1.shape, np.nan, np.float32)
+    sigma = np.full(y1.shape, np.nan, np.float32)
+    y[agree] = ((b1 * w1 + b2 * w2) / (w1 + w2))[agree]
+    sigma[agree] = (1 / np.sqrt(w1 + w2))[agree]
+    widened = np.where(ok1 & ok2, diff / np.float32(k), 0)
+    y[pick1], sigma[pick1] = b1[pick1], np.maximum(s1, widened)[pick1]
+    y[pick2], sigma[pick2] = b2[pick2], np.maximum(s2, widened)[pick2]
+    source = np.zeros(y1.shape, np.int8)
+    source[pick1], source[pick2], source[agree] = 1, 2, 3
+    return y, sigma, source
+
+
+class FusedGuide:
+    """Two guides (default: PSMNU and coarse) fused per pixel by :func:`fuse`.
+
+    Parameters
+    ----------
+    first, second : objects with ``predict(left, right) -> LowResGuide``
+    k : float
+        Agreement threshold in combined sigmas.
+    """
+
+    name = "fused"
+
+    def __init__(self, first, second, k=K):
+        if not np.isfinite(k) or k <= 0:
+            raise ValueError(f"k must be a positive number, got {k!r}")
+        self.first, self.second, self.k = first, second, float(k)
+        # the sidecar's model entry: the first source that has a file
+        self.path = getattr(first, "path", None) or getattr(second, "path", None)
+        self.sha256 = getattr(first, "sha256", None) or getattr(second, "sha256", None)
+
+    def predict(self, left, right):
+        """Both guides on the pair, fused on the finer grid."""
+        g1, g2 = self.first.predict(left, right), self.second.predict(left, right)
+        shape = max(g1.y.shape, g2.y.shape, key=lambda s: s[0] * s[1])
+        g1, g2 = resample(g1, shape), resample(g2, shape)
+        # the same grid has the same scale up to rounding; express both in g1's pixels
+        y, sigma, _ = fuse(g1.y, g1.sigma, g2.y * np.float32(g2.scale / g1.scale),
+                           g2.sigma * np.float32(g2.scale / g1.scale), self.k)
+        return LowResGuide(y, sigma, g1.scale, max(g1.max_disparity, g2.max_disparity))

@@ -1,0 +1,45 @@
+"""Guides by name: ``"psmnu"`` (the network), ``"coarse"`` (SGBMP on the down-sampled pair) and
+``"fused"`` (both, combined per pixel by their sigmas)."""
+from __future__ import annotations
+
+from .coarse import CoarseGuide
+from .fused import FusedGuide
+from .onnx_guide import OnnxGuide
+
+#: The guides :func:`make_guide` knows, in the order the CLI lists them.
+GUIDES = ("psmnu", "coarse", "fused")
+#: The guide used when none is named (and no model is given): the one that measured best on
+#: MiddEval3 trainingQ and generated scenes (README, "Guides").
+DEFAULT_GUIDE = "coarse"
+
+
+def make_guide(name=DEFAULT_GUIDE, *, model=None, threads=None, providers=None,
+               num_disparities=None):
+    """Build a guide by name.
+
+    Parameters
+    ----------
+    name : {"psmnu", "coarse", "fused"}
+    model : str or os.PathLike, optional
+        PSMNU ONNX file for "psmnu" and "fused" (the built-in one when None).
+    threads, providers
+        onnxruntime options of the PSMNU guide.
+    num_disparities : int, optional
+        Full-resolution range the coarse guide searches (default a quarter of the width).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name, or a model given to the coarse guide.
+    ModelError
+        If the PSMNU model is missing or invalid.
+    """
+    if name not in GUIDES:
+        raise ValueError(f"unknown guide {name!r}; choose one of {', '.join(GUIDES)}")
+    if name == "coarse":
+        if model is not None:
+            raise ValueError("the coarse guide uses no model; pick guide psmnu or fused for --model")
+        return CoarseGuide(num_disparities)
+    psmnu = OnnxGuide(model, threads=threads, providers=providers)
+    psmnu.name = "psmnu"
+    return psmnu if name == "psmnu" else FusedGuide(psmnu, CoarseGuide(num_disparities))
