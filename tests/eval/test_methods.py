@@ -76,3 +76,8 @@ def test_error_no_method():
 def test_error_unknown_opencv_parameter(scene):
     with pytest.raises(ValueError, match="uniqueness"):
         reg.sgbm_disparity(scene.left, scene.right, 48, uniqueness=0)
+
+
+def test_error_range_too_wide(scene):
+    with pytest.raises(ValueError, match="cannot search 160 disparities"):
+        reg.sgbm_disparity(scene.left, scene.right, 150)

@@ -89,11 +89,20 @@ def sgbm_disparity(left, right, num_disparities, *, min_disparity=0,
         Rounded up to a multiple of 16, as OpenCV requires.
     **overrides
         StereoSGBM parameters by OpenCV name, e.g. ``uniquenessRatio=0``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown parameter, or a range that does not fit the image.
     """
     unknown = set(overrides) - set(PAPER_SGBM)
     if unknown:
         raise ValueError(f"unknown StereoSGBM parameter(s): {', '.join(sorted(unknown))}")
     num = -(-int(num_disparities) // 16) * 16
+    block = overrides.get("blockSize", PAPER_SGBM["blockSize"])
+    if left.shape[1] - (min_disparity + num) <= block // 2:  # OpenCV's own precondition
+        raise ValueError(f"StereoSGBM cannot search {num} disparities (from {min_disparity}) in an "
+                         f"image {left.shape[1]} px wide")
     matcher = cv2.StereoSGBM_create(minDisparity=int(min_disparity), numDisparities=num,
                                     mode=mode, **{**PAPER_SGBM, **overrides})
     raw = matcher.compute(left, right)
@@ -155,6 +164,30 @@ def _sgbmp(model=None, threads=None, guide=None, **_):
 @register("sgbmp-noprior", "ablation: the pipeline's per-pixel ranges without the prior weight")
 def _sgbmp_noprior(model=None, threads=None, guide=None, **_):
     return _ranged(model, threads, guide, prior=False)
+
+
+@register("sgbmp-coarse", "the whole pipeline with the coarse guide (full-range SGBMP on the "
+          "down-sampled pair; no model)")
+def _sgbmp_coarse(**_):
+    from ..pipeline import Pipeline
+
+    def run(left, right, num_disparities):
+        pipe = Pipeline(guide="coarse", num_disparities=int(num_disparities))
+        return pipe.process(left, right).disparity
+    return run
+
+
+@register("sgbmp-fused", "the whole pipeline with PSMNU and the coarse guide fused by their sigmas")
+def _sgbmp_fused(model=None, threads=None, guide=None, **_):
+    from ..guidance import CoarseGuide, FusedGuide
+    from ..pipeline import Pipeline
+    psmnu = make_pipeline(model, threads, guide).guide  # loaded once, shared by the cases
+
+    def run(left, right, num_disparities):
+        num = int(num_disparities)
+        pipe = Pipeline(guide=FusedGuide(psmnu, CoarseGuide(num)), num_disparities=num)
+        return pipe.process(left, right).disparity
+    return run
 
 
 @register("gt", "the ground truth itself (a check: scores 0)", dense=True, needs_gt=True)
