@@ -11,11 +11,13 @@ from hrstereo.trigger import BoardSimulator, TriggerBoard
 def trigger_log(caplog):
     """caplog attached to ``hrstereo.trigger`` itself: the CLI's setup_logging stops propagation."""
     logger = logging.getLogger("hrstereo.trigger")
+    old = logger.level, logger.propagate
     logger.addHandler(caplog.handler)
-    old = logger.level
     logger.setLevel(logging.DEBUG)
+    logger.propagate = False          # or the root's capture handler records each line twice
     yield caplog
-    logger.setLevel(old)
+    logger.setLevel(old[0])
+    logger.propagate = old[1]
     logger.removeHandler(caplog.handler)
 
 
@@ -36,17 +38,3 @@ def sim(fired):
 def board(sim):
     with TriggerBoard(sim.port, sync_interval=0.05, backoff=(0.02, 0.2)) as b:
         yield b
-
-
-def collect(board, n, timeout=3.0):
-    """The next ``n`` events (fewer if ``timeout`` seconds pass first)."""
-    events, deadline = [], time.monotonic() + timeout
-    while len(events) < n and time.monotonic() < deadline:
-        event = board.read_event(timeout=0.1)
-        if event is not None:
-            events.append(event)
-    return events
-
-
-def messages(caplog, level=logging.WARNING):
-    return [r.getMessage() for r in caplog.records if r.levelno == level]

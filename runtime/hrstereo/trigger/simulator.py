@@ -52,6 +52,8 @@ class BoardSimulator:
         Pulse from power-on instead of waiting for ``START``.
     firmware : str
         Name reported by ``VER``.
+    protocol_version : int
+        Protocol version reported by ``VER`` (another one tests the host's refusal).
 
     Attributes
     ----------
@@ -65,7 +67,8 @@ class BoardSimulator:
 
     def __init__(self, *, rate_hz: float = 5.0, clock_offset_us: int = 0, drift_ppm: float = 0.0,
                  malformed_every: int = 0, skip_seq=(), on_pulse=None, first_seq: int = 0,
-                 running: bool = False, firmware: str = "hrstereo-sim 1.0"):
+                 running: bool = False, firmware: str = "hrstereo-sim 1.0",
+                 protocol_version: int = pr.PROTOCOL_VERSION):
         if not _MIN_HZ <= rate_hz <= _MAX_HZ:
             raise ValueError(f"rate_hz must be in [{_MIN_HZ}, {_MAX_HZ}], got {rate_hz}")
         if malformed_every < 0:
@@ -76,6 +79,7 @@ class BoardSimulator:
                               first_seq=first_seq, running=running)
         self.drift_ppm, self.malformed_every = drift_ppm, malformed_every
         self.skip_seq, self.on_pulse, self.firmware = set(skip_seq), on_pulse, firmware
+        self.protocol_version = protocol_version
         self.commands = []
         self._dir = tempfile.mkdtemp(prefix="hrstereo-trigger-")
         self.port = os.path.join(self._dir, "ttyTRIG0")
@@ -211,7 +215,7 @@ class BoardSimulator:
         if cmd == "PING" and len(args) == 1 and args[0]:
             return "PONG", args[0], self.board_us()
         if cmd == "VER" and not args:
-            return "VER", self.firmware, pr.PROTOCOL_VERSION
+            return "VER", self.firmware, self.protocol_version
         if cmd == "RATE" and len(args) == 1:
             try:
                 hz = float(args[0])
