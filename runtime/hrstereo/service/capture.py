@@ -19,7 +19,7 @@ import threading
 import time
 
 from ..camera.pairing import FramePairer, match_trigger
-from ..errors import CameraError, CameraTimeout
+from ..errors import CameraError, CameraTimeout, TriggerError
 
 __all__ = ["Capture", "Progress"]
 
@@ -81,13 +81,14 @@ class Capture:
         self.counters, self.on_pair, self.session = counters, on_pair, session
         self.cam_cfg, self.trig_cfg, self.camera_trigger = camera_config, trigger_config, camera_trigger
         self.progress = progress or Progress()
-        self.pairer = FramePairer(key=camera_config.pairing, tolerance=camera_config.pair_tolerance,
-                                  window=camera_config.pair_window)
+        self.pairer = self._new_pairer()
+        self._unmatched_extra = 0
         self._pair_lock = threading.Lock()
         self._pairs = queue.Queue(maxsize=64)
         self._events = collections.deque()
         self._events_lock = threading.Lock()
-        self._last_event = 0.0
+        self._last_pulse = 0.0
+        self._last_frame = {}
         self._shapes = {}
         self._expected = None
         self._unnamed = 0
@@ -95,6 +96,8 @@ class Capture:
         self._stop_cameras = threading.Event()
         self._stop_writer = threading.Event()
         self._threads = []
+        #: the error that stopped capture for good (the service then exits non-zero)
+        self.failure = None
 
     # -- threads -----------------------------------------------------------------------------
     def start(self):
@@ -134,15 +137,15 @@ class Capture:
             self.progress.beat("trigger")
             try:
                 ev = self.board.read_event(self.trig_cfg.read_timeout)
-            except Exception:  # read_event logs and reconnects itself; anything else is a bug
-                _log.exception("trigger reader failed; going on")
-                self.counters.add("errors")
-                time.sleep(self.trig_cfg.read_timeout)
-                continue
+            except TriggerError as e:
+                # unplugs are handled inside read_event; this is its reader thread dying: let
+                # the service exit non-zero, so systemd restarts it (Restart=on-failure)
+                _log.critical("trigger board reader failed: %s", e)
+                self.failure = e
+                return
             if ev is None:
                 continue
             self.counters.add("triggered")
-            self._last_event = time.monotonic()
             if self.trig_cfg.software_trigger:
                 for side, cam in self.cameras.items():
                     try:
@@ -153,6 +156,7 @@ class Capture:
                         self.counters.add("errors")
             with self._events_lock:
                 self._events.append(ev)
+                self._last_pulse = max(self._last_pulse, ev.host_time)
                 self._expire_events(time.time())
 
     def _expire_events(self, now):
@@ -162,10 +166,16 @@ class Capture:
             _log.warning("trigger seq %d: no pair arrived for it within %.0f s", ev.seq,
                          _EVENT_KEEP_S)
 
-    def _expecting_frames(self):
+    def _frame_overdue(self, side):
+        # a timeout matters only when a pulse older than the grab timeout has no frame yet;
+        # between pulses (or with the board stopped) a camera is rightly silent
         if self.camera_trigger.mode == "Off":
             return True
-        return time.monotonic() - self._last_event < 2 * self.cam_cfg.grab_timeout
+        pulse = self._last_pulse
+        if pulse > self._last_frame.get(side, 0.0) and time.time() - pulse > self.cam_cfg.grab_timeout:
+            self._last_frame[side] = pulse  # log each missing frame once
+            return True
+        return False
 
     def _camera_loop(self, side):
         cam = self.cameras[side]
@@ -176,10 +186,10 @@ class Capture:
             try:
                 frame = cam.grab(self.cam_cfg.grab_timeout)
             except CameraTimeout:
-                if self._expecting_frames():
+                if self._frame_overdue(side):
                     self.counters.add("timeouts")
-                    _log.warning("camera %s (%s): no frame within %.2f s although the board is "
-                                 "triggering", side, cam.name, self.cam_cfg.grab_timeout)
+                    _log.warning("camera %s (%s): no frame within %.2f s of a trigger pulse",
+                                 side, cam.name, self.cam_cfg.grab_timeout)
                 continue
             except CameraError as e:
                 failures += 1
@@ -190,18 +200,42 @@ class Capture:
                     failures = 0 if self._reopen(side, cam) else failures
                 continue
             failures = 0
+            self._last_frame[side] = frame.host_time
             if not self._check_shape(side, frame):
                 continue
-            with self._pair_lock:
-                pairs = self.pairer.push(side, frame)
-                self.counters.set("unmatched", self.pairer.unmatched)
-            for left, right in pairs:
+            for left, right in self._pair(side, frame):
                 try:
                     self._pairs.put((left, right), timeout=self.cam_cfg.grab_timeout)
                 except queue.Full:
                     self.counters.add("errors")
                     _log.error("raw writer %d pairs behind (disk too slow?): pair with frame %s "
                                "dropped", self._pairs.maxsize, left.frame_id)
+
+    def _pair(self, side, frame):
+        with self._pair_lock:
+            pairs = self.pairer.push(side, frame)
+            good = []
+            for left, right in pairs:
+                apart = abs(left.host_time - right.host_time)
+                if self.cam_cfg.pairing == "frame_id" and apart > self.cam_cfg.pair_tolerance:
+                    # counters out of step: a camera missed a pulse and the offset no longer
+                    # holds. Never save such a pair; start pairing afresh.
+                    self._unmatched_extra += 2
+                    _log.error("frames %s (left) and %s (right) arrived %.0f ms apart: the "
+                               "frame counters are out of step (a camera missed a trigger); "
+                               "both dropped as unmatched, pairing restarts (pairing = "
+                               "\"timestamp\" avoids this)", left.frame_id, right.frame_id,
+                               1e3 * apart)
+                    self._unmatched_extra += self.pairer.unmatched
+                    self.pairer = self._new_pairer()
+                    break
+                good.append((left, right))
+            self.counters.set("unmatched", self.pairer.unmatched + self._unmatched_extra)
+            return good
+
+    def _new_pairer(self):
+        c = self.cam_cfg
+        return FramePairer(key=c.pairing, tolerance=c.pair_tolerance, window=c.pair_window)
 
     def _check_shape(self, side, frame):
         # a frame of another size than the camera's first one is a corrupt buffer, not data

@@ -146,8 +146,8 @@ class CameraSection:
     activation: str = "RisingEdge"
     exposure_us: float | None = None
     gain_db: float | None = None
-    pairing: str = "frame_id"
-    pair_tolerance: float = 0.005
+    pairing: str = "timestamp"
+    pair_tolerance: float = 0.05
     pair_window: int = 8
     grab_timeout: float = 1.0
 
@@ -174,9 +174,10 @@ class CameraSection:
 
 @dataclass(frozen=True)
 class PipelineSection:
-    """``[pipeline]``: the model, the calibration, outputs and any stage parameter
+    """``[pipeline]``: the guide, the model, the calibration, outputs and any stage parameter
     (``[pipeline.params]``, names as ``hrstereo run --param``)."""
 
+    guide: str | None = None
     model: str | None = None
     calibration: str | None = None
     ply: bool = False
@@ -184,6 +185,9 @@ class PipelineSection:
 
     def __post_init__(self):
         t = "[pipeline]"
+        if self.guide is not None:
+            from ..guidance import GUIDES
+            _choice(f"{t} guide", self.guide, GUIDES)
         for key in ("model", "calibration"):
             value = getattr(self, key)
             if value is not None:

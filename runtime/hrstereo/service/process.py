@@ -8,14 +8,32 @@ backlog; the next one goes on. Below the disk's first watermark pairs go to the 
 from __future__ import annotations
 
 import logging
+import shutil
 import threading
 import time
 
 from ..pipeline.files import PairSpec, process_pair
+from ..pipeline.outputs import SIDECAR
 
-__all__ = ["Processor"]
+__all__ = ["Processor", "clean_outputs"]
 
 _log = logging.getLogger(__name__)
+
+
+def clean_outputs(out_root):
+    """Remove output folders without ``result.json`` (a pair cut off mid-write by a crash).
+
+    Their pairs are still in ``raw/`` and go back to the backlog, so nothing is lost; what is
+    removed is only half a set of derived files. Returns the number of folders removed.
+    """
+    out_root.mkdir(parents=True, exist_ok=True)
+    partial = [p for p in out_root.iterdir() if p.is_dir() and not (p / SIDECAR).exists()]
+    for folder in partial:
+        shutil.rmtree(folder, ignore_errors=True)
+    if partial:
+        _log.warning("removed %d incomplete output folders in %s (their pairs are redone from "
+                     "the backlog)", len(partial), out_root)
+    return len(partial)
 
 
 class Processor:

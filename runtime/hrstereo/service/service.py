@@ -14,14 +14,13 @@ import threading
 import time
 
 from ..camera import TriggerConfig
-from ..camera.factory import open_camera
 from ..errors import HRStereoError, TriggerError
 from ..trigger.board import TriggerBoard
 from .backlog import Backlog
 from .capture import Capture, Progress
 from .disk import DiskGuard
 from .notify import Notifier, watchdog_interval
-from .process import Processor
+from .process import Processor, clean_outputs
 from .raw_store import RawStore
 from .work_queue import Counters, WorkQueue
 
@@ -75,6 +74,7 @@ class Service:
         self.store = RawStore(self.raw_root, cfg.pipeline.calibration, cfg.service.raw_format,
                               cfg.service.png_compression)
         self.store.recover()
+        clean_outputs(self.out_root)
         self.backlog = Backlog(cfg.data_dir / "backlog", self.raw_root, self.out_root)
         self.backlog.reconcile(self.store.names())
         self.counters.set("backlog", len(self.backlog))
@@ -85,14 +85,17 @@ class Service:
             self.notifier.status("starting: loading the model")
             if self.pipeline is None:
                 from ..pipeline import Pipeline
-                self.pipeline = Pipeline(model=cfg.pipeline.model, **cfg.pipeline.params)
-            _log.info("model loaded: %s", self.pipeline.guide.path or "fixed guide")
+                self.pipeline = Pipeline(model=cfg.pipeline.model, guide=cfg.pipeline.guide,
+                                         **cfg.pipeline.params)
+            guide = self.pipeline.guide
+            _log.info("guide ready: %s %s", type(guide).__name__, getattr(guide, "path", "") or "")
         self.notifier.status("starting: opening the cameras")
         cam = cfg.camera
         self.camera_trigger = TriggerConfig(mode=cam.mode, source=cam.source,
                                             activation=cam.activation,
                                             exposure_us=cam.exposure_us, gain_db=cam.gain_db)
         if self.cameras is None:
+            from ..camera.factory import open_camera
             self.cameras = {side: open_camera(getattr(cam, side)) for side in ("left", "right")}
         for side, c in self.cameras.items():
             c.open()
@@ -145,7 +148,10 @@ class Service:
 
     # -- run ---------------------------------------------------------------------------------
     def run(self, install_signals=True):
-        """Start, serve until SIGTERM/SIGINT (or :meth:`request_stop`), stop. Returns 0."""
+        """Start, serve until SIGTERM/SIGINT (or :meth:`request_stop`), stop.
+
+        Returns 0, or 1 when capture failed for good (systemd then restarts the service).
+        """
         if install_signals:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda *_: self.request_stop())
@@ -159,6 +165,8 @@ class Service:
         tick = min(self.config.service.status_interval, wd / 4 if wd else 1.0, 1.0)
         next_status = time.monotonic() + self.config.service.status_interval
         while not self.stop_requested.wait(tick):
+            if self.capture.failure is not None:
+                break
             stuck = self.progress.stuck(max_age)
             if not stuck:
                 if wd:
@@ -171,7 +179,7 @@ class Service:
                 next_status += self.config.service.status_interval
                 self._status()
         self.stop()
-        return 0
+        return 0 if self.capture.failure is None else 1
 
     def _status(self):
         line = self.counters.line()
@@ -185,7 +193,7 @@ class Service:
         """Stop within ``stop_timeout``: pulses off, frames in flight saved, queue backlogged."""
         deadline = time.monotonic() + self.config.service.stop_timeout
         self.notifier.stopping("stopping: " + self.counters.line())
-        _log.info("stopping (SIGTERM): saving the pairs in flight")
+        _log.info("stopping: saving the pairs in flight")
         if self.config.trigger.control and self.board is not None:
             try:
                 self.board.stop()

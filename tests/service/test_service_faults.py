@@ -1,0 +1,94 @@
+"""Faults in a running service (in-process, real emulated cameras, real pty board): a camera
+timeout, a corrupt (failed) frame and a serial unplug are each logged, and capture goes on."""
+import logging
+import threading
+import time
+
+import pytest
+
+from hrstereo.camera.pylon import PylonCamera
+from hrstereo.service.config import load_config
+from hrstereo.service.service import Service
+from hrstereo.trigger import BoardSimulator
+from conftest_service import emulator_nodes
+
+
+def _wait(cond, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def running(rig, caplog):
+    """A Service in a thread; the board's pulses fire both cameras' software trigger
+    (as the cable would), except for seqs the test puts in ``skip_right``."""
+    state = {"svc": None, "skip_right": set()}
+
+    def on_pulse(seq, board_us):
+        svc = state["svc"]
+        if svc is None or svc.capture is None:
+            return
+        svc.cameras["left"].software_trigger()
+        if seq not in state["skip_right"]:
+            svc.cameras["right"].software_trigger()
+
+    sim = BoardSimulator(rate_hz=2.0, on_pulse=on_pulse)
+    sim.start()
+    # pulses 0.5 s apart, grabs wait 0.3 s: a missing frame is a real timeout
+    cfg = load_config(rig.write_config(sim.port, trigger={"software_trigger": False, "rate_hz": 2.0},
+                                       camera={"grab_timeout": 0.3}, service={"process": False}))
+    cams = {"left": PylonCamera(rig.serials[0], nodes=emulator_nodes(rig.left_png)),
+            "right": PylonCamera(rig.serials[1], nodes=emulator_nodes(rig.right_png))}
+    svc = Service(cfg, cameras=cams)
+    state["svc"] = svc
+    result = {}
+    caplog.set_level(logging.INFO, logger="hrstereo")
+    t = threading.Thread(target=lambda: result.setdefault("rc", svc.run(install_signals=False)))
+    t.start()
+    try:
+        _wait(lambda: svc.counters["captured"] >= 2, 20, "the first pairs")
+        yield svc, sim, state
+    finally:
+        svc.request_stop()
+        t.join(20)
+        sim.stop()
+    assert not t.is_alive() and result["rc"] == 0
+
+
+def test_timeout_corrupt_frame_and_unplug_are_survived(running, caplog):
+    svc, sim, state = running
+    c = svc.counters
+
+    # a pulse that never reaches the right camera: a real grab timeout on the emulator
+    n = c["captured"]
+    state["skip_right"].add(sim.pulses + 1)
+    _wait(lambda: c["timeouts"] >= 1, 10, "a camera timeout")
+    _wait(lambda: c["captured"] >= n + 2, 10, "capture after the timeout")
+
+    # a failed buffer (the emulator's ForceFailedBuffer): a corrupt frame, dropped and counted
+    n = c["captured"]
+    cam = svc.cameras["left"].sdk
+    cam.ForceFailedBufferCount.Value = 1
+    cam.ForceFailedBuffer.Execute()
+    _wait(lambda: c["corrupt"] >= 1, 10, "a corrupt frame")
+    _wait(lambda: c["captured"] >= n + 2, 10, "capture after the corrupt frame")
+
+    # the trigger board's USB cable pulled and put back: logged, reconnected, events resume
+    sim.unplug()
+    time.sleep(0.6)
+    sim.replug()
+    _wait(lambda: svc.board.connected and svc.board.stats["reconnects"] >= 1, 15, "a reconnect")
+    n = c["triggered"]
+    _wait(lambda: c["triggered"] >= n + 2, 10, "trigger events after the reconnect")
+
+    text = caplog.text
+    assert "no frame within 0.30 s of a trigger pulse" in text
+    assert "failed grab, frame dropped" in text
+    assert c["unmatched"] >= 1  # the left frame of the skipped pulse: logged, never paired
+    assert c["errors"] >= 1
+    # every captured pair is complete on disk
+    assert len(svc.store.names()) == c["captured"]
