@@ -113,7 +113,7 @@ class TestClockSync:
         truth = dict((s, h) for h, s in fired)
         errors = sorted(abs(e.host_time - truth[e.seq]) for e in events)
         assert len(events) == 100
-        assert board.clock.drift_ppm == pytest.approx(drift, abs=1000)
+        assert board.clock.drift_ppm == pytest.approx(drift, abs=500)
         # the pulse's host time, not its line's arrival, within scheduling noise of the pty
         assert errors[len(errors) // 2] < 0.5e-3 and errors[-1] < 5e-3
 
