@@ -163,8 +163,8 @@ class CoarseGuide:
 
     def __init__(self, num_disparities=None, factor=None):
         if num_disparities is not None and (isinstance(num_disparities, bool) or not isinstance(
-                num_disparities, (int, np.integer)) or not 16 <= num_disparities <= 4096):
-            raise ValueError(f"num_disparities must be an integer in [16, 4096], got "
+                num_disparities, (int, np.integer)) or not 1 <= num_disparities <= 4096):
+            raise ValueError(f"num_disparities must be an integer in [1, 4096], got "
                              f"{num_disparities!r}")
         if factor is not None and (isinstance(factor, bool) or not isinstance(
                 factor, (int, np.integer)) or not 1 <= factor <= 64):
