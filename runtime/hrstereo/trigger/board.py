@@ -17,9 +17,9 @@ import serial
 from ..errors import TriggerError
 from . import protocol as pr
 from .clock import ClockModel
-from .events import SeqTracker, TriggerEvent
+from .events import TriggerEvent
 from .port import open_port
-from .ratelog import RateLimitedLog
+from .receiver import Receiver, Waiter
 
 __all__ = ["TriggerBoard"]
 
@@ -27,24 +27,8 @@ _log = logging.getLogger(__name__)
 
 #: What an unplugged or failing port raises; everything else is a bug and surfaces.
 _PORT_ERRORS = (serial.SerialException, OSError)
-#: Commands the host sends; seeing one come back means the port echoes (loop://, a raw tty).
-_COMMANDS = {"VER", "PING", "RATE", "START", "STOP"}
-#: Board time going back by more than this means the board restarted (lines may interleave).
-_RESTART_SLACK_US = 100_000
 #: Round trips at each (re)connect, so the clock model starts from a good minimum.
 _HANDSHAKE_PINGS = 5
-
-
-class _Waiter:
-    """One outstanding request: which reply ends it, and the reply once it came."""
-
-    def __init__(self, match):
-        self.match, self.done = match, threading.Event()
-        self.msg = self.received = None
-
-
-def _reply_to(command):
-    return lambda m: isinstance(m, (pr.Ok, pr.Err)) and m.command in (command, "?")
 
 
 class TriggerBoard:
@@ -110,25 +94,16 @@ class TriggerBoard:
                                     "restarts", "dropped"), 0)
         self.connected = False
         self.version = None
-        self._events = queue.Queue(maxsize=queue_size)
+        self._rx = Receiver(url, self.clock, self.stats, queue_size)
         self._port = None
         self._thread = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()         # waiters and pings, shared with caller threads
         self._write_lock = threading.Lock()   # one writer at a time; also guards port swaps
-        self._command_lock = threading.Lock() # one command in flight
-        self._waiters, self._pings = [], {}
+        self._command_lock = threading.Lock()  # one command in flight
         self._tokens = itertools.count(1)
-        self._splitter = pr.LineSplitter()
-        self._seq = SeqTracker()
-        self._held = []                        # pulses waiting for the clock's first round trip
-        self._last_board_us = None
         self._rate, self._running = None, False
         self._next_ping = 0.0
-        self._echo = self._restore_needed = False
         self._failure = None
-        self._warn_malformed = RateLimitedLog(_log, logging.WARNING)
-        self._warn_gap = RateLimitedLog(_log, logging.WARNING)
 
     # -- public API ----------------------------------------------------------------------------
 
@@ -210,10 +185,10 @@ class TriggerBoard:
         if self._failure is not None:
             raise TriggerError(f"trigger board reader on {self.url} failed: "
                                f"{self._failure!r}") from self._failure
-        if self._thread is None and self._events.empty():
+        if self._thread is None and self._rx.events.empty():
             raise TriggerError(f"trigger board on {self.url} is not open")
         try:
-            return self._events.get(timeout=timeout)
+            return self._rx.events.get(timeout=timeout)
         except queue.Empty:
             return None
 
@@ -226,34 +201,16 @@ class TriggerBoard:
         with self._command_lock:
             waiter = self._request(make_fields)
             if not waiter.done.wait(self.command_timeout):
-                self._forget(waiter)
+                self._rx.forget(waiter)
                 raise TriggerError(f"no reply from the trigger board on {self.url} within "
                                    f"{self.command_timeout:g} s")
         return self._checked(waiter)
 
     def _request(self, make_fields):
-        token = str(next(self._tokens))
-        fields = make_fields(token)
-        if fields[0] == "PING":
-            waiter = _Waiter(lambda m: isinstance(m, pr.Pong) and m.token == token
-                             or isinstance(m, pr.Err) and m.command in ("PING", "?"))
-        elif fields[0] == "VER":
-            waiter = _Waiter(lambda m: isinstance(m, pr.Version)
-                             or isinstance(m, pr.Err) and m.command in ("VER", "?"))
-        else:
-            waiter = _Waiter(_reply_to(fields[0]))
-        waiter.fields, waiter.sent = fields, time.monotonic()
-        with self._lock:
-            self._waiters.append(waiter)
-            if fields[0] == "PING":
-                self._pings[token] = waiter.sent
-        self._write(pr.encode(*fields))
+        waiter = Waiter(make_fields(str(next(self._tokens))), time.monotonic())
+        self._rx.expect(waiter)
+        self._write(pr.encode(*waiter.fields))
         return waiter
-
-    def _forget(self, waiter):
-        with self._lock:
-            if waiter in self._waiters:
-                self._waiters.remove(waiter)
 
     def _checked(self, waiter):
         if isinstance(waiter.msg, pr.Err):
@@ -279,7 +236,7 @@ class TriggerBoard:
             self._port = port
         try:
             port.reset_input_buffer()        # bytes from before we listened are stale
-            self._splitter.reset()
+            self._rx.new_connection()
             self._handshake()
         except _PORT_ERRORS as e:
             self._close_port()
@@ -290,7 +247,6 @@ class TriggerBoard:
         self.connected = True
 
     def _handshake(self):
-        self._echo = False
         version = self._pump_request(lambda _: ("VER",)).msg
         if version.protocol != pr.PROTOCOL_VERSION:
             raise TriggerError(f"trigger board on {self.url} speaks protocol {version.protocol}, "
@@ -303,7 +259,7 @@ class TriggerBoard:
 
     def _restore(self):
         """Give a reconnected or restarted board back the rate and running state it had."""
-        self._restore_needed = False
+        self._rx.restarted = False
         if self._rate is not None:
             self._pump_request(lambda _: ("RATE", f"{self._rate:.3f}"))
         if self._running:
@@ -317,9 +273,9 @@ class TriggerBoard:
                and time.monotonic() < deadline):
             self._pump_once()
         if not waiter.done.is_set():
-            self._forget(waiter)
+            self._rx.forget(waiter)
             what = ("the port echoes our commands back (loop:// or a terminal with echo on), "
-                    "so no board answers" if self._echo else
+                    "so no board answers" if self._rx.echo else
                     f"no reply to {waiter.fields[0]} within {self.command_timeout:g} s")
             raise TriggerError(f"trigger board on {self.url}: {what}")
         return self._checked(waiter)
@@ -342,7 +298,7 @@ class TriggerBoard:
                     continue
                 try:
                     self._pump_once()
-                    if self._restore_needed:
+                    if self._rx.restarted:
                         self._restore()
                     self._sync_clock()
                 except (*_PORT_ERRORS, TriggerError) as e:
@@ -377,115 +333,14 @@ class TriggerBoard:
 
     def _sync_clock(self):
         now = time.monotonic()
-        with self._lock:
-            for token, sent in list(self._pings.items()):
-                if now - sent > self.command_timeout:
-                    del self._pings[token]
+        self._rx.expire_pings(now, self.command_timeout)
         if now >= self._next_ping:
             self._next_ping = now + self.sync_interval
             token = str(next(self._tokens))
-            with self._lock:
-                self._pings[token] = time.monotonic()
+            self._rx.ping_sent(token, time.monotonic())
             self._write(pr.encode("PING", token))
-
-    # -- incoming lines ------------------------------------------------------------------------
 
     def _pump_once(self):
         port = self._port
         data = port.read(max(1, port.in_waiting))
-        mono, wall = time.monotonic(), time.time()
-        for line in self._splitter.feed(data):
-            msg = self._parse(line)
-            if msg is not None:
-                self._dispatch(msg, mono, wall)
-
-    def _parse(self, line):
-        try:
-            fields = pr.decode(line)
-            return pr.parse_report(fields)
-        except pr.ProtocolError as e:
-            self.stats["malformed"] += 1
-            if line[1:].split(b",")[0].split(b"*")[0].decode("ascii", "replace") in _COMMANDS:
-                self._echo = True              # reported once, by the handshake
-                return None
-            self._warn_malformed("trigger board on %s: malformed line %r (%s); %d so far",
-                                 self.url, line, e, self.stats["malformed"])
-            return None
-
-    def _dispatch(self, msg, mono, wall):
-        if isinstance(msg, pr.Pulse):
-            self._on_pulse(msg, mono, wall)
-            return
-        if isinstance(msg, pr.Pong):
-            self._on_pong(msg, mono)
-        with self._lock:
-            waiter = next((w for w in self._waiters if w.match(msg)), None)
-            if waiter is not None:
-                self._waiters.remove(waiter)
-        if waiter is not None:
-            waiter.msg, waiter.received = msg, mono
-            waiter.done.set()
-        elif isinstance(msg, pr.Err):
-            _log.warning("trigger board on %s reported %s %s: %s", self.url, msg.command,
-                         msg.code, msg.text)
-        elif not isinstance(msg, pr.Pong):
-            _log.debug("unexpected reply %r from %s", msg, self.url)
-
-    def _on_pong(self, msg, mono):
-        with self._lock:
-            sent = self._pings.pop(msg.token, None)
-        if sent is None:
-            return                               # a reply to a ping given up on
-        self._board_time(msg.board_us)
-        self.clock.add_ping(sent, msg.board_us, mono)
-        held, self._held = self._held, []
-        for item in held:
-            self._deliver(*item)
-
-    def _board_time(self, board_us):
-        last = self._last_board_us
-        if last is not None and board_us + _RESTART_SLACK_US < last:
-            self.stats["restarts"] += 1
-            _log.warning("trigger board on %s restarted (its clock went back from %d to %d us): "
-                         "clock resynced, seq continues from %d", self.url, last, board_us,
-                         (self._seq.last or 0) + 1)
-            self.clock.reset()
-            self._seq.restart()
-            self._restore_needed = True
-            last = None
-        self._last_board_us = board_us if last is None else max(last, board_us)
-
-    def _on_pulse(self, msg, mono, wall):
-        self._board_time(msg.board_us)
-        seq, missed, back = self._seq.push(msg.seq)
-        if seq is None:
-            _log.debug("repeated pulse report seq %d from %s", msg.seq, self.url)
-            return
-        if missed:
-            self.stats["gaps"] += 1
-            self.stats["missed"] += missed
-            self._warn_gap("trigger board on %s: %d pulse report(s) missing, seq %d..%d",
-                           self.url, missed, seq - missed, seq - 1)
-        if back:
-            _log.warning("trigger board on %s: seq went back to %d without a clock jump; "
-                         "continuing at %d", self.url, msg.seq, seq)
-        if self.clock.ready:
-            self._deliver(seq, msg.board_us, mono, wall)
-        else:
-            self._held.append((seq, msg.board_us, mono, wall))
-
-    def _deliver(self, seq, board_us, mono, wall):
-        # a pulse cannot be received before it happened: caps the model's error one way
-        host_mono = min(self.clock.to_host(board_us), mono)
-        event = TriggerEvent(seq, board_us, host_mono + (wall - mono), wall)
-        self.stats["events"] += 1
-        try:
-            self._events.put_nowait(event)
-        except queue.Full:
-            try:
-                self._events.get_nowait()
-            except queue.Empty:
-                pass                             # the consumer just made room itself
-            self._events.put_nowait(event)
-            self.stats["dropped"] += 1
-            self._warn_gap("trigger event queue full on %s: oldest event dropped", self.url)
+        self._rx.feed(data, time.monotonic(), time.time())
