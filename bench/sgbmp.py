@@ -88,13 +88,8 @@ def run_one(case_path, method, num, out_path):
 
 
 def metrics(d, gt):
-    vis = np.isfinite(gt)
-    est = vis & np.isfinite(d)
-    err = np.abs(d - gt)[est]
-    return {"valid_pct": 100 * est.sum() / vis.sum(),
-            "bad1_pct": 100 * (err > 1).mean(), "bad2_pct": 100 * (err > 2).mean(),
-            "bad2_all_pct": 100 * ((err > 2).sum() + (vis & ~est).sum()) / vis.sum(),
-            "avg_err_px": float(err.mean())}
+    from hrstereo.demo import errors_against  # the Middlebury definitions, in the demo's keys
+    return errors_against(d, gt)
 
 
 def run_case(name, methods, num, cache, tmp):

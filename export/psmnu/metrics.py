@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hrstereo.eval.metrics import disparity_metrics
+
 __all__ = ["spearman", "stereo_metrics", "fit_sigma_scale", "summarise"]
 
 
@@ -51,10 +53,12 @@ def stereo_metrics(pred, sigma, gt, mask=None):
     sig = sigma[valid].astype(np.float64)
     if err.size == 0:
         raise ValueError("no pixel with ground truth to evaluate")
+    # EPE and bads as the runtime's Middlebury metrics (PSMNU is dense: avgErr, bad over all)
+    m = disparity_metrics(pred, np.where(valid, gt, np.nan))
     return {
-        "epe": float(err.mean()),
-        "bad1": float(100.0 * (err > 1).mean()),
-        "bad2": float(100.0 * (err > 2).mean()),
+        "epe": m["avgErr"],
+        "bad1": m["bad1"],
+        "bad2": m["bad2"],
         "cov3": float(100.0 * (err <= 3 * sig).mean()),
         "spearman": spearman(sig, err),
         "n": int(err.size),

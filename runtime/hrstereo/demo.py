@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from .errors import ModelError
+from .eval.metrics import disparity_metrics
 from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
 from .io import Calibration, atomic_write, write_pfm
 from .pipeline import Pipeline, write_outputs
@@ -31,16 +32,20 @@ _DEMO_F, _DEMO_BASELINE = 3300.0, 0.35
 
 
 def errors_against(d, gt):
-    """valid %, bad1/bad2 % (own valid), bad2 % counting invalid as bad, avgErr; gt NaN = unknown."""
-    vis = np.isfinite(gt)
-    est = vis & np.isfinite(d)
-    err = np.abs(d - gt)[est]
-    n = max(int(vis.sum()), 1)
-    return {"valid_pct": round(100 * est.sum() / n, 3),
-            "bad1_pct": round(100 * float((err > 1).mean()), 3) if err.size else None,
-            "bad2_pct": round(100 * float((err > 2).mean()), 3) if err.size else None,
-            "bad2_all_pct": round(100 * ((err > 2).sum() + (vis & ~est).sum()) / n, 3),
-            "avg_err_px": round(float(err.mean()), 4) if err.size else None}
+    """valid %, bad1/bad2 % (own valid), bad2 % counting invalid as bad, avgErr; gt NaN = unknown.
+
+    From the Middlebury definitions (:func:`hrstereo.eval.metrics.disparity_metrics`): valid is
+    100 - invalid, bad2 with invalid is totbad2, and the own-valid bads divide by the predicted.
+    """
+    if not np.isfinite(gt).any():
+        return {"valid_pct": 0.0, "bad1_pct": None, "bad2_pct": None, "bad2_all_pct": 0.0,
+                "avg_err_px": None}
+    m = disparity_metrics(d, gt)
+    valid = 100.0 - m["invalid"]
+    own = (lambda k: round(100 * m[k] / valid, 3)) if valid > 0 else (lambda k: None)
+    return {"valid_pct": round(valid, 3), "bad1_pct": own("bad1"), "bad2_pct": own("bad2"),
+            "bad2_all_pct": round(m["totbad2"], 3),
+            "avg_err_px": round(m["avgErr"], 4) if valid > 0 else None}
 
 
 def _write_rgb(path, img):
