@@ -75,6 +75,29 @@ class TestFrameIdPairing:
         assert shots(feed(p, arrivals)) == [(1, 1), (2, 2)]
         assert p.offset == -1 and p.unmatched == 1
 
+    def test_arrival_skew_beyond_tolerance_with_first_frame_dropped(self):
+        # right buffers arrive 30 ms after the left ones (tolerance 5 ms) and R0 is lost: the
+        # offset comes from the nearest arrivals once the trigger period is known
+        arrivals = [("left", frame("L", 0)), ("left", frame("L", 1)),
+                    ("right", frame("R", 1, 11, jitter=0.03)), ("left", frame("L", 2)),
+                    ("right", frame("R", 2, 12, jitter=0.03)), ("left", frame("L", 3)),
+                    ("right", frame("R", 3, 13, jitter=0.03))]
+        p = FramePairer(tolerance=0.005)
+        assert shots(feed(p, arrivals)) == [(1, 1), (2, 2), (3, 3)]
+        assert p.offset == 10 and p.unmatched == 1
+
+    def test_ambiguous_arrival_never_pairs(self, caplog):
+        # buffers arrive 90 ms apart at a 200 ms period: which frames belong together cannot
+        # be told from arrival times, so nothing is paired (and it says why)
+        arrivals = []
+        for shot in range(5):
+            arrivals += [("left", frame("L", shot)), ("right", frame("R", shot, jitter=0.09))]
+        p = FramePairer(tolerance=0.005)
+        with caplog.at_level(logging.WARNING):
+            assert feed(p, arrivals) == []
+        assert p.offset is None and p.unmatched >= 3
+        assert "cannot tell which frames belong together" in caplog.text
+
     def test_counter_restart_resynchronises(self, caplog):
         arrivals = [("left", frame("L", 0)), ("right", frame("R", 0)),
                     ("left", frame("L", 1)),                      # R1 lost as the camera resets

@@ -33,8 +33,10 @@ class FramePairer:
     ----------
     key : {"frame_id", "timestamp"}
         ``"frame_id"``: pair frames whose counters agree after a per-camera offset (right minus
-        left), fixed from the first left and right frames that arrive within ``tolerance``
-        seconds of each other; found again after a camera's counter goes back (restart).
+        left), fixed at the first pair: the first left and right frames that arrive within
+        ``tolerance`` seconds of each other, or, where the cameras' buffers arrive further apart,
+        the nearest in arrival time once two frames per side show the trigger period. Found
+        again after a camera's counter goes back (restart).
         ``"timestamp"``: pair frames whose times agree within ``tolerance``.
     tolerance : float
         Seconds. Keep it under half the trigger period, or a frame next to a dropped one can
@@ -145,11 +147,26 @@ class FramePairer:
         while left and right:
             dt = left[0].host_time - right[0].host_time
             if abs(dt) <= self.tolerance:
-                self._offset = right[0].frame_id - left[0].frame_id
-                _log.info("frame counters synchronised: right - left = %d", self._offset)
-                return
-            self._give_up("left" if dt < 0 else "right", "no partner arrived close in time "
-                          "to fix the frame-counter offset")
+                return self._fix(left[0], right[0], abs(dt))
+            # The cameras' buffers can reach the host further apart than the tolerance (a 4K
+            # transfer takes tens of ms): then the pair is the nearest in arrival time, which is
+            # unambiguous while that distance is well under the trigger period.
+            if len(left) < 2 or len(right) < 2:
+                return  # a second frame on each side gives the trigger period
+            period = _period(left, right)
+            lf, rf = min(((a, b) for a in left for b in right),
+                         key=lambda p: abs(p[0].host_time - p[1].host_time))
+            skew = abs(lf.host_time - rf.host_time)
+            if skew < period / 3:
+                return self._fix(lf, rf, skew)
+            self._give_up("left" if dt < 0 else "right", f"cannot tell which frames belong "
+                          f"together: they arrive {skew:.3f} s apart, the trigger period is "
+                          f"{period:.3f} s")
+
+    def _fix(self, lf, rf, skew):
+        self._offset = rf.frame_id - lf.frame_id
+        _log.info("frame counters synchronised: right - left = %d (arrival %.4f s apart)",
+                  self._offset, skew)
 
     def _distance(self, lf, rf):
         """0 when the two frames are a pair, < 0 when the left one is older, > 0 otherwise."""
@@ -174,6 +191,13 @@ class FramePairer:
         self.unmatched_by_side[side] += 1
         _log.warning("unmatched %s frame %s from %s (host time %.6f): %s", side, frame.frame_id,
                      frame.camera, frame.host_time, why)
+
+
+def _period(left, right):
+    """Mean trigger period from the frames waiting on each side (counters count the pulses)."""
+    rates = [(q[-1].host_time - q[0].host_time) / (q[-1].frame_id - q[0].frame_id)
+             for q in (left, right)]
+    return sum(rates) / len(rates)
 
 
 def match_trigger(pair_host_time: float, events, tolerance: float, *, latency: float = 0.0):
