@@ -8,6 +8,7 @@ import pytest
 
 from hrstereo.camera import TriggerConfig
 from hrstereo.camera.genicam import apply_trigger
+from hrstereo.camera.pairing import FramePairer
 from hrstereo.camera.pylon import PylonCamera, _PylonNodes, _pylon, list_pylon_cameras
 from hrstereo.errors import CameraError, CameraTimeout
 
@@ -40,6 +41,7 @@ class TestPylonCamera:
             assert fl.image.dtype == np.uint8 and fl.image.shape == scene.left.shape
             np.testing.assert_array_equal(fl.image, scene.left)
             np.testing.assert_array_equal(fr.image, scene.right)
+            assert not np.array_equal(fl.image, fr.image)  # two files, two views
             assert abs(fl.host_time - time.time()) < 5
         # exactly one frame per trigger: nothing else is queued
         with pytest.raises(CameraTimeout):
@@ -89,6 +91,25 @@ class TestPylonCamera:
         assert not isinstance(info.value, CameraTimeout)
         cam.software_trigger()
         assert cam.grab(2.0).frame_id == 1
+
+    def test_corrupt_frame_on_one_side_pairs_the_rest_by_block_id(self, stereo, caplog):
+        left, right = stereo
+        pairer, pairs, failed = FramePairer(), [], 0
+        for shot in range(5):
+            if shot == 2:  # the right camera's buffer for this pulse arrives incomplete
+                right.sdk.ForceFailedBufferCount.Value = 1
+                right.sdk.ForceFailedBuffer.Execute()
+            left.software_trigger()
+            right.software_trigger()
+            pairs += pairer.push("left", left.grab(2.0))
+            try:
+                pairs += pairer.push("right", right.grab(2.0))
+            except CameraError:
+                failed += 1
+        assert failed == 1
+        assert [(l.frame_id, r.frame_id) for l, r in pairs] == [(0, 0), (1, 1), (3, 3), (4, 4)]
+        assert pairer.unmatched_by_side == {"left": 1, "right": 0}
+        assert "unmatched left frame 2" in caplog.text
 
     def test_feature_file(self, pylon_serials, tmp_path):
         pylon, _ = _pylon()
