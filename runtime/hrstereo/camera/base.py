@@ -120,7 +120,7 @@ class Camera(ABC):
 
     @abstractmethod
     def open(self) -> None:
-        """Find and open the camera; :class:`~hrstereo.errors.CameraError` with one clear message."""
+        """Find and open the camera (again: no-op); CameraError with one clear message."""
 
     @abstractmethod
     def configure(self, trigger: TriggerConfig) -> None:
@@ -159,3 +159,10 @@ def check_timeout(timeout) -> float:
     if not (_finite(timeout) and timeout > 0):
         raise ValueError(f"grab timeout must be a positive number of seconds, got {timeout!r}")
     return float(timeout)
+
+
+def check_trigger(trigger) -> TriggerConfig:
+    """``configure``'s argument, checked: a :class:`TriggerConfig`."""
+    if not isinstance(trigger, TriggerConfig):
+        raise TypeError(f"trigger must be a TriggerConfig, got {type(trigger).__name__}")
+    return trigger

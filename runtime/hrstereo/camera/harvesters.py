@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CameraError, CameraTimeout
-from .base import Camera, Frame, TriggerConfig, check_timeout
+from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
 from .genicam import apply_nodes, apply_trigger
 
 __all__ = ["HarvestersCamera", "find_producers"]
@@ -187,8 +187,7 @@ class HarvestersCamera(Camera):
         return self._ia
 
     def configure(self, trigger: TriggerConfig):
-        if not isinstance(trigger, TriggerConfig):
-            raise TypeError(f"trigger must be a TriggerConfig, got {type(trigger).__name__}")
+        check_trigger(trigger)
         ia = self._opened()
         if ia.is_acquiring():  # trigger and exposure nodes are locked while streaming
             ia.stop()

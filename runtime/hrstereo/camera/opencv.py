@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 
 from ..errors import CameraError, CameraTimeout
-from .base import Camera, Frame, TriggerConfig, check_timeout
+from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
 
 __all__ = ["OpenCVCamera", "APIS"]
 
@@ -99,8 +99,7 @@ class OpenCVCamera(Camera):
         return self._cap
 
     def configure(self, trigger: TriggerConfig):
-        if not isinstance(trigger, TriggerConfig):
-            raise TypeError(f"trigger must be a TriggerConfig, got {type(trigger).__name__}")
+        check_trigger(trigger)
         cap = self._opened()
         if trigger.mode == "On":
             raise CameraError(f"{self.name}: OpenCV cameras free-run only (OpenCV has no V4L2 "

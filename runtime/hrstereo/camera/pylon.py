@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 
 from ..errors import CameraError, CameraTimeout
-from .base import Camera, Frame, TriggerConfig, check_timeout
+from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
 from .genicam import apply_nodes, apply_trigger
 
 __all__ = ["PylonCamera", "list_pylon_cameras"]
@@ -187,8 +187,7 @@ class PylonCamera(Camera):
 
     # -- configure / grab ------------------------------------------------------------------
     def configure(self, trigger: TriggerConfig):
-        if not isinstance(trigger, TriggerConfig):
-            raise TypeError(f"trigger must be a TriggerConfig, got {type(trigger).__name__}")
+        check_trigger(trigger)
         cam = self._opened()
         if cam.IsGrabbing():  # most cameras lock trigger and exposure nodes while grabbing
             cam.StopGrabbing()

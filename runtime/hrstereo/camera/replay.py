@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import CameraError, CameraTimeout
 from ..io.images import _imread
-from .base import Camera, Frame, TriggerConfig, check_timeout
+from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
 
 __all__ = ["ReplayCamera", "LAYOUTS", "find_pairs"]
 
@@ -156,8 +156,7 @@ class ReplayCamera(Camera):
         self._next = 0
 
     def configure(self, trigger: TriggerConfig):
-        if not isinstance(trigger, TriggerConfig):
-            raise TypeError(f"trigger must be a TriggerConfig, got {type(trigger).__name__}")
+        check_trigger(trigger)
         if trigger.mode == "On" and trigger.source != "Software":
             raise CameraError(f"{self.name}: a replay has no trigger line {trigger.source}; use "
                               f"source 'Software' or mode 'Off'")
