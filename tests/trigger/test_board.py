@@ -12,7 +12,7 @@ from hrstereo.trigger import BoardSimulator, ClockModel, TriggerBoard
 from hrstereo.trigger import protocol as pr
 from hrstereo.trigger.port import open_port
 
-from trigger_util import collect, drain, messages, wait_for
+from trigger_util import TcpRelay, collect, drain, messages, wait_for
 
 
 class TestCommands:
@@ -175,9 +175,23 @@ class TestOpen:
                                                r"No such file.*plugged in"):
             TriggerBoard(path).open()
 
+    def test_error_port_held_by_another_board(self, sim, board):
+        with pytest.raises(TriggerError, match="another process holds the port"):
+            TriggerBoard(sim.port).open()
+        assert board.connected                 # the first owner is undisturbed
+
     def test_error_hwgrep_without_match(self):
         with pytest.raises(TriggerError, match="no ports found"):
             TriggerBoard("hwgrep://no-such-trigger-board-xyz").open()
+
+    def test_socket_url_through_a_tcp_relay(self, sim):
+        relay = TcpRelay(sim.port)
+        try:
+            with TriggerBoard(relay.url) as board:
+                board.start()
+                assert [e.seq for e in collect(board, 5)] == [0, 1, 2, 3, 4]
+        finally:
+            relay.close()
 
     def test_loop_url_opens_and_carries_lines(self):
         port = open_port("loop://")

@@ -13,6 +13,7 @@ _HINTS = {
     errno.ENOENT: " (is the board plugged in? see ls /dev/serial/by-id/)",
     errno.EACCES: " (add the service user to the 'dialout' group)",
     errno.EBUSY: " (another process holds the port)",
+    errno.EAGAIN: " (another process holds the port: is a second service or a terminal open?)",
 }
 
 
