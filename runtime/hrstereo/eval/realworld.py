@@ -16,15 +16,13 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io import read_pfm, write_disparity_preview, write_pfm
-from ..pipeline.files import PairSpec, process_pair
+from ..pipeline.files import _IMAGE_EXT, PairSpec, _folder_calib, process_pair
 from ..pipeline.load import load_pair
 from .figures import as_rgb, colour_disparity, fit_width, label_tile, write_png
 from .methods import sgbm_disparity
 
 _log = logging.getLogger(__name__)
 
-_IMAGE_EXT = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
-_CALIB_NAMES = ("calib.txt", "Q.dat", "calib.yaml", "calib.yml", "stereo.yaml", "stereo.yml")
 #: Left/right name pairs, tried in order on the file's stem: im0/im1, left/right, _L_/_R_.
 _SIDES = ((r"im0", "im1"), (r"(?i)left", "right"), (r"(?<![A-Za-z])L(?![a-z])", "R"))
 
@@ -47,9 +45,7 @@ def find_pair(folder):
             if re.search(pattern, p.stem):
                 other = p.parent / (re.sub(pattern, right_word, p.stem, count=1) + p.suffix)
                 if other.name in names and other != p:
-                    calib = next((folder / n for n in _CALIB_NAMES if (folder / n).is_file()),
-                                 None)
-                    return PairSpec(folder.name, p, other, calib)
+                    return PairSpec(folder.name, p, other, _folder_calib(folder))
     raise ConfigError(f"no stereo pair in {folder}: expected im0/im1, left/right or _L_/_R_ "
                       "image names")
 
