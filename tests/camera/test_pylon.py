@@ -81,6 +81,18 @@ class TestPylonCamera:
         assert cam.sdk.TriggerSelector.Value == "FrameStart"
         assert cam.sdk.ExposureTime.Value == pytest.approx(5000.0, abs=1.0)
 
+    def test_other_trigger_selectors_switched_off(self, stereo):
+        # a FrameBurstStart trigger left On (e.g. by pylon Viewer) would hold every frame back
+        cam = stereo[0].sdk
+        cam.StopGrabbing()
+        cam.TriggerSelector.Value = "FrameBurstStart"
+        cam.TriggerMode.Value = "On"
+        stereo[0].configure(SOFTWARE)
+        cam.TriggerSelector.Value = "FrameBurstStart"
+        assert cam.TriggerMode.Value == "Off"
+        cam.TriggerSelector.Value = "FrameStart"
+        assert (cam.TriggerMode.Value, cam.TriggerSource.Value) == ("On", "Software")
+
     def test_failed_grab_is_camera_error_then_recovers(self, stereo):
         cam = stereo[1]
         cam.sdk.ForceFailedBufferCount.Value = 1

@@ -74,7 +74,7 @@ def _trigger(nm, camera, trig):
         if sel in nm.choices("TriggerSelector"):
             _set(nm, camera, "TriggerSelector", sel)
             if nm.writable("TriggerMode"):
-                nm.set("TriggerMode", "Off")
+                _set(nm, camera, "TriggerMode", "Off")
     _set_enum(nm, camera, "TriggerSelector", "FrameStart")
     if trig.mode == "On":
         _set_enum(nm, camera, "TriggerSource", trig.source)
@@ -84,10 +84,10 @@ def _trigger(nm, camera, trig):
     _set_enum(nm, camera, "TriggerMode", trig.mode)
 
 
-def _auto_off(nm, name):
+def _auto_off(nm, camera, name):
     # A running auto function would overwrite the value we are about to set.
-    if nm.available(name) and nm.writable(name) and "Off" in nm.choices(name):
-        nm.set(name, "Off")
+    if nm.writable(name) and "Off" in nm.choices(name):
+        _set(nm, camera, name, "Off")
 
 
 def _exposure(nm, camera, us):
@@ -95,7 +95,7 @@ def _exposure(nm, camera, us):
     if name is None:
         raise CameraError(f"{camera}: camera has none of {', '.join(EXPOSURE_NODES)}; set its "
                           f"exposure through `nodes` in the camera's own units instead")
-    _auto_off(nm, "ExposureAuto")
+    _auto_off(nm, camera, "ExposureAuto")
     return _set_number(nm, camera, name, float(us), "exposure_us")
 
 
@@ -106,7 +106,7 @@ def _gain(nm, camera, db):
             if nm.available("GainRaw") else ""
         raise CameraError(f"{camera}: camera has no gain in dB ({', '.join(GAIN_NODES)}){raw}; "
                           f"leave gain_db unset")
-    _auto_off(nm, "GainAuto")
+    _auto_off(nm, camera, "GainAuto")
     if nm.available("GainSelector") and "All" in nm.choices("GainSelector"):
         _set(nm, camera, "GainSelector", "All")
     return _set_number(nm, camera, name, float(db), "gain_db")
@@ -137,9 +137,8 @@ def apply_trigger(nm: NodeMap, camera: str, trigger: TriggerConfig):
         the message names the node and what the camera offers.
     """
     _trigger(nm, camera, trigger)
-    if nm.available("AcquisitionMode") and nm.writable("AcquisitionMode") \
-            and "Continuous" in nm.choices("AcquisitionMode"):
-        nm.set("AcquisitionMode", "Continuous")
+    if nm.writable("AcquisitionMode") and "Continuous" in nm.choices("AcquisitionMode"):
+        _set(nm, camera, "AcquisitionMode", "Continuous")
     if trigger.exposure_us is not None:
         exposure = _exposure(nm, camera, trigger.exposure_us)
     else:
@@ -153,7 +152,10 @@ def apply_trigger(nm: NodeMap, camera: str, trigger: TriggerConfig):
 
 def _read(nm, names):
     name = _first(nm, names)
-    return None if name is None else float(nm.get(name))
+    try:
+        return None if name is None else float(nm.get(name))
+    except Exception:  # write-only or momentarily unreadable: the value is unknown, not an error
+        return None
 
 
 def apply_nodes(nm: NodeMap, camera: str, nodes: dict) -> None:
