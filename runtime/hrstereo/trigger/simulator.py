@@ -45,7 +45,8 @@ class BoardSimulator:
     skip_seq : iterable of int
         Seqs whose report is never sent (the pulse is still fired).
     on_pulse : callable(seq, board_time_us), optional
-        Called for every pulse fired, reported or not (e.g. to software-trigger cameras).
+        Called for every pulse fired, reported or not (e.g. to software-trigger cameras), in the
+        board's thread before the report is sent: keep it short.
     first_seq : int
         Seq of the first pulse after power-on (to exercise the 32-bit wrap).
     running : bool
