@@ -114,6 +114,7 @@ class PylonCamera(Camera):
         self._cam = self._nm = None
         self._exposure = self._gain = None
         self._tick_hz = None
+        self._chunks = False
         self._last_block = None
         self._block_wraps = 0
 
@@ -161,6 +162,7 @@ class PylonCamera(Camera):
         # GigE stamps are ticks of this clock; USB3 stamps are already ns.
         if self._nm.available("GevTimestampTickFrequency"):
             self._tick_hz = int(self._nm.get("GevTimestampTickFrequency"))
+        self._chunks = self._enable_chunks()
         _log.info("opened pylon camera %s (%s, %s)", self.name, info.GetModelName(),
                   info.GetDeviceClass())
 
@@ -239,7 +241,8 @@ class PylonCamera(Camera):
                               f"not supported; use Mono8/Mono12/Mono16, BGR8 or RGB8")
         return Frame(image=image, camera=self.name, frame_id=self._unwrap(res.GetBlockID()),
                      camera_time_ns=self._stamp(res), host_time=host_time,
-                     exposure_us=self._exposure, gain_db=self._gain)
+                     exposure_us=self._chunk(res, "ChunkExposureTime") or self._exposure,
+                     gain_db=self._gain)
 
     def _unwrap(self, block):
         if block == _NO_BLOCK_ID:
@@ -249,8 +252,32 @@ class PylonCamera(Camera):
             self._block_wraps += 1
         return block + self._block_wraps * _GEV1_BLOCK_PERIOD
 
+    def _enable_chunks(self):
+        """Ask for the frame's timestamp and exposure as chunk data, where the camera has it."""
+        nm = self._nm
+        if not nm.writable("ChunkModeActive"):
+            return False
+        try:
+            nm.set("ChunkModeActive", True)
+            wanted = [c for c in ("Timestamp", "ExposureTime") if c in nm.choices("ChunkSelector")]
+            for chunk in wanted:
+                nm.set("ChunkSelector", chunk)
+                nm.set("ChunkEnable", True)
+        except Exception as e:  # the SDK's exception types; buffer timestamps still work
+            _log.info("%s: no chunk data (%s); using buffer timestamps", self.name, e)
+            wanted = []
+        if not wanted:  # e.g. the emulator: chunk mode without chunks would fail to grab
+            nm.set("ChunkModeActive", False)
+        return bool(wanted)
+
+    def _chunk(self, res, name):
+        try:
+            return getattr(res, name).Value if self._chunks else None
+        except Exception:  # this frame carries no such chunk
+            return None
+
     def _stamp(self, res):
-        ticks = res.GetTimeStamp()
+        ticks = self._chunk(res, "ChunkTimestamp") or res.GetTimeStamp()
         if ticks == 0:  # cameras without timestamps (the emulator among them) report 0
             return None
         return ticks if self._tick_hz is None else ticks * 1_000_000_000 // self._tick_hz
