@@ -92,7 +92,8 @@ def test_synthetic():
     assert len(open_cases("synthetic")) == 4
 
 
-@pytest.mark.parametrize("spec", ["synthetic:x", "synthetic:0", "synthetic:2:96", "synthetic:1:2:3"])
+@pytest.mark.parametrize("spec", ["synthetic:x", "synthetic:0", "synthetic:2:96",
+                                  "synthetic:1:2:3"])
 def test_error_synthetic_spec(spec):
     with pytest.raises(ConfigError, match="synthetic"):
         open_cases(spec)

@@ -110,7 +110,8 @@ class GridFigure:
         notes = notes or {}
         lo, hi = (float(np.nanmin(gt)), float(np.nanmax(gt))) if np.isfinite(gt).any() \
             else (0.0, 1.0)
-        tiles = [(as_rgb(left), f"{name}"), (colour_disparity(gt, lo, hi), f"{lo:.0f}..{hi:.0f} px")]
+        tiles = [(as_rgb(left), name),
+                 (colour_disparity(gt, lo, hi), f"{lo:.0f}..{hi:.0f} px")]
         for m in self.methods:
             d = disparities[m]
             tiles.append((colour_disparity(d, lo, hi), notes.get(m, m)))

@@ -6,7 +6,8 @@ import html
 from .tables import counts_markdown, table1
 
 _STYLE = """body{font-family:sans-serif;margin:1.5em;max-width:110em}
-table{border-collapse:collapse;margin:.5em 0 1.5em}th,td{padding:.15em .6em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;margin:.5em 0 1.5em}
+th,td{padding:.15em .6em;border-bottom:1px solid #ddd}
 td.n{text-align:right;font-variant-numeric:tabular-nums}tr.first td{border-top:2px solid #888}
 b{color:#000}img{max-width:100%;border:1px solid #ccc}code{background:#f3f3f3}"""
 

@@ -1,4 +1,4 @@
-"""Write the report folder: results.json, Table I (Markdown and CSV), the figure grid, index.html."""
+"""The report folder: results.json, Table I (Markdown and CSV), the figure grid, index.html."""
 from __future__ import annotations
 
 import json

@@ -55,8 +55,9 @@ def paper_counts(rows, mask, dense=(), target="sgbmp", exclude=()):
     """The paper's two counts for ``target`` against its rivals, per case.
 
     Rivals are the methods other than ``target``'s own variants (names starting with
-    ``target``) and those in ``exclude`` (the ground-truth checks). ``invalid`` is compared among the methods that invalidate, as the paper
-    brackets PSMNU's; ``stdErr`` and ``avgErr`` among all. A tie counts as lowest.
+    ``target``) and those in ``exclude`` (the ground-truth checks). ``invalid`` is compared
+    among the methods that invalidate, as the paper brackets PSMNU's; ``stdErr`` and
+    ``avgErr`` among all. A tie counts as lowest.
 
     Returns
     -------
