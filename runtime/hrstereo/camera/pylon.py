@@ -267,7 +267,10 @@ class PylonCamera(Camera):
             _log.info("%s: no chunk data (%s); using buffer timestamps", self.name, e)
             wanted = []
         if not wanted:  # e.g. the emulator: chunk mode without chunks would fail to grab
-            nm.set("ChunkModeActive", False)
+            try:
+                nm.set("ChunkModeActive", False)
+            except Exception as e:
+                raise CameraError(f"{self.name}: cannot switch chunk mode off: {e}") from e
         return bool(wanted)
 
     def _chunk(self, res, name):
