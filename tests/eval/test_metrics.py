@@ -108,3 +108,48 @@ class TestEvaluationMask:
     def test_error_gt_ndim(self):
         with pytest.raises(ValueError, match=r"gt must be \(H, W\)"):
             evaluation_mask(np.zeros((2, 2, 3)))
+
+
+def _evaldisp(disp, gt, mask, badthresh, maxdisp):
+    """A per-pixel transcription of the MiddEval3 SDK's evaldisp.cpp (scale 1, no rounding)."""
+    n = bad = invalid = 0
+    serr = 0.0
+    for y in range(gt.shape[0]):
+        for x in range(gt.shape[1]):
+            g = gt[y, x]
+            if g == np.inf:
+                continue
+            d = disp[y, x]
+            valid = d != np.inf
+            if valid:
+                d = max(0.0, min(maxdisp, d))
+            err = abs(d - g)
+            if mask is not None and mask[y, x] != 255:
+                continue
+            n += 1
+            if valid:
+                serr += err
+                bad += err > badthresh
+            else:
+                invalid += 1
+    return 100.0 * bad / n, 100.0 * invalid / n, 100.0 * (bad + invalid) / n, serr / (n - invalid)
+
+
+def test_matches_the_sdk_on_middlebury(middlebury_q):
+    """SGBM on a crop of Teddy, scored by the SDK's loop and by ours (nonocc as the SDK's mask)."""
+    from hrstereo.eval.datasets import open_cases
+    from hrstereo.eval.methods import sgbm_disparity
+    from hrstereo.io import read_pfm
+    case = open_cases(middlebury_q).load("Teddy")
+    d = sgbm_disparity(case.left, case.right, case.num_disparities)[150:230, 200:300]
+    gt_inf = read_pfm(middlebury_q / "Teddy" / "disp0GT.pfm")[150:230, 200:300]
+    mask = case.mask[150:230, 200:300]
+    d_inf = np.where(np.isfinite(d), d, np.inf).astype(np.float64)
+    for t in (0.5, 1.0, 2.0, 4.0):
+        bad, inv, tot, avg = _evaldisp(d_inf, gt_inf.astype(np.float64), mask, t,
+                                       case.num_disparities)
+        m = disparity_metrics(d, case.gt[150:230, 200:300], mask, "nonocc",
+                              max_disparity=case.num_disparities)
+        assert m[f"bad{t:g}"] == pytest.approx(bad) and m["invalid"] == pytest.approx(inv)
+        assert m[f"totbad{t:g}"] == pytest.approx(tot) and m["avgErr"] == pytest.approx(avg)
+    assert 0 < inv < 100 and bad > 0  # the crop exercises both
