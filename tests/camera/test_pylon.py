@@ -133,6 +133,13 @@ class TestPylonCamera:
         with PylonCamera(pylon_serials[1], feature_file=tmp_path / "cam.pfs") as cam:
             assert cam.sdk.Width.Value == 72
 
+    def test_error_bad_feature_file(self, pylon_serials, tmp_path):
+        (tmp_path / "bad.pfs").write_text("not a feature file\n")
+        with pytest.raises(CameraError, match="cannot load feature file .*bad.pfs"):
+            PylonCamera(pylon_serials[0], feature_file=tmp_path / "bad.pfs").open()
+        with PylonCamera(pylon_serials[0]) as cam:  # closed again: it opens afterwards
+            assert cam.name == pylon_serials[0]
+
     def test_list_cameras(self, pylon_serials):
         serials = [s for s, _, _ in list_pylon_cameras()]
         assert set(pylon_serials) <= set(serials)

@@ -149,22 +149,25 @@ class PylonCamera(Camera):
         self._cam, self.name = cam, info.GetSerialNumber()
         self._nm = _PylonNodes(cam.GetNodeMap(), genicam)
         try:
-            if self.feature_file is not None:
-                pylon.FeaturePersistence.Load(str(self.feature_file), cam.GetNodeMap(), True)
-            apply_nodes(self._nm, self.name, self.nodes)
-        except genicam.GenericException as e:
-            self.close()
-            raise CameraError(f"{self.name}: cannot load feature file {self.feature_file}: "
-                              f"{e}") from e
+            self._setup(pylon, genicam)
         except CameraError:
             self.close()
             raise
+        _log.info("opened pylon camera %s (%s, %s)", self.name, info.GetModelName(),
+                  info.GetDeviceClass())
+
+    def _setup(self, pylon, genicam):
+        if self.feature_file is not None:
+            try:
+                pylon.FeaturePersistence.Load(str(self.feature_file), self._cam.GetNodeMap(), True)
+            except genicam.GenericException as e:
+                raise CameraError(f"{self.name}: cannot load feature file {self.feature_file}: "
+                                  f"{e}") from e
+        apply_nodes(self._nm, self.name, self.nodes)
         # GigE stamps are ticks of this clock; USB3 stamps are already ns.
         if self._nm.available("GevTimestampTickFrequency"):
             self._tick_hz = int(self._nm.get("GevTimestampTickFrequency"))
         self._chunks = self._enable_chunks()
-        _log.info("opened pylon camera %s (%s, %s)", self.name, info.GetModelName(),
-                  info.GetDeviceClass())
 
     def close(self):
         cam, self._cam = self._cam, None
