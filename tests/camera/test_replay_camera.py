@@ -149,6 +149,25 @@ class TestReplayCamera:
             f = cam.grab(1.0)
         assert (f.camera_time_ns, f.exposure_us, f.gain_db) == (456, 910.0, None)
 
+    def test_replays_the_services_raw_store(self, tmp_path):
+        from hrstereo.camera import Frame
+        from hrstereo.service.raw_store import RawStore
+        store = RawStore(tmp_path / "raw")
+        pairs = views(3)
+        for i, (left, right) in enumerate(pairs):
+            frames = [Frame(img, cam, 40 + i, 10**9 * i + k, 1000.0 + i, 800.0 + k)
+                      for k, (img, cam) in enumerate(((left, "L"), (right, "R")))]
+            store.save(f"pair{i:06d}", *frames)
+        with ReplayCamera(tmp_path / "raw", "left") as lc, \
+                ReplayCamera(tmp_path / "raw", "right") as rc:
+            got = [(lc.grab(1.0), rc.grab(1.0)) for _ in pairs]
+        for i, (fl, fr) in enumerate(got):
+            np.testing.assert_array_equal(fl.image, pairs[i][0])
+            np.testing.assert_array_equal(fr.image, pairs[i][1])
+            assert (fl.frame_id, fl.camera_time_ns, fr.camera_time_ns) == (i, 10**9 * i,
+                                                                           10**9 * i + 1)
+            assert (fl.exposure_us, fr.exposure_us) == (800.0, 801.0)
+
     def test_corrupt_file_is_camera_error_then_goes_on(self, subfolders):
         root, pairs = subfolders
         (root / "left" / "frame1.png").write_bytes(b"\x89PNG broken")
