@@ -100,7 +100,8 @@ def main(args):
         from .realworld import run_realworld
         pipe = make_pipeline(args.model, args.threads)
         for folder in args.realworld:
-            realworld.append(run_realworld(folder, out / "realworld", pipe))
+            realworld.append(run_realworld(folder, out / "realworld", pipe,
+                                           warmup=not args.no_warmup))
     meta = {"data": args.data, "model": _model_info(args.model), "methods_run": list(built),
             "cases": list(dict.fromkeys(r["scene"] for r in rows))}
     write_report(out, rows, methods={n: m for n, (m, _) in built.items()}, meta=meta,

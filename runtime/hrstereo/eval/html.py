@@ -63,7 +63,7 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
     for mask in ("all", "nonocc") if rows else ():
         parts.append(f"<h2>Table I, mask <code>{mask}</code></h2>")
         parts.append(_table(rows, mask, dense))
-        parts.append(f"<p>{esc(counts_markdown(counts.get(mask))).replace('**', '')}</p>")
+        parts.append(f"<p>{esc(counts_markdown(counts.get(mask))).replace('**', '').replace('`', '')}</p>")
     if grid:
         parts.append("<h2>Disparities and errors</h2><p>One row per case: the left image, the "
                      "ground truth, then each method's disparity (the row's ground-truth range, "

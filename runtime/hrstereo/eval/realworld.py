@@ -50,18 +50,21 @@ def find_pair(folder):
                       "image names")
 
 
-def run_realworld(folder, out, pipeline, tile_width=512):
+def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
     """Process the pair in ``folder`` with the pipeline and with SGBM; returns a summary dict.
 
     Writes ``OUT/<name>/sgbmp/`` (``hrstereo run``'s files), ``OUT/<name>/sgbm/disparity.pfm``
     (+ preview) and ``OUT/<name>/side_by_side.png`` (left, SGBM, SGBMP on one colour scale).
+    With ``warmup``, the pipeline runs once untimed first, so the model session's start-up
+    stays out of its time (as in the Middlebury table).
     """
     spec = find_pair(folder)
     base = Path(out) / spec.name
-    t0 = time.perf_counter()
-    side = process_pair(pipeline, spec, base / "sgbmp")
-    t_sgbmp = time.perf_counter() - t0
     pair = load_pair(spec.left, spec.right, spec.calib)
+    if warmup:
+        pipeline.process(pair.left, pair.right)
+    side = process_pair(pipeline, spec, base / "sgbmp")
+    t_sgbmp = side["timings_s"]["total"]  # the pipeline itself, not its file reads and writes
     num = int(side["num_disparities"])
     t0 = time.perf_counter()
     d_sgbm = sgbm_disparity(pair.left, pair.right, num)
@@ -90,6 +93,6 @@ def run_realworld(folder, out, pipeline, tile_width=512):
     return {"name": spec.name, "left": str(spec.left), "right": str(spec.right),
             "calibration": str(spec.calib) if spec.calib else None,
             "size": side["size"], "num_disparities": num,
-            "valid_pct": valid, "time": {"sgbm": t_sgbm, "sgbmp": side["timings_s"]["total"]},
+            "valid_pct": valid, "time": {"sgbm": t_sgbm, "sgbmp": t_sgbmp},
             "scale": [float(lo), float(hi)],
             "figure": f"{spec.name}/side_by_side.png"}
