@@ -97,3 +97,110 @@ class Rig:
             lines += [f"{k} = {_toml(v)}" for k, v in table.items()]
         path.write_text("\n".join(lines) + "\n")
         return path
+
+
+class NotifyListener:
+    """A fake service manager: a datagram socket (path or abstract) collecting sd_notify lines."""
+
+    def __init__(self, folder, abstract=False):
+        import socket
+        import threading
+        import uuid
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        if abstract:
+            name = "hrstereo-test-" + uuid.uuid4().hex
+            self.sock.bind("\0" + name)
+            self.address = "@" + name
+        else:
+            self.address = str(folder / "notify.sock")
+            self.sock.bind(self.address)
+        self.sock.settimeout(0.2)
+        self.messages = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except OSError:
+                continue
+            self.messages.append(data.decode())
+
+    def has(self, prefix):
+        return any(line.startswith(prefix) for m in self.messages for line in m.split("\n"))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
+class Serve:
+    """``hrstereo serve --config FILE`` as a real subprocess, stderr to a file."""
+
+    def __init__(self, config, log_path, notify=None, watchdog_usec=None):
+        import subprocess
+        import sys
+        env = dict(os.environ, PYLON_CAMEMU="2", PYTHONUNBUFFERED="1")
+        env.pop("NOTIFY_SOCKET", None)
+        if notify is not None:
+            env["NOTIFY_SOCKET"] = notify
+        if watchdog_usec is not None:
+            env["WATCHDOG_USEC"] = str(watchdog_usec)
+        self.log_path = log_path
+        self._log = open(log_path, "ab")
+        self.proc = subprocess.Popen([sys.executable, "-m", "hrstereo.cli", "serve", "--config",
+                                      str(config)], stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=env)
+
+    def log(self):
+        return self.log_path.read_text()
+
+    def wait_for(self, cond, timeout, what):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return
+            if self.proc.poll() is not None:
+                raise AssertionError(f"hrstereo serve exited ({self.proc.returncode}) while "
+                                     f"waiting for {what}:\n{self.log()[-3000:]}")
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}:\n{self.log()[-3000:]}")
+
+    def stop(self, sig=None, timeout=30):
+        import signal
+        self.proc.send_signal(sig or signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self._log.close()
+
+    def kill(self):
+        self.proc.kill()
+        self.proc.wait(10)
+        self._log.close()
+
+
+def acked(data):
+    """Names in raw/acks.log (the service's acknowledgements), in order."""
+    import json
+    path = data / "raw" / "acks.log"
+    names = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                names.append(json.loads(line)["name"])
+            except ValueError:
+                pass  # a torn last line of a killed writer
+    return names
+
+
+def done(data):
+    return sorted(p.parent.name for p in (data / "depth").glob("*/result.json"))
+
+
+def backlog(data):
+    folder = data / "backlog"
+    return sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []

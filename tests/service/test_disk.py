@@ -10,12 +10,12 @@ from hrstereo.service.disk import CAPTURE_STOPPED, DERIVED_STOPPED, OK, DiskGuar
 def test_watermarks_on_a_small_filesystem(small_fs, caplog):
     fs = small_fs(1024 * 1024)
     g = DiskGuard(fs, derived_min_free=600 * 1024, capture_min_free=300 * 1024, check_interval=0)
-    assert g.state() == OK and g.derived_allowed() and g.capture_allowed()
+    assert g.state() == OK and g.derived_allowed()
     with caplog.at_level(logging.INFO, "hrstereo.service.disk"):
         (fs / "a").write_bytes(b"x" * 500 * 1024)
-        assert g.state() == DERIVED_STOPPED and not g.derived_allowed() and g.capture_allowed()
+        assert g.state() == DERIVED_STOPPED and not g.derived_allowed()
         (fs / "b").write_bytes(b"x" * 300 * 1024)
-        assert g.state() == CAPTURE_STOPPED and not g.capture_allowed()
+        assert g.state() == CAPTURE_STOPPED and not g.admit(1)
         assert g.state() == CAPTURE_STOPPED  # logged once, not on every check
         (fs / "a").unlink(), (fs / "b").unlink()
         assert g.state() == OK
@@ -25,12 +25,16 @@ def test_watermarks_on_a_small_filesystem(small_fs, caplog):
     assert caplog.records[1].levelno == logging.CRITICAL and "resume" in msgs[2]
 
 
-def test_room_for(small_fs):
+def test_admit_looks_one_pair_ahead(small_fs):
     fs = small_fs(1024 * 1024)
     g = DiskGuard(fs, 0.5, 0.25)
     assert g.capture_min == 256 * 1024 and g.derived_min == 512 * 1024
     free = free_of(fs)
-    assert g.room_for(free - g.capture_min) and not g.room_for(free - g.capture_min + 4096)
+    assert g.admit(free - g.capture_min)
+    assert not g.admit(free - g.capture_min + 4096)
+    assert g.state(force=True) == CAPTURE_STOPPED  # until a pair fits again
+    assert g.admit(1000) and g.state() == OK
+    assert g.derived_room_for(free - g.derived_min) and not g.derived_room_for(free)
 
 
 def test_error_watermarks_in_wrong_order(tmp_path):

@@ -303,8 +303,7 @@ class Capture:
                          self.trig_cfg.match_tolerance)
         name = self._name(ev, left)
         expected = self._expected or (left.image.nbytes + right.image.nbytes)
-        if not self.disk.capture_allowed() or not self.disk.room_for(expected):
-            self.disk.state(force=True)
+        if not self.disk.admit(expected):
             self.counters.add("disk_refused")
             _log.debug("pair %s not saved: disk below capture_min_free", name)
             return

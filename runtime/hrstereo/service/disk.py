@@ -3,8 +3,8 @@
 Above ``derived_min_free`` everything runs. Below it, depth maps and other derived products
 stop (their pairs go to the backlog) so the space is kept for raw frames. Below
 ``capture_min_free`` capture stops too, with one clear log line; it resumes by itself when space
-comes back. Before each raw pair the expected size is checked against the second watermark, so
-the disk never fills to 100%.
+comes back. Before each raw pair its expected size is checked against the second watermark, and
+depth products against the first, so the disk never fills to 100%.
 """
 from __future__ import annotations
 
@@ -60,9 +60,11 @@ class DiskGuard:
         self._checked = -float("inf")
         self._state = None
         self.free = None
+        self.pair_bytes = 0
 
     def _evaluate(self, free):
-        if free < self.capture_min:
+        # capture stops when the next raw pair would not fit above the second watermark
+        if free - self.pair_bytes < self.capture_min:
             return CAPTURE_STOPPED
         if free < self.derived_min:
             return DERIVED_STOPPED
@@ -93,14 +95,21 @@ class DiskGuard:
         elif old is not None:
             _log.warning("disk %s: %s free again: capture and depth maps resume", self.path, free)
 
-    def room_for(self, nbytes):
-        """True if writing ``nbytes`` more keeps free space at or above ``capture_min_free``."""
+    def admit(self, nbytes):
+        """True if a raw pair of ``nbytes`` fits above ``capture_min_free``; checks now.
+
+        ``nbytes`` is remembered as the size of the next pair, so the periodic checks report
+        CAPTURE_STOPPED as soon as one more pair would not fit (never 100% full).
+        """
+        self.pair_bytes = int(nbytes)
+        return self.state(force=True) != CAPTURE_STOPPED
+
+    def derived_room_for(self, nbytes):
+        """True if writing ``nbytes`` of derived products keeps free space above
+        ``derived_min_free``, so depth maps never eat into the space kept for raw pairs."""
         with self._lock:
             self.free, _ = free_bytes(self.path)
-            return self.free - nbytes >= self.capture_min
-
-    def capture_allowed(self):
-        return self.state() != CAPTURE_STOPPED
+            return self.free - nbytes >= self.derived_min
 
     def derived_allowed(self):
         return self.state() == OK

@@ -20,6 +20,27 @@ __all__ = ["Processor", "clean_outputs"]
 _log = logging.getLogger(__name__)
 
 
+class _NoRoom(Exception):
+    pass
+
+
+class _RoomCheckedPipeline:
+    """The pipeline, checking the disk between computing and writing: raw capture goes on
+    while a pair is processed, and may have taken the room its products were to use."""
+
+    def __init__(self, pipeline, disk, nbytes):
+        self._pipeline, self._disk, self._nbytes = pipeline, disk, nbytes
+
+    def process(self, *args, **kw):
+        result = self._pipeline.process(*args, **kw)
+        if not self._disk.derived_room_for(self._nbytes):
+            raise _NoRoom
+        return result
+
+    def describe(self):
+        return self._pipeline.describe()
+
+
 def clean_outputs(out_root):
     """Remove output folders without ``result.json`` (a pair cut off mid-write by a crash).
 
@@ -56,6 +77,7 @@ class Processor:
         self.pipeline, self.work, self.store, self.backlog = pipeline, work, store, backlog
         self.disk, self.counters, self.out_root, self.ply = disk, counters, out_root, ply
         self.current = None
+        self._out_bytes = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="process", daemon=True)
 
@@ -86,8 +108,16 @@ class Processor:
         t0 = time.perf_counter()
         try:
             raw = self.store.pair(name)
+            # first guess: float maps of 4 bytes a pixel are about 3x a compressed raw pair
+            guarded = _RoomCheckedPipeline(self.pipeline, self.disk, self._out_bytes or 3 * raw.nbytes)
             spec = PairSpec(name, raw.left, raw.right, raw.calib)
-            side = process_pair(self.pipeline, spec, self.out_root / name, ply=self.ply)
+            side = process_pair(guarded, spec, self.out_root / name, ply=self.ply)
+            self._out_bytes = int(1.25 * sum(f.stat().st_size
+                                             for f in (self.out_root / name).iterdir()))
+        except _NoRoom:
+            self.to_backlog(name, "no room for its depth products above derived_min_free")
+            self.disk.state(force=True)
+            return
         except Exception as e:  # one bad pair (or a bug on it) must not stop the service
             self.counters.add("errors")
             _log.error("pair %s: processing failed, kept in the backlog: %s: %s", name,
