@@ -5,6 +5,7 @@
     hrstereo batch INPUT --out DIR                      the pipeline on many pairs, resumable
     hrstereo match LEFT RIGHT -o OUT.pfm                SGBMP alone on a rectified pair
     hrstereo eval  DATA --methods M,... --report OUT    methods vs ground truth: tables, figures
+    hrstereo cloud-eval PRED REF --report OUT           point cloud vs a reference scan (Fig. 7)
     hrstereo serve --config FILE                        the onboard service (systemd)
 """
 from __future__ import annotations
@@ -210,6 +211,12 @@ def build_parser():
     p = sub.add_parser("eval", help="methods against ground truth: Table I, figures, HTML report")
     eval_arguments(p)
     p.set_defaults(func=cmd_eval)
+
+    from .eval.cloud_command import add_arguments as cloud_eval_arguments
+    from .eval.cloud_command import main as cloud_eval_main
+    p = sub.add_parser("cloud-eval", help="point-to-plane error of a cloud against a reference scan")
+    cloud_eval_arguments(p)
+    p.set_defaults(func=cloud_eval_main)
 
     from .service.command import add_parser as add_serve_parser
     add_serve_parser(sub)

@@ -19,8 +19,8 @@ import numpy as np
 from .errors import ModelError
 from .eval.metrics import disparity_metrics
 from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
-from .io import Calibration, atomic_write, write_pfm
-from .pipeline import Pipeline, write_outputs
+from .io import Calibration, atomic_write, write_pfm, write_ply
+from .pipeline import Pipeline, depth, point_cloud, write_outputs
 from .synthetic import make_scene
 
 _log = logging.getLogger(__name__)
@@ -94,6 +94,9 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
     _write_rgb(out / "left.png", scene.left)
     _write_rgb(out / "right.png", scene.right)
     write_pfm(out / "disp0GT.pfm", scene.disparity)
+    if ply:  # the exact scene as a reference scan: every surface point the left view sees
+        write_ply(out / "cloud0GT.ply",
+                  *point_cloud(depth(scene.disparity_visible, calib), calib, scene.left))
     summary = {"size": [w, h], "seed": seed, "guide": kind, "scene_s": round(t_scene, 3),
                "seconds": round(r.timings["total"], 3), **errs,
                "guide_errors": errs_guide,

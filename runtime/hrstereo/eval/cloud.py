@@ -1,0 +1,317 @@
+"""Point-to-plane error of a point cloud against a reference scan (the paper's Fig. 7 check).
+
+For every predicted point: the reference points within ``radius`` (a :class:`scipy.spatial.cKDTree`),
+a plane fitted to them by PCA, and the absolute distance of the point to that plane. A point with
+fewer than :data:`MIN_NEIGHBOURS` reference points within the radius is unmatched (NaN), never a
+zero error.
+
+A survey scanner puts thousands of points in a 0.05 m ball; gathering all of them for a million
+predicted points would take minutes and gigabytes. The reference is therefore shuffled once, so
+that each prefix of it is a uniform random sample, and a ball holding more than
+:data:`FIT_POINTS` points is fitted from the prefix that leaves between ``FIT_POINTS / 4`` and
+``FIT_POINTS`` of them: the same ball, a uniform sample of its points, so the same plane up to
+the scanner noise divided by ``sqrt(FIT_POINTS / 4)``. Balls with at most ``FIT_POINTS`` points use
+every one of them, exactly as the paper does.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+
+_log = logging.getLogger(__name__)
+
+#: Fewer reference points than this within the radius: no plane, the point is unmatched.
+MIN_NEIGHBOURS = 3
+#: Most reference points one plane is fitted to (see the module docstring).
+FIT_POINTS = 64
+#: Predicted points per batch: bounds the (batch, FIT_POINTS, 3) float64 gather at 25 MiB.
+BATCH = 16384
+#: A plane needs two directions of spread: the second PCA eigenvalue must exceed this share of
+#: the largest, otherwise the neighbours lie on a line (a scan line) and the point is unmatched.
+_COLLINEAR = 1e-10
+
+
+def check_cloud(points, name):
+    """An (N, 3) float64 copy of ``points``; ``name`` (for example ``"predicted cloud"`` or a
+    file name) starts the error messages.
+
+    Raises
+    ------
+    ValueError
+        If ``points`` is not (N, 3) numeric.
+    ConfigError
+        If it is empty or holds a non-finite coordinate.
+    """
+    p = np.asarray(points)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{name} must be (N, 3), got shape {p.shape}")
+    if p.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must be numeric, got {p.dtype}; convert it to float64")
+    if len(p) == 0:
+        raise ConfigError(f"{name}: empty cloud (no points)")
+    bad = ~np.isfinite(p).all(1)
+    if bad.any():
+        raise ConfigError(f"{name}: {int(bad.sum())} of {len(p)} points are not finite (NaN or "
+                          f"inf), the first at row {int(np.argmax(bad))}; remove them first")
+    return np.ascontiguousarray(p, np.float64)
+
+
+def _check_radius(radius):
+    if isinstance(radius, bool) or not isinstance(radius, (int, float, np.floating)) \
+            or not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius must be a finite distance > 0 (m), got {radius!r}")
+    return float(radius)
+
+
+@dataclass(frozen=True)
+class Planes:
+    """Local planes fitted for a batch of query points (all arrays have the batch's length).
+
+    Attributes
+    ----------
+    centroid, normal : (B, 3) float64 ndarray
+        A point of the plane and its unit normal (sign arbitrary); NaN where not ``ok``.
+    fitted : (B,) int64 ndarray
+        Reference points the plane was fitted to.
+    neighbours : (B,) int64 ndarray
+        Reference points within the radius: exact where ``fitted`` used them all, otherwise
+        estimated from the sample (``fitted`` times the sampling factor).
+    ok : (B,) bool ndarray
+        A plane was found (at least :data:`MIN_NEIGHBOURS` points, not all on a line).
+    """
+
+    centroid: np.ndarray
+    normal: np.ndarray
+    fitted: np.ndarray
+    neighbours: np.ndarray
+    ok: np.ndarray
+
+
+class ReferenceIndex:
+    """A reference cloud indexed for plane fits within a radius.
+
+    Parameters
+    ----------
+    points : (M, 3) float ndarray
+        The reference scan, finite, in metres.
+    seed : int
+        Seed of the shuffle that makes every prefix a uniform sample (results are reproducible).
+    workers : int
+        Threads for the KD-tree queries; -1 uses every core.
+    name : str
+        What error messages call the cloud.
+
+    Raises
+    ------
+    ValueError, ConfigError
+        As :func:`check_cloud`.
+    """
+
+    def __init__(self, points, seed=0, workers=-1, name="reference cloud"):
+        pts = check_cloud(points, name)
+        self.points = pts[np.random.default_rng(seed).permutation(len(pts))]
+        self.workers = workers
+        n = len(pts)
+        # level l holds the first ceil(n / 2**l) points; the top one holds fewer than FIT_POINTS,
+        # so a query there can never fill all its FIT_POINTS slots
+        self.sizes = [n]
+        while self.sizes[-1] >= FIT_POINTS:
+            self.sizes.append(-(-n // 2 ** len(self.sizes)))
+        self._trees = {}
+        self._origin = self.points.min(0)
+        self._grids = {}
+
+    def __len__(self):
+        return len(self.points)
+
+    def _tree(self, level):
+        if level not in self._trees:
+            from scipy.spatial import cKDTree
+            self._trees[level] = cKDTree(self.points[:self.sizes[level]])
+        return self._trees[level]
+
+    def _density(self, radius):
+        """Occupied cubes of side 2 * radius: sorted keys, and the most points any cube of each
+        one's 3x3x3 block holds (a query near a face of its cube sees its neighbour's points)."""
+        if radius not in self._grids:
+            cell = 2 * radius
+            ijk = np.floor((self.points - self._origin) / cell).astype(np.int64) + 1
+            dims = ijk.max(0) + 2  # one empty layer each side: neighbours' keys never wrap
+            keys, counts = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
+                                     return_counts=True)
+            o = np.arange(-1, 2)
+            offsets = ((o[:, None, None] * dims[1] + o[None, :, None]) * dims[2]
+                       + o[None, None, :]).ravel()
+            near = (keys[:, None] + offsets).ravel()
+            order = np.argsort(near, kind="stable")
+            near = near[order]
+            first = np.flatnonzero(np.r_[True, near[1:] != near[:-1]])
+            most = np.maximum.reduceat(np.repeat(counts, len(offsets))[order], first)
+            self._grids = {radius: (cell, dims, near[first], most)}  # one radius at a time
+        return self._grids[radius]
+
+    def _start_level(self, q, radius):
+        """Level expected to leave about FIT_POINTS / 2 of a query's ball, from the cube counts.
+
+        A deterministic function of the point, so its result never depends on the batch it is in;
+        on a surface a ball holds about pi / 4 of a cube's points.
+        """
+        cell, dims, keys, most = self._density(radius)
+        ijk = np.floor((q - self._origin) / cell).astype(np.int64) + 1
+        inside = ((ijk >= 0) & (ijk < dims)).all(1)
+        key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        pos = np.minimum(np.searchsorted(keys, key), len(keys) - 1)
+        est = np.where(inside & (keys[pos] == key), most[pos], 0) * (np.pi / 4)
+        level = np.ceil(np.log2(np.maximum(est, 1) / (FIT_POINTS / 2)))
+        return np.clip(level, 0, len(self.sizes) - 1).astype(int)
+
+    def _neighbours(self, q, radius):
+        """Per query: the indices (-1 pads) of the sample its plane is fitted to, and its level.
+
+        Starting from :meth:`_start_level`, a full ball (FIT_POINTS found, there may be more)
+        moves one level coarser; a complete ball with few points (at most FIT_POINTS / 4) moves
+        finer, by the levels expected to double its count to about FIT_POINTS / 2, but never to
+        a level known full. Each prefix holds the next, so counts only shrink with the level.
+        """
+        b, k, top = len(q), FIT_POINTS, len(self.sizes) - 1
+        level = self._start_level(q, radius)
+        best = np.full((b, k), -1, np.int64)
+        best_level = np.full(b, top + 1)  # no complete query yet
+        finest_full = np.full(b, -1)      # finest level known to hold more than k (-1: none)
+        bound = np.nextafter(radius, np.inf)  # a closed ball, as query_ball_point's
+        todo = np.arange(b)
+        while todo.size:
+            lv_todo = level[todo]
+            done = np.zeros(len(todo), bool)
+            for lv in np.unique(lv_todo):
+                at = np.flatnonzero(lv_todo == lv)
+                sel = todo[at]
+                d, i = self._tree(lv).query(q[sel], k=k, distance_upper_bound=bound,
+                                            workers=self.workers)
+                hit = np.isfinite(d)
+                found = hit.sum(1)
+                full = found == k
+                s = sel[full]
+                finest_full[s] = lv
+                back = best_level[s] == lv + 1  # the coarser level is already done: keep it
+                done[at[full]] = back
+                level[s[~back]] = lv + 1
+                c = ~full
+                s = sel[c]
+                best[s] = np.where(hit[c], i[c], -1)
+                best_level[s] = lv
+                enough = (found[c] > k // 4) | (lv == 0) | (finest_full[s] == lv - 1)
+                done[at[c]] = enough
+                step = np.maximum(np.floor(np.log2((k / 2) / (found[c] + 1.0))), 1).astype(int)
+                few = s[~enough]
+                level[few] = np.maximum(lv - step[~enough], finest_full[few] + 1)
+            todo = todo[~done]
+        return best, best_level
+
+    def planes(self, queries, radius):
+        """Fit the local plane of the reference around each query point.
+
+        Parameters
+        ----------
+        queries : (B, 3) float64 ndarray
+            Query points (already in the reference frame).
+        radius : float
+            Neighbourhood radius in metres.
+
+        Returns
+        -------
+        Planes
+        """
+        q = np.ascontiguousarray(queries, np.float64)
+        idx, level = self._neighbours(q, _check_radius(radius))
+        w = idx >= 0
+        fitted = w.sum(1)
+        # local coordinates around each query keep survey-sized (UTM) coordinates exact, and
+        # bounded by the radius, so the one-pass covariance below loses nothing to cancellation
+        p = np.take(self.points, np.where(w, idx, 0), axis=0)  # 3x faster than p[idx] here
+        p -= q[:, None, :]
+        pw = p * w[..., None]
+        n = np.maximum(fitted, 1)[:, None]
+        mean = pw.sum(1) / n
+        cov = np.matmul(pw.transpose(0, 2, 1), p) / n[..., None] - mean[:, :, None] * mean[:, None, :]
+        vals, vecs = np.linalg.eigh(cov)
+        ok = (fitted >= MIN_NEIGHBOURS) & (vals[:, 1] > _COLLINEAR * vals[:, 2])
+        centroid = np.where(ok[:, None], q + mean, np.nan)
+        normal = np.where(ok[:, None], vecs[:, :, 0], np.nan)
+        scale = len(self.points) / np.asarray(self.sizes, np.float64)[level]
+        neighbours = np.where(level == 0, fitted, np.rint(fitted * scale)).astype(np.int64)
+        return Planes(centroid, normal, fitted, neighbours, ok)
+
+
+@dataclass(frozen=True)
+class CloudErrors:
+    """Per predicted point: ``error`` (m, NaN = unmatched), ``neighbours`` and ``fitted``."""
+
+    error: np.ndarray
+    neighbours: np.ndarray
+    fitted: np.ndarray
+
+    @property
+    def matched(self):
+        """(N,) bool: the points that have an error."""
+        return np.isfinite(self.error)
+
+
+def point_to_plane(points, reference, radius=0.05, *, progress=None, name="predicted cloud"):
+    """Absolute point-to-plane distance of each point to the reference's local plane.
+
+    Parameters
+    ----------
+    points : (N, 3) float ndarray
+        Predicted cloud, in the reference frame (see :func:`hrstereo.eval.cloud_icp.apply`).
+    reference : (M, 3) float ndarray or ReferenceIndex
+        The reference scan; pass a :class:`ReferenceIndex` to reuse its KD-trees.
+    radius : float
+        Neighbourhood radius in metres (the paper: 0.05 m).
+    progress : callable, optional
+        Wraps the iterable of batches (for example ``tqdm``).
+    name : str
+        What error messages call the predicted cloud.
+
+    Returns
+    -------
+    CloudErrors
+        ``error`` is NaN for unmatched points (fewer than :data:`MIN_NEIGHBOURS` reference
+        points within ``radius``, or all of them on a line).
+
+    Raises
+    ------
+    ValueError
+        If a cloud is not (N, 3) or ``radius`` is not > 0.
+    ConfigError
+        If a cloud is empty or has a non-finite point.
+
+    References
+    ----------
+    The paper's Section 5 (field test) and Fig. 7: plane fit to the scanner points within
+    0.05 m of each reconstructed point.
+
+    Examples
+    --------
+    >>> ref = np.random.default_rng(0).random((1000, 3)) * [1, 1, 0]
+    >>> point_to_plane(ref[:5] + [0, 0, 0.01], ref, 0.2).error.round(6)
+    array([0.01, 0.01, 0.01, 0.01, 0.01])
+    """
+    p = check_cloud(points, name)
+    radius = _check_radius(radius)
+    index = reference if isinstance(reference, ReferenceIndex) else ReferenceIndex(reference)
+    error = np.full(len(p), np.nan)
+    neighbours = np.zeros(len(p), np.int64)
+    fitted = np.zeros(len(p), np.int64)
+    starts = range(0, len(p), BATCH)
+    for a in (progress(starts) if progress else starts):
+        q = p[a:a + BATCH]
+        pl = index.planes(q, radius)
+        error[a:a + BATCH] = np.abs(np.einsum("ij,ij->i", q - pl.centroid, pl.normal))
+        neighbours[a:a + BATCH] = pl.neighbours
+        fitted[a:a + BATCH] = pl.fitted
+    return CloudErrors(error, neighbours, fitted)
