@@ -114,8 +114,9 @@ class TestClockSync:
         errors = sorted(abs(e.host_time - truth[e.seq]) for e in events)
         assert len(events) == 100
         assert board.clock.drift_ppm == pytest.approx(drift, abs=500)
-        # the pulse's host time, not its line's arrival, within scheduling noise of the pty
-        assert errors[len(errors) // 2] < 0.5e-3 and errors[-1] < 5e-3
+        # the pulse's host time, not its line's arrival; the reference itself (on_pulse's clock
+        # read) is late by the odd scheduling delay on a loaded machine, hence no bound on the max
+        assert errors[len(errors) // 2] < 0.5e-3 and errors[len(errors) * 9 // 10] < 2e-3
 
 
 class TestReconnect:

@@ -21,18 +21,19 @@ class _Host:
         self.fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
         tty.setraw(self.fd)
         self.splitter = pr.LineSplitter()
+        self.pending = []
 
     def send(self, raw: bytes):
         os.write(self.fd, raw)
 
     def line(self, timeout=1.0):
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while not self.pending and time.monotonic() < deadline:
             if select.select([self.fd], [], [], 0.05)[0]:
-                lines = self.splitter.feed(os.read(self.fd, 4096))
-                if lines:
-                    return lines[0]      # one reply per command: nothing else is pending
-        raise TimeoutError("no line from the simulator")
+                self.pending += self.splitter.feed(os.read(self.fd, 4096))
+        if not self.pending:
+            raise TimeoutError("no line from the simulator")
+        return self.pending.pop(0)
 
     def close(self):
         os.close(self.fd)
@@ -77,10 +78,11 @@ class TestSimulatorProtocol:
 class TestSimulatorFaults:
     def test_on_pulse_sees_skipped_and_corrupted_pulses(self):
         fired = []
-        with BoardSimulator(rate_hz=200, skip_seq={1}, malformed_every=3, running=True,
+        with BoardSimulator(rate_hz=200, skip_seq={1}, malformed_every=3,
                             on_pulse=lambda s, t: fired.append(s)) as sim:
             host = _Host(sim.port)
-            lines = [host.line() for _ in range(4)]
+            host.send(pr.encode("START"))
+            lines = [host.line() for _ in range(5)][1:]       # after OK,START
             host.close()
         assert fired[:5] == [0, 1, 2, 3, 4]
         good = []
@@ -91,6 +93,14 @@ class TestSimulatorFaults:
                 good.append(None)
         # seq 1 never sent, the 3rd pulse's line (seq 2) corrupted
         assert good == [0, None, 3, 4]
+
+    def test_running_from_power_on(self):
+        fired = []
+        with BoardSimulator(rate_hz=200, running=True, on_pulse=lambda s, t: fired.append(s)):
+            deadline = time.monotonic() + 2
+            while len(fired) < 3 and time.monotonic() < deadline:
+                time.sleep(0.005)
+        assert fired[:3] == [0, 1, 2]
 
     def test_clock_offset_and_drift(self):
         sim = BoardSimulator(clock_offset_us=1_000_000, drift_ppm=100_000)   # 10 % fast
