@@ -100,15 +100,70 @@ class TestFrameIdPairing:
 
     def test_counter_restart_resynchronises(self, caplog):
         arrivals = [("left", frame("L", 0)), ("right", frame("R", 0)),
-                    ("left", frame("L", 1)),                      # R1 lost as the camera resets
-                    ("right", frame("R", 2, 0)), ("left", frame("L", 2)),
-                    ("left", frame("L", 3)), ("right", frame("R", 3, 1))]
+                    ("left", frame("L", 1)), ("right", frame("R", 1)),
+                    ("left", frame("L", 2)),                      # R2 lost as the camera resets
+                    ("right", frame("R", 3, 0)), ("left", frame("L", 3)),
+                    ("left", frame("L", 4)), ("right", frame("R", 4, 1))]
         p = FramePairer()
         with caplog.at_level(logging.WARNING):
             pairs = feed(p, arrivals)
-        assert shots(pairs) == [(0, 0), (2, 2), (3, 3)]
-        assert p.unmatched == 1 and p.offset == -2
-        assert "frame counter went back from 0 to 0" in caplog.text
+        assert shots(pairs) == [(0, 0), (1, 1), (3, 3), (4, 4)]
+        assert p.unmatched == 1 and p.offset == -3
+        assert "frame counter went back from 1 to 0" in caplog.text
+
+    def test_missed_trigger_slip_is_caught(self, caplog):
+        # the right camera misses pulse 2 (triggered during readout): its counter does not
+        # skip, so from then on the same counter value is the next instant on the right
+        arrivals = []
+        for shot in range(6):
+            arrivals.append(("left", frame("L", shot)))
+            if shot != 2:
+                arrivals.append(("right", frame("R", shot, shot if shot < 2 else shot - 1,
+                                                jitter=0.01)))
+        p = FramePairer()
+        with caplog.at_level(logging.WARNING):
+            pairs = feed(p, arrivals)
+        assert shots(pairs) == [(0, 0), (1, 1), (3, 3), (4, 4), (5, 5)]
+        assert p.unmatched_by_side == {"left": 1, "right": 0} and p.offset == -1
+        assert "frame counters slipped" in caplog.text
+
+    @staticmethod
+    def late_left(late_shots, camera_times):
+        """Seven shots; the left buffers of ``late_shots`` reach the host 150 ms late (a stalled
+        grab thread). Camera clocks: left at 5 s, right at 900 s, both counting true time."""
+        arrivals = []
+        for shot in range(7):
+            t = shot * PERIOD
+            for side, cam, jitter, t0 in (("right", "R", 0.0, 900), ("left", "L", 0.0, 5)):
+                if side == "left" and shot in late_shots:
+                    jitter = 0.15
+                ns = round((t0 + t) * 1e9) if camera_times else None
+                arrivals.append((side, frame(cam, shot, jitter=jitter, camera_time_ns=ns)))
+        return sorted(arrivals, key=lambda a: a[1].host_time)
+
+    def test_late_buffer_never_mispairs(self):
+        p = FramePairer()
+        pairs = shots(feed(p, self.late_left({3}, camera_times=False)))
+        assert all(a == b for a, b in pairs) and len(pairs) >= 5
+        assert len(pairs) + p.unmatched // 2 == 7
+
+    def test_camera_clocks_see_through_late_buffers(self):
+        # by arrival, shots 3 and 4 of the left camera look like shots 4 and 5
+        p = FramePairer()
+        pairs = shots(feed(p, self.late_left({3, 4}, camera_times=True)))
+        assert pairs == [(i, i) for i in range(7)] and p.unmatched == 0
+
+    def test_camera_clocks_catch_a_missed_trigger_despite_late_buffers(self):
+        # the right camera misses pulse 2 (its counter goes on from 2 at shot 3)
+        arrivals = [a for a in self.late_left({3, 4}, camera_times=True)
+                    if not (a[0] == "right" and a[1].frame_id == 2)]
+        arrivals = [(side, f if side == "left" or f.frame_id < 2 else
+                     Frame(f.image, f.camera, f.frame_id - 1, f.camera_time_ns, f.host_time))
+                    for side, f in arrivals]
+        p = FramePairer()
+        pairs = shots(feed(p, arrivals))
+        assert pairs == [(0, 0), (1, 1), (3, 3), (4, 4), (5, 5), (6, 6)]
+        assert p.unmatched_by_side == {"left": 1, "right": 0}
 
     def test_silent_camera_bounded_by_window(self):
         p = FramePairer(window=4)

@@ -2,8 +2,10 @@
 
 Pairing by arrival order is the classic failure of stereo rigs: once one camera drops a frame,
 every later "pair" joins two different instants. Here a frame is paired only with the frame of
-the same counter value (after a per-camera offset fixed at the first pair) or of the same time
-(within a tolerance); a frame without a partner is logged and counted, never paired.
+the same counter value (after a per-camera offset fixed at the first pairs) or of the same time
+(within a tolerance); a frame without a partner is logged and counted, never paired. Counters
+count frames, not pulses, so a camera that misses a trigger shifts its counter: such a slip is
+caught by the time between the two frames of a pair, and pairing starts afresh.
 
 Each camera is assumed to deliver its own frames in order (one grab thread per camera); the two
 cameras' frames may interleave in any order.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 import threading
 from collections import deque
 
@@ -33,14 +36,17 @@ class FramePairer:
     ----------
     key : {"frame_id", "timestamp"}
         ``"frame_id"``: pair frames whose counters agree after a per-camera offset (right minus
-        left), fixed at the first pair: the first left and right frames that arrive within
-        ``tolerance`` seconds of each other, or, where the cameras' buffers arrive further apart,
-        the nearest in arrival time once two frames per side show the trigger period. Found
-        again after a camera's counter goes back (restart).
+        left). The offset is fixed once two frames per side are in: the one under which frames
+        were taken well within a trigger period of each other, by the cameras' own clocks
+        (measured from the last pair) where frames carry ``camera_time_ns``, else by arrival
+        time, where two pairs must agree. It is found again after a camera's counter goes back
+        (restart) or slips (a pair taken over half a period apart: a camera missed a trigger).
         ``"timestamp"``: pair frames whose times agree within ``tolerance``.
     tolerance : float
-        Seconds. Keep it under half the trigger period, or a frame next to a dropped one can
-        reach the neighbouring instant.
+        Seconds. ``"timestamp"``: the largest time between the two frames of a pair; keep it
+        under half the trigger period, or a frame next to a dropped one can reach the
+        neighbouring instant. ``"frame_id"``: gaps up to this always fix an offset and never
+        count as a slip; keep it under a third of the trigger period.
     window : int
         Frames held per side while waiting for a partner; beyond it the oldest is given up (the
         other camera has gone quiet).
@@ -71,7 +77,11 @@ class FramePairer:
         self.key, self.tolerance, self.window, self.clock = key, float(tolerance), window, clock
         self._pending = {side: deque() for side in SIDES}
         self._last_id = dict.fromkeys(SIDES)
+        self._last_time = dict.fromkeys(SIDES)
+        self._intervals = deque(maxlen=16)  # host seconds per counter step, both cameras
         self._offset = None  # right frame_id - left frame_id, once fixed
+        self._ref = None  # the last pair, from which camera clocks measure
+        self._prior = None  # the offset last fixed
         self._lock = threading.Lock()
         self.pairs = 0
         self.unmatched = 0
@@ -119,6 +129,7 @@ class FramePairer:
     # -- frame_id --------------------------------------------------------------------------
     def _check_counter(self, side, frame):
         last, self._last_id[side] = self._last_id[side], frame.frame_id
+        last_time, self._last_time[side] = self._last_time[side], frame.host_time
         if last is not None and frame.frame_id <= last:
             _log.warning("%s camera %s frame counter went back from %d to %d (camera "
                          "restarted?): pairing starts afresh", side, frame.camera, last,
@@ -126,7 +137,13 @@ class FramePairer:
             for s in SIDES:
                 while self._pending[s]:
                     self._give_up(s, "its camera's frame counter restarted")
-            self._offset = None
+            self._offset = self._ref = None
+        elif last is not None:
+            self._intervals.append((frame.host_time - last_time) / (frame.frame_id - last))
+
+    def _period(self):
+        """The trigger period: median time per counter step over the recent frames."""
+        return statistics.median(self._intervals) if self._intervals else None
 
     def _drain(self):
         left, right = self._pending["left"], self._pending["right"]
@@ -137,36 +154,80 @@ class FramePairer:
                 return out
         while left and right:
             d = self._distance(left[0], right[0])
-            if d == 0:
+            if d == 0 and self.key == "frame_id" and self._slipped(left[0], right[0]):
+                self._give_up("left" if left[0].host_time < right[0].host_time else "right",
+                              "the frame counters slipped")
+                self._offset = None
+                self._sync(left, right)
+                if self._offset is None:
+                    break
+            elif d == 0:
                 out.append((left.popleft(), right.popleft()))
+                self._ref = out[-1]
             else:  # the older head can never be matched: its camera's partner was passed
                 self._give_up("left" if d < 0 else "right", "no partner frame")
         return out
 
-    def _sync(self, left, right):
-        while left and right:
-            dt = left[0].host_time - right[0].host_time
-            if abs(dt) <= self.tolerance:
-                return self._fix(left[0], right[0], abs(dt))
-            # The cameras' buffers can reach the host further apart than the tolerance (a 4K
-            # transfer takes tens of ms): then the pair is the nearest in arrival time, which is
-            # unambiguous while that distance is well under the trigger period.
-            if len(left) < 2 or len(right) < 2:
-                return  # a second frame on each side gives the trigger period
-            period = _period(left, right)
-            lf, rf = min(((a, b) for a in left for b in right),
-                         key=lambda p: abs(p[0].host_time - p[1].host_time))
-            skew = abs(lf.host_time - rf.host_time)
-            if skew < period / 3:
-                return self._fix(lf, rf, skew)
-            self._give_up("left" if dt < 0 else "right", f"cannot tell which frames belong "
-                          f"together: they arrive {skew:.3f} s apart, the trigger period is "
-                          f"{period:.3f} s")
+    def _slipped(self, lf, rf):
+        # Counters count frames, not pulses: after a camera misses a pulse (triggered while
+        # still reading out) the same counter value is a different instant on each side.
+        period = self._period()
+        gap, by_camera = self._gap(lf, rf)
+        if period is None or gap <= max(period / 2, self.tolerance):
+            return False
+        _log.warning("left frame %d and right frame %d are %.3f s apart (%s) at a trigger "
+                     "period of %.3f s: the frame counters slipped (a camera missed a "
+                     "trigger?); pairing starts afresh", lf.frame_id, rf.frame_id, gap,
+                     "camera clocks" if by_camera else "arrival", period)
+        return True
 
-    def _fix(self, lf, rf, skew):
-        self._offset = rf.frame_id - lf.frame_id
-        _log.info("frame counters synchronised: right - left = %d (arrival %.4f s apart)",
-                  self._offset, skew)
+    def _gap(self, a, b):
+        """How far apart frames ``a`` (left) and ``b`` (right) were taken, in seconds, and
+        whether camera clocks said so.
+
+        Each camera's own clock measures from the last pair; the two clocks never need to
+        agree, and a late buffer does not move them. Without camera times: arrival times.
+        """
+        ref = self._ref
+        times = (a.camera_time_ns, b.camera_time_ns) + ((ref[0].camera_time_ns,
+                                                         ref[1].camera_time_ns) if ref else ())
+        if ref is not None and None not in times:
+            return abs((times[0] - times[2]) - (times[1] - times[3])) * 1e-9, True
+        return abs(a.host_time - b.host_time), False
+
+    def _sync(self, left, right):
+        # The counter offset is the one under which the waiting frames were taken well within
+        # the trigger period of each other: one pair by camera clocks, or two pairs by arrival
+        # time (so that one late buffer cannot fix a wrong offset).
+        while len(left) >= 2 and len(right) >= 2:
+            period = self._period()
+            if period is None:
+                return
+            limit = max(period / 3, self.tolerance)
+            matched, precise = {}, set()
+            for a in left:
+                for b in right:
+                    gap, by_camera = self._gap(a, b)
+                    matched.setdefault(b.frame_id - a.frame_id, []).append(gap)
+                    if by_camera and gap < limit:
+                        precise.add(b.frame_id - a.frame_id)
+            close = {o: max(v) for o, v in matched.items()
+                     if (len(v) >= 2 or o in precise) and max(v) < limit}
+            if close:
+                # where timing cannot tell offsets apart (frames faster than the clocks
+                # resolve), keep the offset that held before, or equal counters
+                prior = 0 if self._prior is None else self._prior
+                best = prior if prior in close else min(close, key=close.get)
+                self._offset = self._prior = best
+                _log.info("frame counters synchronised: right - left = %d (frames taken up to "
+                          "%.4f s apart)", best, close[best])
+                return
+            if any(min(v) < limit for v in matched.values()):
+                return  # one close pair so far: wait for the next frames to confirm it
+            older = "left" if left[0].host_time < right[0].host_time else "right"
+            self._give_up(older, f"cannot tell which frames belong together: they arrive "
+                          f"{min(min(v) for v in matched.values()):.3f} s apart or more, the "
+                          f"trigger period is {period:.3f} s")
 
     def _distance(self, lf, rf):
         """0 when the two frames are a pair, < 0 when the left one is older, > 0 otherwise."""
@@ -191,13 +252,6 @@ class FramePairer:
         self.unmatched_by_side[side] += 1
         _log.warning("unmatched %s frame %s from %s (host time %.6f): %s", side, frame.frame_id,
                      frame.camera, frame.host_time, why)
-
-
-def _period(left, right):
-    """Mean trigger period from the frames waiting on each side (counters count the pulses)."""
-    rates = [(q[-1].host_time - q[0].host_time) / (q[-1].frame_id - q[0].frame_id)
-             for q in (left, right)]
-    return sum(rates) / len(rates)
 
 
 def match_trigger(pair_host_time: float, events, tolerance: float, *, latency: float = 0.0):
