@@ -64,6 +64,13 @@ class TriggerBoard:
     version : str or None
         Firmware name from the board's VER reply.
 
+    Raises
+    ------
+    TriggerError
+        From :meth:`ping`, :meth:`set_rate`, :meth:`start` and :meth:`stop` when the board is not
+        connected (also while it reconnects), does not reply within ``command_timeout`` or
+        refuses the command (the board's reason is in the message).
+
     Examples
     --------
     >>> with TriggerBoard("/dev/ttyACM0") as board:       # doctest: +SKIP
