@@ -198,19 +198,16 @@ class TestNodeNames:
                                                                 exposure_us=2000.0))
         assert exposure == 2000.0 and cam.sdk.ExposureTimeAbs.Value == 2000.0
 
-    def test_error_only_gain_raw(self, stereo):
+    @pytest.mark.parametrize("hidden, trigger, msg", [
+        ({"Gain", "GainAbs"}, TriggerConfig(source="Software", gain_db=1.0),
+         "no gain in dB.*only GainRaw"),
+        ({"ExposureTime", "ExposureTimeAbs"}, TriggerConfig(source="Software", exposure_us=100.0),
+         "none of ExposureTime, ExposureTimeAbs")])
+    def test_error_missing_node(self, stereo, hidden, trigger, msg):
         cam = stereo[0]
         cam.sdk.StopGrabbing()
-        nm = _Hiding(cam._nm, {"Gain", "GainAbs"})
-        with pytest.raises(CameraError, match="no gain in dB.*only GainRaw"):
-            apply_trigger(nm, cam.name, TriggerConfig(source="Software", gain_db=1.0))
-
-    def test_error_no_exposure_node(self, stereo):
-        cam = stereo[0]
-        cam.sdk.StopGrabbing()
-        nm = _Hiding(cam._nm, {"ExposureTime", "ExposureTimeAbs"})
-        with pytest.raises(CameraError, match="none of ExposureTime, ExposureTimeAbs"):
-            apply_trigger(nm, cam.name, TriggerConfig(source="Software", exposure_us=100.0))
+        with pytest.raises(CameraError, match=msg):
+            apply_trigger(_Hiding(cam._nm, hidden), cam.name, trigger)
 
 
 class TestCounters:

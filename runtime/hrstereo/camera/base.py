@@ -143,6 +143,12 @@ class Camera(ABC):
     def close(self) -> None:
         """Release the camera; safe to call twice."""
 
+    def _require(self, handle):
+        """The backend's handle to its open camera, or CameraError where it is not open."""
+        if handle is None:
+            raise CameraError(f"{self.name}: camera is not open; call open() first")
+        return handle
+
     def __enter__(self):
         self.open()
         return self

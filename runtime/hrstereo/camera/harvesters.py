@@ -182,9 +182,7 @@ class HarvestersCamera(Camera):
             _log.warning("%s: error while closing: %s", self.name, e)
 
     def _opened(self):
-        if self._ia is None:
-            raise CameraError(f"{self.name}: camera is not open; call open() first")
-        return self._ia
+        return self._require(self._ia)
 
     def configure(self, trigger: TriggerConfig):
         check_trigger(trigger)

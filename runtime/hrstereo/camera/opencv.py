@@ -94,9 +94,7 @@ class OpenCVCamera(Camera):
         cap.release()
 
     def _opened(self):
-        if self._cap is None:
-            raise CameraError(f"{self.name}: camera is not open; call open() first")
-        return self._cap
+        return self._require(self._cap)
 
     def configure(self, trigger: TriggerConfig):
         check_trigger(trigger)

@@ -186,9 +186,7 @@ class PylonCamera(Camera):
         return self._opened()
 
     def _opened(self):
-        if self._cam is None:
-            raise CameraError(f"{self.name}: camera is not open; call open() first")
-        return self._cam
+        return self._require(self._cam)
 
     # -- configure / grab ------------------------------------------------------------------
     def configure(self, trigger: TriggerConfig):

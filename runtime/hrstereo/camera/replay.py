@@ -197,9 +197,7 @@ class ReplayCamera(Camera):
         return self._read(files[index % len(files)], index)
 
     def _opened(self):
-        if self._files is None:
-            raise CameraError(f"{self.name}: camera is not open; call open() first")
-        return self._files
+        return self._require(self._files)
 
     def _read(self, path, index):
         try:
