@@ -5,6 +5,7 @@ path: it enumerates, triggers and fails grabs like a camera, which is what the t
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 import warnings
@@ -26,6 +27,7 @@ _NO_BLOCK_ID = 0xFFFFFFFFFFFFFFFF
 _NO_SDK = "pypylon is not installed; install the hardware extra: pip install 'hrstereo[hw]'"
 
 
+@functools.cache  # also keeps catch_warnings (not thread-safe) off the grab threads
 def _pylon():
     try:
         with warnings.catch_warnings():
