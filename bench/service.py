@@ -8,7 +8,7 @@ the trigger pulse to the raw pair being durable on disk (median, p95, max), agai
 the same run: the same pair encoded and written atomically with fsync by a bare script. The
 pipeline's standalone time per pair on the same images is the peer of the processing rate.
 
-    python bench/service.py [--duration 90] [--rate 5] [--size 1028x752]
+    python bench/service.py [--duration 90] [--rate 4] [--size 640x480]
 
 The training process in ``runs/train.pid`` (if any) is paused while the soak runs.
 """
@@ -80,7 +80,7 @@ match_tolerance = 0.2
 [camera]
 source = "Software"
 grab_timeout = 1.0
-pair_tolerance = 0.1
+pair_tolerance = 0.05
 [camera.left]
 backend = "pylon"
 serial = "{serials[0]}"
@@ -139,8 +139,8 @@ def _slope(samples):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=90.0, help="soak seconds (default 90)")
-    ap.add_argument("--rate", type=float, default=5.0, help="trigger rate, Hz (default 5)")
-    ap.add_argument("--size", default="1028x752", help="frame size (default 1028x752)")
+    ap.add_argument("--rate", type=float, default=4.0, help="trigger rate, Hz (default 4)")
+    ap.add_argument("--size", default="640x480", help="frame size (default 640x480)")
     ap.add_argument("--queue-size", type=int, default=4)
     ap.add_argument("--json", default="bench/results/service.json")
     args = ap.parse_args(argv)

@@ -76,7 +76,7 @@ class Rig:
                      "check_interval": 0.1},
             "trigger": {"port": port, "rate_hz": 4.0, "software_trigger": True,
                         "match_tolerance": 0.2, "read_timeout": 0.1},
-            "camera": {"source": "Software", "grab_timeout": 0.5, "pair_tolerance": 0.1},
+            "camera": {"source": "Software", "grab_timeout": 0.5, "pair_tolerance": 0.04},
             "camera.left": {"backend": "pylon", "serial": self.serials[0],
                             "nodes": emulator_nodes(self.left_png)},
             "camera.right": {"backend": "pylon", "serial": self.serials[1],

@@ -73,18 +73,19 @@ class Capture:
     trigger_config : TriggerSection
     camera_trigger : TriggerConfig
         Re-applied when a camera is opened again after failures.
+    raw_queue : int
+        Grabbed pairs held in memory while the writer saves earlier ones.
     """
 
     def __init__(self, cameras, board, store, disk, counters, on_pair, *, session,
-                 camera_config, trigger_config, camera_trigger, progress=None):
+                 camera_config, trigger_config, camera_trigger, progress=None, raw_queue=8):
         self.cameras, self.board, self.store, self.disk = cameras, board, store, disk
         self.counters, self.on_pair, self.session = counters, on_pair, session
         self.cam_cfg, self.trig_cfg, self.camera_trigger = camera_config, trigger_config, camera_trigger
         self.progress = progress or Progress()
         self.pairer = self._new_pairer()
-        self._unmatched_extra = 0
         self._pair_lock = threading.Lock()
-        self._pairs = queue.Queue(maxsize=64)
+        self._pairs = queue.Queue(maxsize=raw_queue)
         self._events = collections.deque()
         self._events_lock = threading.Lock()
         self._last_pulse = 0.0
@@ -94,6 +95,7 @@ class Capture:
         self._unnamed = 0
         self._stop_trigger = threading.Event()
         self._stop_cameras = threading.Event()
+        self._draining = threading.Event()
         self._stop_writer = threading.Event()
         self._threads = []
         #: the error that stopped capture for good (the service then exits non-zero)
@@ -115,13 +117,17 @@ class Capture:
         deadline = time.monotonic() + timeout
         self._stop_trigger.set()
         self._join("trigger", deadline)
-        # frames of the last pulses are still on their way: one grab timeout at most
-        time.sleep(min(self.cam_cfg.grab_timeout, 0.5, max(0.0, deadline - time.monotonic())))
-        self._stop_cameras.set()
+        # frames of the last pulses are still on their way or in the SDK's buffers: each
+        # grabber goes on until a grab times out, then ends
+        self._draining.set()
         for side in self.cameras:
             self._join(f"camera-{side}", deadline)
+        self._stop_cameras.set()
         self._stop_writer.set()
         self._join("writer", deadline)
+        left = self._pairs.qsize()
+        if left:
+            _log.critical("stop timeout: %d grabbed pairs could not be saved in time", left)
         return not any(t.is_alive() for t in self._threads)
 
     def _join(self, name, deadline):
@@ -186,6 +192,8 @@ class Capture:
             try:
                 frame = cam.grab(self.cam_cfg.grab_timeout)
             except CameraTimeout:
+                if self._draining.is_set():
+                    return
                 if self._frame_overdue(side):
                     self.counters.add("timeouts")
                     _log.warning("camera %s (%s): no frame within %.2f s of a trigger pulse",
@@ -208,30 +216,17 @@ class Capture:
                     self._pairs.put((left, right), timeout=self.cam_cfg.grab_timeout)
                 except queue.Full:
                     self.counters.add("errors")
-                    _log.error("raw writer %d pairs behind (disk too slow?): pair with frame %s "
-                               "dropped", self._pairs.maxsize, left.frame_id)
+                    self.counters.add("raw_dropped")
+                    _log.error("raw writer %d pairs behind (disk or CPU too slow for the "
+                               "trigger rate): pair with frame %s dropped", self._pairs.maxsize,
+                               left.frame_id)
 
     def _pair(self, side, frame):
+        # the pairer also catches counter slips (a camera missed a pulse) and resynchronises
         with self._pair_lock:
             pairs = self.pairer.push(side, frame)
-            good = []
-            for left, right in pairs:
-                apart = abs(left.host_time - right.host_time)
-                if self.cam_cfg.pairing == "frame_id" and apart > self.cam_cfg.pair_tolerance:
-                    # counters out of step: a camera missed a pulse and the offset no longer
-                    # holds. Never save such a pair; start pairing afresh.
-                    self._unmatched_extra += 2
-                    _log.error("frames %s (left) and %s (right) arrived %.0f ms apart: the "
-                               "frame counters are out of step (a camera missed a trigger); "
-                               "both dropped as unmatched, pairing restarts (pairing = "
-                               "\"timestamp\" avoids this)", left.frame_id, right.frame_id,
-                               1e3 * apart)
-                    self._unmatched_extra += self.pairer.unmatched
-                    self.pairer = self._new_pairer()
-                    break
-                good.append((left, right))
-            self.counters.set("unmatched", self.pairer.unmatched + self._unmatched_extra)
-            return good
+            self.counters.set("unmatched", self.pairer.unmatched)
+            return pairs
 
     def _new_pairer(self):
         c = self.cam_cfg

@@ -23,11 +23,12 @@ def add_parser(sub):
 
 
 def cmd_serve(args):
+    from .service import Service, make_cameras
     config = load_config(args.config)
     if args.check:
+        make_cameras(config)  # the camera tables' keys, checked by their backends
         _log.info("%s: configuration valid; data in %s", args.config, config.data_dir)
         return 0
-    from .service import Service
     service = Service(config)
     try:
         return service.run()

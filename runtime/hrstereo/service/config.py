@@ -79,6 +79,8 @@ class ServiceSection:
     data_dir: str = "/var/lib/hrstereo"
     queue_size: int = 4
     queue_policy: str = "newest-first"
+    raw_queue: int = 8
+    process_nice: int = 10
     raw_format: str = "png"
     png_compression: int = 1
     stop_timeout: float = 20.0
@@ -92,6 +94,8 @@ class ServiceSection:
             raise ConfigError(f"{t} data_dir must not be empty")
         _number(f"{t} queue_size", self.queue_size, 1, 10_000, integer=True)
         _choice(f"{t} queue_policy", self.queue_policy, QUEUE_POLICIES)
+        _number(f"{t} raw_queue", self.raw_queue, 1, 1000, integer=True)
+        _number(f"{t} process_nice", self.process_nice, 0, 19, integer=True)
         _choice(f"{t} raw_format", self.raw_format, RAW_FORMATS)
         _number(f"{t} png_compression", self.png_compression, 0, 9, integer=True)
         _number(f"{t} stop_timeout", self.stop_timeout, 0, 3600, lo_open=True)
@@ -146,7 +150,7 @@ class CameraSection:
     activation: str = "RisingEdge"
     exposure_us: float | None = None
     gain_db: float | None = None
-    pairing: str = "timestamp"
+    pairing: str = "frame_id"
     pair_tolerance: float = 0.05
     pair_window: int = 8
     grab_timeout: float = 1.0

@@ -8,6 +8,7 @@ backlog; the next one goes on. Below the disk's first watermark pairs go to the 
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import threading
 import time
@@ -62,7 +63,8 @@ class Processor:
 
     Parameters
     ----------
-    pipeline : hrstereo.pipeline.Pipeline
+    pipeline : hrstereo.pipeline.Pipeline, or a callable that makes one
+        A callable is called in the processing thread (see :meth:`wait_ready`).
     work : WorkQueue
     store : RawStore
     backlog : Backlog
@@ -71,11 +73,17 @@ class Processor:
     out_root : pathlib.Path
         ``<out_root>/<name>/`` receives each pair's outputs.
     ply : bool
+    nice : int
+        How much lower than capture the processing thread runs (0: same priority).
     """
 
-    def __init__(self, pipeline, work, store, backlog, disk, counters, out_root, *, ply=False):
+    def __init__(self, pipeline, work, store, backlog, disk, counters, out_root, *, ply=False,
+                 nice=10):
         self.pipeline, self.work, self.store, self.backlog = pipeline, work, store, backlog
+        self._ready = threading.Event()
+        self._error = None
         self.disk, self.counters, self.out_root, self.ply = disk, counters, out_root, ply
+        self.nice = nice
         self.current = None
         self._out_bytes = None
         self._stop = threading.Event()
@@ -89,7 +97,34 @@ class Processor:
             self.counters.add("backlog")
             _log.debug("pair %s to the backlog: %s", name, why)
 
+    def _lower_priority(self):
+        # Linux nice values are per thread, and threads this one starts (onnxruntime's,
+        # OpenMP's) inherit it: capture and the raw writer always get the CPU first
+        if not self.nice or not hasattr(os, "setpriority"):
+            return
+        tid = threading.get_native_id()
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self.nice)
+        except OSError as e:
+            _log.warning("cannot lower the processing thread's priority: %s", e)
+
+    def wait_ready(self):
+        """The pipeline, once the thread has built it; re-raises its error (ModelError...)."""
+        self._ready.wait()
+        if self._error is not None:
+            raise self._error
+        return self.pipeline
+
     def _loop(self):
+        self._lower_priority()
+        try:
+            if callable(self.pipeline) and not hasattr(self.pipeline, "process"):
+                self.pipeline = self.pipeline()
+        except BaseException as e:
+            self._error = e
+            return
+        finally:
+            self._ready.set()
         while not self._stop.is_set():
             name = self.work.get(0.2)
             self.counters.set("queued", len(self.work))
@@ -129,6 +164,10 @@ class Processor:
         self.counters.add("processed")
         _log.info("pair %s: depth in %.2f s, %.1f%% valid", name, time.perf_counter() - t0,
                   side["valid_pct"])
+
+    def finish_current(self):
+        """Take no new pair from the queue (the one in progress is finished)."""
+        self._stop.set()
 
     def stop(self, timeout):
         """Finish the pair in progress if it fits in ``timeout``; queued pairs go to the backlog.

@@ -13,6 +13,7 @@ the raw pairs.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import logging
 import os
@@ -89,6 +90,7 @@ class RawStore:
         self.incomplete = self.root.parent / "incomplete"
         self.ext = ".png" if fmt == "png" else ".tiff"
         self._params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)] if fmt == "png" else []
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="encode")
         self._calib_bytes = None
         self._calib_name = None
         if calibration is not None:
@@ -127,8 +129,9 @@ class RawStore:
         folder = self.root / name
         if (folder / META).exists():
             raise FileExistsError(f"raw pair {name} already exists in {self.root}")
-        bufs = {"im0" + self.ext: self._encode(left.image, "left"),
-                "im1" + self.ext: self._encode(right.image, "right")}
+        # the two encodes run side by side (OpenCV releases the GIL): half the latency
+        job = self._pool.submit(self._encode, right.image, "right")
+        bufs = {"im0" + self.ext: self._encode(left.image, "left"), "im1" + self.ext: job.result()}
         folder.mkdir(exist_ok=True)
         _fsync_dir(self.root)
         try:

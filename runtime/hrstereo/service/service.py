@@ -29,6 +29,14 @@ __all__ = ["Service"]
 _log = logging.getLogger(__name__)
 
 
+def make_cameras(config):
+    """The two cameras of ``[camera.left]``/``[camera.right]``, built, not opened (ConfigError
+    for a bad key)."""
+    from ..camera.factory import make_camera
+    return {side: make_camera(getattr(config.camera, side), side=side)
+            for side in ("left", "right")}
+
+
 def _session_name():
     now = time.time()
     return time.strftime("%Y%m%dT%H%M%S", time.gmtime(now)) + f"{int(now * 1000) % 1000:03d}"
@@ -83,10 +91,13 @@ class Service:
         self.disk.state(force=True)
         if cfg.service.process:
             self.notifier.status("starting: loading the model")
-            if self.pipeline is None:
-                from ..pipeline import Pipeline
-                self.pipeline = Pipeline(model=cfg.pipeline.model, guide=cfg.pipeline.guide,
-                                         **cfg.pipeline.params)
+            # built in the processing thread, so the model's own threads inherit its priority
+            self.processor = Processor(self.pipeline or self._make_pipeline, self.work,
+                                       self.store, self.backlog, self.disk, self.counters,
+                                       self.out_root, ply=cfg.pipeline.ply,
+                                       nice=cfg.service.process_nice)
+            self.processor.start()
+            self.pipeline = self.processor.wait_ready()
             guide = self.pipeline.guide
             _log.info("guide ready: %s %s", type(guide).__name__, getattr(guide, "path", "") or "")
         self.notifier.status("starting: opening the cameras")
@@ -95,8 +106,7 @@ class Service:
                                             activation=cam.activation,
                                             exposure_us=cam.exposure_us, gain_db=cam.gain_db)
         if self.cameras is None:
-            from ..camera.factory import open_camera
-            self.cameras = {side: open_camera(getattr(cam, side)) for side in ("left", "right")}
+            self.cameras = make_cameras(cfg)
         for side, c in self.cameras.items():
             c.open()
             self._opened.append(c)
@@ -113,6 +123,11 @@ class Service:
             self.board.set_rate(trig.rate_hz)
             self.board.start()
             _log.info("trigger board %s: pulsing at %g Hz", trig.port, trig.rate_hz)
+
+    def _make_pipeline(self):
+        from ..pipeline import Pipeline
+        p = self.config.pipeline
+        return Pipeline(model=p.model, guide=p.guide, **p.params)
 
     def _on_pair(self, raw):
         # capture hands every saved pair here: to processing, or straight to the backlog
@@ -136,12 +151,8 @@ class Service:
                                self._on_pair, session=_session_name(),
                                camera_config=self.config.camera,
                                trigger_config=self.config.trigger,
-                               camera_trigger=self.camera_trigger, progress=self.progress)
-        if self.config.service.process:
-            self.processor = Processor(self.pipeline, self.work, self.store, self.backlog,
-                                       self.disk, self.counters, self.out_root,
-                                       ply=self.config.pipeline.ply)
-            self.processor.start()
+                               camera_trigger=self.camera_trigger, progress=self.progress,
+                               raw_queue=self.config.service.raw_queue)
         self.capture.start()
         self.notifier.ready("running: " + self.counters.line())
         _log.info("ready: data in %s (raw/, depth/, backlog/)", self.config.data_dir)
@@ -158,6 +169,8 @@ class Service:
         try:
             self.start()
         except BaseException:
+            if self.processor is not None:
+                self.processor.stop(1.0)
             self.close()
             raise
         wd = watchdog_interval()
@@ -200,8 +213,10 @@ class Service:
             except TriggerError as e:
                 _log.warning("trigger board: stop not confirmed: %s", e)
         remaining = lambda: max(0.0, deadline - time.monotonic() - 0.5)  # noqa: E731
+        if self.processor is not None:
+            self.processor.finish_current()  # no new pair: the CPU goes to saving raw pairs
         if self.capture is not None:
-            self.capture.stop(remaining() * 0.5)
+            self.capture.stop(remaining() * 0.75)
         if self.processor is not None:
             self.processor.stop(remaining())
         self.close()

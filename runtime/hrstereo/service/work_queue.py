@@ -77,7 +77,7 @@ class Counters:
     """Thread-safe event counts; :meth:`line` is the STATUS= text and the periodic log line."""
 
     SHOWN = ("triggered", "captured", "processed", "backlog", "unmatched", "errors")
-    FIELDS = SHOWN + ("missed", "timeouts", "corrupt", "disk_refused", "queued")
+    FIELDS = SHOWN + ("missed", "raw_dropped", "timeouts", "corrupt", "disk_refused", "queued")
 
     def __init__(self):
         self._lock = threading.Lock()
