@@ -215,9 +215,12 @@ class TestCounters:
 
     def test_block_id_unwrap(self):
         cam = PylonCamera(index=0)
+        cam._gige = True
         assert [cam._unwrap(b) for b in (65533, 65535, 1, 2)] == [65533, 65535, 65536, 65537]
         assert cam._unwrap(0xFFFFFFFFFFFFFFFF) is None
 
     def test_block_id_64bit_no_wrap(self):
         cam = PylonCamera(index=0)
+        assert [cam._unwrap(b) for b in (65535, 0, 1)] == [65535, 0, 1]  # USB3: a restart
+        cam._gige = True
         assert [cam._unwrap(b) for b in (70000, 70001, 70002)] == [70000, 70001, 70002]

@@ -118,6 +118,7 @@ class PylonCamera(Camera):
         self._tick_hz = None
         self._chunks = False
         self._last_block = None
+        self._gige = False
         self._block_wraps = 0
 
     # -- open / close ----------------------------------------------------------------------
@@ -149,6 +150,7 @@ class PylonCamera(Camera):
             raise CameraError(f"cannot open pylon camera {info.GetSerialNumber()} "
                               f"({info.GetModelName()}), in use by another program? {e}") from e
         self._cam, self.name = cam, info.GetSerialNumber()
+        self._gige = info.GetDeviceClass() == "BaslerGigE"
         self._nm = _PylonNodes(cam.GetNodeMap(), genicam)
         try:
             self._setup(pylon, genicam)
@@ -250,6 +252,8 @@ class PylonCamera(Camera):
     def _unwrap(self, block):
         if block == _NO_BLOCK_ID:
             return None
+        if not self._gige:  # USB3 Vision and GEV 2 extended IDs are 64 bit
+            return block
         last, self._last_block = self._last_block, block
         if last is not None and last <= _GEV1_BLOCK_PERIOD and last - block > 0x8000:
             self._block_wraps += 1
