@@ -103,3 +103,29 @@ def test_error_unknown_case(tmp_path, capsys):
 def test_error_no_report(capsys):
     assert main(["eval", SCENES]) == 2
     assert "--report OUT is required" in capsys.readouterr().err
+
+
+def test_error_nothing_to_do(tmp_path, capsys):
+    assert main(["eval", "--report", str(tmp_path)]) == 2
+    assert "give DATA, --realworld DIR, or both" in capsys.readouterr().err
+
+
+def test_error_tile_width(tmp_path, capsys):
+    assert main(["eval", SCENES, "--methods", "gt", "--report", str(tmp_path),
+                 "--tile-width", "8"]) == 2
+    assert "tile_width must be in [32, 4096], got 8" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_realworld_only(tmp_path, shared_data):
+    d = shared_data / "realworld" / "ShimizuBeam08"
+    if not d.is_dir():
+        pytest.skip(f"{d} not found")
+    assert main(["-q", "eval", "--realworld", str(d), "--report", str(tmp_path),
+                 "--no-warmup"]) == 0
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["results"] == [] and r["realworld"][0]["name"] == "ShimizuBeam08"
+    v = r["realworld"][0]["valid_pct"]
+    assert 0 < v["sgbm"] < v["sgbmp"] <= 100
+    assert (tmp_path / "realworld" / "ShimizuBeam08" / "sgbmp" / "depth.png").is_file()
+    assert "ShimizuBeam08/side_by_side.png" in (tmp_path / "index.html").read_text()

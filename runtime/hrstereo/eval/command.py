@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from ..errors import ConfigError
@@ -44,7 +45,6 @@ def _select(source, cases):
     if missing:
         raise ConfigError(f"no case {', '.join(missing)} in {source.path}; cases: "
                           f"{', '.join(source.names)}")
-    from dataclasses import replace
     return replace(source, names=tuple(wanted))
 
 
