@@ -81,3 +81,18 @@ def test_error_unknown_opencv_parameter(scene):
 def test_error_range_too_wide(scene):
     with pytest.raises(ValueError, match="cannot search 160 disparities"):
         reg.sgbm_disparity(scene.left, scene.right, 150)
+
+
+@pytest.mark.parametrize("n,expected", [(1, 16), (16, 16), (17, 32), (73, 80), (272, 272)])
+def test_search_range_as_opencv_and_the_pipeline(n, expected):
+    from hrstereo.pipeline.ppsr import num_disparities
+    assert reg.search_range(n) == expected == num_disparities(n - 1)
+
+
+def test_sgbmp_searches_the_cases_range(scene):
+    from hrstereo.guidance import FixedGuide
+    # a guide whose bands (30..90 px) cross the range's end: answers stay inside [0, 48)
+    y = np.full(scene.disparity.shape, 60, np.float32)
+    run = reg.build("sgbmp", guide=FixedGuide(y, np.full_like(y, 10)))["sgbmp"][1]
+    d = run(scene.left, scene.right, 41)
+    assert np.isfinite(d).any() and np.nanmax(d) < reg.search_range(41) == 48

@@ -23,7 +23,8 @@ from typing import Callable
 import cv2
 import numpy as np
 
-__all__ = ["METHODS", "PAPER_SGBM", "Method", "build", "register", "sgbm_disparity"]
+__all__ = ["METHODS", "PAPER_SGBM", "Method", "build", "register", "search_range",
+           "sgbm_disparity"]
 
 #: The paper's StereoSGBM parameters (Fig. 5 caption), in OpenCV's own spelling.
 PAPER_SGBM = dict(blockSize=7, P1=1000, P2=4000, disp12MaxDiff=2, preFilterCap=31,
@@ -78,6 +79,13 @@ def build(names, **options):
     return out
 
 
+def search_range(num_disparities):
+    """The ``num_disparities`` every method searches for a case's range: rounded up to a
+    multiple of 16 as OpenCV requires, the pipeline's own rule (so SGBM and SGBMP agree)."""
+    from ..pipeline.ppsr import num_disparities as rounded
+    return rounded(int(num_disparities) - 1)
+
+
 def sgbm_disparity(left, right, num_disparities, *, min_disparity=0,
                    mode=cv2.STEREO_SGBM_MODE_SGBM, **overrides):
     """``cv2.StereoSGBM`` with the paper's parameters; float32 disparity, NaN = invalid.
@@ -86,7 +94,7 @@ def sgbm_disparity(left, right, num_disparities, *, min_disparity=0,
     ----------
     left, right : (H, W[, 3]) uint8 ndarray
     num_disparities : int
-        Rounded up to a multiple of 16, as OpenCV requires.
+        Rounded up by :func:`search_range`.
     **overrides
         StereoSGBM parameters by OpenCV name, e.g. ``uniquenessRatio=0``.
 
@@ -98,7 +106,7 @@ def sgbm_disparity(left, right, num_disparities, *, min_disparity=0,
     unknown = set(overrides) - set(PAPER_SGBM)
     if unknown:
         raise ValueError(f"unknown StereoSGBM parameter(s): {', '.join(sorted(unknown))}")
-    num = -(-int(num_disparities) // 16) * 16
+    num = search_range(num_disparities)
     block = overrides.get("blockSize", PAPER_SGBM["blockSize"])
     if left.shape[1] - (min_disparity + num) <= block // 2:  # OpenCV's own precondition
         raise ValueError(f"StereoSGBM cannot search {num} disparities (from {min_disparity}) in an "
@@ -151,7 +159,7 @@ def _ranged(model, threads, guide, **params):
     guide = make_pipeline(model, threads, guide).guide
 
     def run(left, right, num_disparities):
-        pipe = Pipeline(guide=guide, num_disparities=int(num_disparities), **params)
+        pipe = Pipeline(guide=guide, num_disparities=search_range(num_disparities), **params)
         return pipe.process(left, right).disparity
     return run
 
