@@ -5,7 +5,7 @@ Reports pairs triggered (pulses the board fired), captured (acknowledged raw pai
 backlogged and raw lost (triggered - captured; must be 0); the service's RSS sampled every
 second with its slope over the second half of the run (must be ~0: bounded); and the latency from
 the trigger pulse to the raw pair being durable on disk (median, p95, max), against its peer in
-the same run: the same pair encoded and written atomically with fsync by a bare script. The
+the same run: the raw store alone saving the same pair (no cameras, board or pipeline). The
 pipeline's standalone time per pair on the same images is the peer of the processing rate.
 
     python bench/service.py [--duration 90] [--rate 4] [--size 640x480]
@@ -99,15 +99,17 @@ calibration = "{calib}"
 
 
 def _peer_write(left, right, folder, n=10):
-    """The bare raw write: two PNGs (level 1) written atomically with fsync, median seconds."""
-    from hrstereo.io import atomic_write
+    """The raw store alone (same encoding, atomic writes, fsyncs, journal) on the same pair,
+    without cameras, board or pipeline: median seconds per pair."""
+    from hrstereo.camera import Frame
+    from hrstereo.service.raw_store import RawStore
+    store = RawStore(folder)
     times = []
     for i in range(n):
+        fl = Frame(left, "left", i, None, time.time())
+        fr = Frame(right, "right", i, None, time.time())
         t0 = time.perf_counter()
-        for side, img in (("im0", left), ("im1", right)):
-            ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            with atomic_write(folder / f"{side}_{i}.png") as f:
-                f.write(buf.tobytes())
+        store.save(f"peer{i}", fl, fr)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 
@@ -179,7 +181,7 @@ def _soak(args, tmp, size, serials, make_scene, BoardSimulator):
     (tmp / "peer").mkdir()
     peer_write = _peer_write(scene.left, scene.right, tmp / "peer")
     peer_pipe = _peer_pipeline(scene.left, scene.right, calib)
-    print(f"peers: bare raw write {1e3 * peer_write:.1f} ms/pair, pipeline {peer_pipe:.2f} s/pair",
+    print(f"peers: raw store alone {1e3 * peer_write:.1f} ms/pair, pipeline {peer_pipe:.2f} s/pair",
           file=sys.stderr)
 
     sim = BoardSimulator(rate_hz=args.rate)
@@ -252,7 +254,7 @@ def _report(r, json_path):
                                          f"{r['service_counters'].get('errors', '?')}"),
         ("trigger -> raw on disk, median", f"{lat['median']:.1f} ms"),
         ("trigger -> raw on disk, p95 / max", f"{lat['p95']:.1f} / {lat['max']:.1f} ms"),
-        ("peer: bare atomic PNG write of the pair", f"{r['peer_raw_write_ms']:.1f} ms"),
+        ("peer: the raw store alone, same pair", f"{r['peer_raw_write_ms']:.1f} ms"),
         ("latency x peer", f"{r['latency_x_peer']:.2f}"),
         ("processed per s / peer pipeline s per pair", f"{r['processed_per_s']:.3f} / "
                                                         f"{r['peer_pipeline_s']:.2f} s"),
