@@ -82,6 +82,9 @@ class Planes:
         estimated from the sample (``fitted`` times the sampling factor).
     ok : (B,) bool ndarray
         A plane was found (at least :data:`MIN_NEIGHBOURS` points, not all on a line).
+    variation : (B,) float64 ndarray
+        Surface variation, the smallest PCA eigenvalue over their sum: 0 on a plane, about
+        0.1 on a right-angled edge, 1/3 at most (Pauly et al. 2002); NaN where not ``ok``.
     """
 
     centroid: np.ndarray
@@ -89,6 +92,7 @@ class Planes:
     fitted: np.ndarray
     neighbours: np.ndarray
     ok: np.ndarray
+    variation: np.ndarray
 
 
 class ReferenceIndex:
@@ -244,7 +248,8 @@ class ReferenceIndex:
         normal = np.where(ok[:, None], vecs[:, :, 0], np.nan)
         scale = len(self.points) / np.asarray(self.sizes, np.float64)[level]
         neighbours = np.where(level == 0, fitted, np.rint(fitted * scale)).astype(np.int64)
-        return Planes(centroid, normal, fitted, neighbours, ok)
+        variation = np.where(ok, vals[:, 0] / np.where(ok, vals.sum(1), 1), np.nan)
+        return Planes(centroid, normal, fitted, neighbours, ok, variation)
 
 
 @dataclass(frozen=True)

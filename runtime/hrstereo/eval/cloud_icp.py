@@ -20,6 +20,10 @@ _log = logging.getLogger(__name__)
 RIGID_TOL = 1e-5
 #: Predicted points ICP fits at most (a uniform random subset): enough for 6 parameters.
 ICP_SAMPLE = 50_000
+#: ICP uses only points whose reference ball is flat (surface variation at most this; a
+#: right-angled edge gives about 0.1, a plane with 1 mm noise in a 5 cm ball 0.001): on an edge
+#: the fitted plane cuts the corner and its residuals pull the fit off.
+ICP_MAX_VARIATION = 0.01
 
 
 def check_rigid(transform, name="transform"):
@@ -116,7 +120,7 @@ class IcpResult:
 
 def _residuals(index, p, radius):
     pl = index.planes(p, radius)
-    ok = pl.ok
+    ok = pl.ok & (pl.variation <= ICP_MAX_VARIATION)
     return p[ok], pl.normal[ok], np.einsum("ij,ij->i", p[ok] - pl.centroid[ok], pl.normal[ok])
 
 
@@ -125,9 +129,10 @@ def refine_icp(points, reference, transform=None, radius=0.05, max_iterations=30
     """Point-to-plane ICP: refine ``transform`` so the predicted cloud sits on the reference.
 
     Each iteration fits the reference's local plane within ``radius`` around every sampled
-    point (as :func:`hrstereo.eval.cloud.point_to_plane` does), then solves the linearised
-    least squares for a small rotation (about the sample's centroid) and translation, with Huber
-    weights so that the few points on the wrong surface do not pull.
+    point (as :func:`hrstereo.eval.cloud.point_to_plane` does), keeps the flat ones
+    (:data:`ICP_MAX_VARIATION`), then solves the linearised least squares for a small rotation
+    (about the sample's centroid) and translation, with Huber weights so that the few points on
+    the wrong surface do not pull.
 
     Parameters
     ----------
@@ -172,8 +177,9 @@ def refine_icp(points, reference, transform=None, radius=0.05, max_iterations=30
         q, n, r = _residuals(index, apply(t, p), radius)
         matched = len(r)
         if matched < 6:
-            raise ConfigError(f"ICP: only {matched} of {len(p)} sampled points have reference "
-                              f"points within {radius} m; give a closer initial --transform")
+            raise ConfigError(f"ICP: only {matched} of {len(p)} sampled points have a flat "
+                              f"reference surface within {radius} m; give a closer initial "
+                              "--transform")
         rms = float(np.sqrt(np.mean(r ** 2)))
         rms_before = rms if rms_before is None else rms_before
         # Huber weights at 1.345 robust sigmas (MAD): 95% efficient on Gaussian residuals
