@@ -29,16 +29,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pipeline import TRAIN_PID, _signal  # bench/pipeline.py: pausing the training process
+
 ROOT = Path(__file__).resolve().parent.parent
-TRAIN_PID = ROOT / "runs" / "train.pid"
-
-
-def _signal(pid, sig):
-    try:
-        os.kill(pid, sig)
-        return True
-    except (ProcessLookupError, PermissionError):
-        return False
 
 
 def _rss_mib(pid):

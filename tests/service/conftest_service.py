@@ -158,6 +158,12 @@ class Serve:
     def log(self):
         return self.log_path.read_text()
 
+    def wait(self, timeout):
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self._log.close()
+
     def wait_for(self, cond, timeout, what):
         end = time.monotonic() + timeout
         while time.monotonic() < end:

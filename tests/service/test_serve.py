@@ -147,3 +147,23 @@ def test_full_disk_watermarks(rig, tmp_path, small_fs):
     assert "capture and depth maps resume" in log
     assert backlog(rig.data)  # pairs after the first watermark wait for hrstereo batch
     _check_raw(rig, acked(rig.data))
+
+
+def test_check_and_clear_start_failure(rig, board, tmp_path, capsys):
+    config = rig.write_config(board.port)
+    assert cli_main(["serve", "--config", str(config), "--check"]) == 0
+    bad = rig.write_config(board.port, camera__left={"serail": "123"})
+    assert cli_main(["serve", "--config", str(bad), "--check"]) == 2
+    assert "invalid field 'serail' for backend 'pylon'" in capsys.readouterr().err
+
+    # a camera that is not there: one clear error, no READY=1, a non-zero exit for systemd
+    listener = NotifyListener(tmp_path)
+    config = rig.write_config(board.port, camera__right={"serial": "no-such-camera"})
+    serve = Serve(config, tmp_path / "serve.log", notify=listener.address)
+    try:
+        rc = serve.wait(60)
+    finally:
+        listener.close()
+    assert rc != 0
+    assert "no pylon camera with serial 'no-such-camera'" in serve.log()
+    assert not listener.has("READY=1")
