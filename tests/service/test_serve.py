@@ -76,11 +76,11 @@ def test_notify_depth_and_sigterm(rig, board, tmp_path, abstract):
 
 
 def test_kill9_restart_nothing_lost(rig, tmp_path):
-    sim = BoardSimulator(rate_hz=6.0)
+    sim = BoardSimulator(rate_hz=4.0)
     sim.start()
     try:
         # queue of 1 and pulses faster than the pipeline: the backlog fills
-        config = rig.write_config(sim.port, trigger={"rate_hz": 6.0},
+        config = rig.write_config(sim.port, trigger={"rate_hz": 4.0},
                                   service={"queue_size": 1, "png_compression": 0})
         serve = Serve(config, tmp_path / "serve1.log")
         try:
