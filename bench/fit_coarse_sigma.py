@@ -1,17 +1,26 @@
 """Fit the coarse guide's sigma model (hrstereo.guidance.coarse) on generated scenes.
 
+The scenes: :func:`hrstereo.synthetic.make_scene`, six seeds at each of 1028x752, 2056x1504 and
+4112x3008 (coarse factors 2, 4, 8), seeds 1000-1017, apart from the tests' (2001-2003) and the
+evaluations' (0-99). Their views go through independent random cameras (the training's camera
+model, ``psmnu.synth.photometric``: gain, bias, gamma, vignetting, blur, noise) of strength 0,
+0.5 and 1 in turn, because clean renderings are easier than any real pair: fitted on clean scenes
+alone, sigma covered 96% of them but only 72% of MiddEval3 trainingQ.
+
 1. Least squares of log(|err| + 0.1) at the coarse scale on [1, log1p(curvature), log1p(gap),
    log1p(lr), log1p(edge)] over the pixels the coarse matcher calls valid, err against the ground
    truth sampled at the coarse pixels: the b coefficients (SIGMA_COEF).
 2. At full resolution (the guide up-sampled as the pipeline does, filled pixels included), the
-   smallest SIGMA_SCALE for which |err| <= 3 sigma holds on --coverage (96%) of the pixels with
-   ground truth: a margin over the 90% target for scenes the fit has not seen.
+   smallest SIGMA_SCALE for which |err| <= 3 sigma holds on --coverage (92.5%) of the pixels
+   with ground truth. The contract asks for 90%; fitted to exactly 90% here, sigma covered only
+   81% of MiddEval3 trainingQ (scale 0.49), at 92% 87% (0.69), at 92.5% 90% (~1). That choice
+   of target is the only thing trainingQ was used for.
 
-Seeds 1000-1011 by default, apart from the tests' and evaluations' seeds. Prints the constants to
-paste into runtime/hrstereo/guidance/coarse.py and writes bench/results/coarse_sigma_fit.json.
+Prints the constants to paste into runtime/hrstereo/guidance/coarse.py, and how coverage grows
+with the scale; writes bench/results/coarse_sigma_fit.json.
 
-    python bench/fit_coarse_sigma.py                 # 4 seeds x 1028x752, 2056x1504, 4112x3008
-    python bench/fit_coarse_sigma.py --sizes 1028x752 --seeds 1000-1003   # quick
+    python bench/fit_coarse_sigma.py                                       # about 5 minutes
+    python bench/fit_coarse_sigma.py --sizes 1028x752 --seeds 1000-1002    # quick
 """
 from __future__ import annotations
 
@@ -39,11 +48,28 @@ def _seeds(text):
     return list(range(int(a), int(b or a) + 1))
 
 
-def collect(size, seed):
-    """Coarse features and errors, and a full-resolution sample, for one generated scene."""
+def _training_camera():
+    """psmnu.synth.photometric, the training's camera model (numpy and OpenCV only). Loaded from
+    its file: this script's folder holds bench/psmnu.py, which shadows the psmnu package."""
+    import importlib.util
+    path = Path(__file__).resolve().parent.parent / "export" / "psmnu" / "synth.py"
+    spec = importlib.util.spec_from_file_location("_psmnu_synth", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.photometric
+
+
+def collect(size, seed, strength=0.0):
+    """Coarse features and errors, and a full-resolution sample, for one generated scene whose
+    views went through independent random cameras of ``strength`` (psmnu.synth.photometric)."""
     w, h = size
     s = make_scene(h, w, seed=seed)
-    low, d, feats = CoarseGuide().predict_with_evidence(s.left, s.right)
+    left, right = s.left, s.right
+    if strength > 0:
+        photometric = _training_camera()
+        rng = np.random.default_rng(seed)
+        left, right = photometric(left, rng, strength), photometric(right, rng, strength)
+    low, d, feats = CoarseGuide().predict_with_evidence(left, right)
     ch, cw = d.shape
     gt_c = cv2.resize(np.nan_to_num(s.disparity, nan=-1), (cw, ch),
                       interpolation=cv2.INTER_NEAREST) / low.scale
@@ -96,20 +122,24 @@ def fit(cases, coverage):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1028x752,2056x1504,4112x3008")
-    ap.add_argument("--seeds", default="1000-1003", help="per size; sizes get successive seeds")
-    ap.add_argument("--coverage", type=float, default=0.96)
+    ap.add_argument("--seeds", default="1000-1005", help="per size; sizes get successive seeds")
+    ap.add_argument("--coverage", type=float, default=0.925)
+    ap.add_argument("--photometric", default="0,0.5,1",
+                    help="camera-difference strengths, cycled over the scenes of each size")
     ap.add_argument("--json", default="bench/results/coarse_sigma_fit.json")
     args = ap.parse_args(argv)
     seeds = _seeds(args.seeds)
+    strengths = [float(v) for v in args.photometric.split(",")]
     cases, used = [], []
     t0 = time.perf_counter()
     for i, size in enumerate(args.sizes.split(",")):
         w, h = (int(v) for v in size.lower().split("x"))
-        for seed in seeds:
-            seed = seed + i * len(seeds)
-            print(f"scene {w}x{h} seed {seed} ...", file=sys.stderr, flush=True)
-            cases.append(collect((w, h), seed))
-            used.append([w, h, seed])
+        for j, seed in enumerate(seeds):
+            seed, strength = seed + i * len(seeds), strengths[j % len(strengths)]
+            print(f"scene {w}x{h} seed {seed} photometric {strength} ...", file=sys.stderr,
+                  flush=True)
+            cases.append(collect((w, h), seed, strength))
+            used.append([w, h, seed, strength])
     coef, scale, cov = fit(cases, args.coverage)
     names = ("b0", "curvature", "gap", "lr", "edge")
     print(f"{len(cases)} scenes, {sum(c['t'].size for c in cases)} coarse pixels, "

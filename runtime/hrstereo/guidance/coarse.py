@@ -8,9 +8,10 @@ Rothermel et al.'s tSGM in SURE).
 The factor. ``f`` is the smallest power of two that leaves at most ``max_coarse_disparities``
 (128) disparities to search at the coarse scale, as long as the coarse image stays at least
 ``min_coarse_width`` (128) px wide: 1/8 for 4112x3008 with 1024 disparities (514x376, 128
-disparities), 1/2 for 1028x752 with 256, 1 (no down-sampling) for a Middlebury quarter-size pair
-with 100..190. 128 disparities is where full-range SGBMP at 514x376 still takes ~0.3 s on two
-cores; a coarser level would lose thin structures (a 10 px pole is 1 px at 1/8).
+disparities), 1/2 for 1028x752 with 256, and 1 (no down-sampling) for 13 of the 15 MiddEval3
+quarter-size pairs (ndisp 60..83; 1/2 for Jadeplant's 160 and Vintage's 190). 128 disparities
+is where full-range SGBMP at 514x376 still takes ~0.5 s on two cores; a coarser level would lose
+thin structures (a 10 px pole is 1 px at 1/8).
 
 Sigma, in coarse px, from the aggregated cost S at each pixel (:meth:`SGBMP.compute_evidence`),
 in units of the coarse matcher's P1:
@@ -24,13 +25,15 @@ in units of the coarse matcher's P1:
 
 ``sigma = max(SIGMA_FLOOR, SIGMA_SCALE * exp(b0 + b1*log1p(curvature) + b2*log1p(gap)
 + b3*log1p(lr) + b4*log1p(edge)))``. The b's are a least-squares fit of log(|err| + 0.1) on
-those features, and SIGMA_SCALE makes |err| <= 3 sigma hold on 96% of the pixels (full
-resolution, against exact ground truth) of generated scenes with seeds 1000-1011 at three image
-sizes (4 each at 1028x752, 2056x1504, 4112x3008: factors 2, 4 and 8); ``bench/fit_coarse_sigma.py``
-does the fit and prints these constants. Tests and evaluations use other seeds. 96%, not the 90%
-the contract asks for, because a pixel whose truth is outside its band is lost at full
-resolution: coverage rises steeply to ~96% (scale 0.25 -> 0.5) and then flattens (97.4% at
-twice the width), so 96% is where wider bands stop paying.
+those features; SIGMA_SCALE makes |err| <= 3 sigma hold on 92.5% of the pixels (full resolution,
+exact ground truth) of the fitting scenes: 18 generated scenes, seeds 1000-1017, six at each of
+1028x752, 2056x1504 and 4112x3008 (factors 2, 4, 8), their views through independent random
+cameras (gain, gamma, vignetting, blur, noise) of strength 0, 0.5 and 1. ``bench/fit_coarse_sigma.py``
+does the fit and prints these constants; tests and evaluations use other seeds. Why cameras and
+92.5% rather than the 90% the contract asks: clean renderings are easier than real pairs, and
+a sigma fitted on them alone covered 96% of them but only 72% of MiddEval3 trainingQ; fitted to
+exactly 90% of the camera-varied scenes it covers 81% of trainingQ, at 92.5% it covers 90% there
+and ~98% of clean generated scenes (the target is all that trainingQ was used for).
 
 Pixels that the coarse matcher leaves invalid (left-right check, speckles, no band) are filled
 along their row from the nearest valid pixels on each side: ``y`` the lower of the two (an
@@ -52,8 +55,8 @@ _log = logging.getLogger(__name__)
 
 #: Fitted by bench/fit_coarse_sigma.py (see the module docstring); tied to the coarse matcher's
 #: parameters below (block 3, P1 = 8*cn*9, P2 = 4*P1, 8 paths, cost_scale 1).
-SIGMA_COEF = (-0.8429, -0.0806, -0.1440, -0.1115, 0.3623)  # b0, curvature, gap, lr, edge
-SIGMA_SCALE = 0.4915  # 96.00% coverage on the fitting scenes
+SIGMA_COEF = (1.4697, -0.5580, -0.4038, -0.0127, 0.4272)  # b0, curvature, gap, lr, edge
+SIGMA_SCALE = 1.2019  # 92.50% coverage on the fitting scenes
 #: Smallest sigma, coarse px (PPSR adds its own floor at full resolution).
 SIGMA_FLOOR = 0.05
 #: Sigma of a filled pixel, coarse px (2 px = 16 full-resolution px at 1/8).
