@@ -92,3 +92,53 @@ def test_timeout_corrupt_frame_and_unplug_are_survived(running, caplog):
     assert c["errors"] >= 1
     # every captured pair is complete on disk
     assert len(svc.store.names()) == c["captured"]
+
+
+class _Stalling(PylonCamera):
+    """A real emulated camera whose grab can be made to hang, as a wedged driver call does."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.hang = threading.Event()
+        self.release = threading.Event()
+
+    def grab(self, timeout):
+        if self.hang.is_set():
+            self.release.wait()
+        return super().grab(timeout)
+
+
+def test_watchdog_fed_only_while_capture_goes_round(rig, tmp_path, monkeypatch, caplog):
+    from conftest_service import NotifyListener
+    listener = NotifyListener(tmp_path)
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    sim = BoardSimulator(rate_hz=4.0)
+    sim.start()
+    cfg = load_config(rig.write_config(sim.port, camera={"grab_timeout": 0.3},
+                                       service={"process": False}))
+    left = _Stalling(rig.serials[0], nodes=emulator_nodes(rig.left_png))
+    cams = {"left": left,
+            "right": PylonCamera(rig.serials[1], nodes=emulator_nodes(rig.right_png))}
+    from hrstereo.service.notify import Notifier
+    svc = Service(cfg, cameras=cams, notifier=Notifier(listener.address))
+    t = threading.Thread(target=svc.run, kwargs={"install_signals": False})
+    caplog.set_level(logging.INFO, logger="hrstereo")
+    t.start()
+    beats = lambda: sum("WATCHDOG=1" in m for m in listener.messages)  # noqa: E731
+    try:
+        _wait(lambda: beats() >= 3, 20, "watchdog beats")
+        left.hang.set()
+        _wait(lambda: "no progress in camera-left" in caplog.text, 10, "the stuck loop")
+        n = beats()
+        time.sleep(1.5)
+        assert beats() == n  # a wedged grab: systemd gets no beat and would restart us
+        left.hang.clear()
+        left.release.set()
+        _wait(lambda: beats() >= n + 2, 10, "beats after the loop goes round again")
+    finally:
+        left.release.set()
+        svc.request_stop()
+        t.join(20)
+        sim.stop()
+        listener.close()
+    assert not t.is_alive()

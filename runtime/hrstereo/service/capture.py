@@ -189,6 +189,8 @@ class Capture:
         name = f"camera-{side}"
         while not self._stop_cameras.is_set():
             self.progress.beat(name)
+            if self._draining.is_set() and self.camera_trigger.mode == "Off":
+                return  # free run never goes quiet: stop at once
             try:
                 frame = cam.grab(self.cam_cfg.grab_timeout)
             except CameraTimeout:

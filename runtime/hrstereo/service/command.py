@@ -35,3 +35,5 @@ def cmd_serve(args):
     except Exception:
         service.notifier.status("failed to start; see the journal")
         raise
+    finally:
+        service.notifier.close()

@@ -132,14 +132,14 @@ class Service:
     def _on_pair(self, raw):
         # capture hands every saved pair here: to processing, or straight to the backlog
         if not self.config.service.process or not self.disk.derived_allowed():
-            self.processor_or_backlog(raw.name, "processing off or disk low")
+            self._to_backlog(raw.name, "processing off or disk low")
             return
         skipped = self.work.put(raw.name)
         self.counters.set("queued", len(self.work))
         if skipped is not None:
-            self.processor_or_backlog(skipped, "queue full")
+            self._to_backlog(skipped, "queue full")
 
-    def processor_or_backlog(self, name, why):
+    def _to_backlog(self, name, why):
         if self.backlog.add(name):
             self.counters.add("backlog")
             _log.debug("pair %s to the backlog: %s", name, why)
@@ -177,16 +177,20 @@ class Service:
         max_age = max(wd / 2 if wd else 0, 2 * self.config.camera.grab_timeout + 1.0)
         tick = min(self.config.service.status_interval, wd / 4 if wd else 1.0, 1.0)
         next_status = time.monotonic() + self.config.service.status_interval
+        was_stuck = []
         while not self.stop_requested.wait(tick):
             if self.capture.failure is not None:
                 break
             stuck = self.progress.stuck(max_age)
-            if not stuck:
-                if wd:
-                    self.notifier.watchdog()
-            else:
-                _log.error("no progress in %s for %.0f s: watchdog not fed", ", ".join(stuck),
-                           max_age)
+            if not stuck and wd:
+                self.notifier.watchdog()
+            if stuck != was_stuck:  # log changes, not every tick
+                if stuck:
+                    _log.error("no progress in %s for %.0f s: the watchdog is not fed",
+                               ", ".join(stuck), max_age)
+                else:
+                    _log.warning("capture loops going round again: the watchdog is fed")
+                was_stuck = stuck
             self.disk.state()
             if time.monotonic() >= next_status:
                 next_status += self.config.service.status_interval
@@ -221,6 +225,7 @@ class Service:
             self.processor.stop(remaining())
         self.close()
         _log.info("stopped: %s", self.counters.line())
+        self.notifier.close()
 
     def close(self):
         for dev in reversed(self._opened):
