@@ -53,14 +53,16 @@ def _serials():
     return serials[:2]
 
 
-def _config(tmp, port, serials, size, rate, files, calib, queue_size):
+def _config(tmp, port, serials, size, rate, files, calib, queue_size, raw_format, mono):
     w, h = size
-    nodes = lambda f: (f'{{Width = {w}, Height = {h}, PixelFormat = "BGR8Packed", '  # noqa: E731
+    pixels = "Mono8" if mono else "BGR8Packed"
+    nodes = lambda f: (f'{{Width = {w}, Height = {h}, PixelFormat = "{pixels}", '  # noqa: E731
                        f'TestImageSelector = "Off", ImageFileMode = "On", ImageFilename = "{f}"}}')
     text = f"""
 [service]
 data_dir = "{tmp / 'data'}"
 queue_size = {queue_size}
+raw_format = "{raw_format}"
 status_interval = 5.0
 [disk]
 derived_min_free = "2GiB"
@@ -69,7 +71,7 @@ capture_min_free = "1GiB"
 port = "{port}"
 rate_hz = {rate}
 software_trigger = true
-match_tolerance = 0.2
+match_tolerance = {min(0.2, 0.4 / rate)}
 [camera]
 source = "Software"
 grab_timeout = 1.0
@@ -91,12 +93,12 @@ calibration = "{calib}"
     return path
 
 
-def _peer_write(left, right, folder, n=10):
+def _peer_write(left, right, folder, fmt, n=10):
     """The raw store alone (same encoding, atomic writes, fsyncs, journal) on the same pair,
     without cameras, board or pipeline: median seconds per pair."""
     from hrstereo.camera import Frame
     from hrstereo.service.raw_store import RawStore
-    store = RawStore(folder)
+    store = RawStore(folder, fmt=fmt)
     times = []
     for i in range(n):
         fl = Frame(left, "left", i, None, time.time())
@@ -107,11 +109,11 @@ def _peer_write(left, right, folder, n=10):
     return float(np.median(times))
 
 
-def _peer_pipeline(left, right, calib, n=2):
+def _peer_pipeline(left, right, calib, n):
     from hrstereo.pipeline import Pipeline, read_calibration
     pipe = Pipeline(guide="coarse")
     cal, _ = read_calibration(calib)
-    rgb = lambda a: cv2.cvtColor(a, cv2.COLOR_BGR2RGB)  # noqa: E731
+    rgb = lambda a: a if a.ndim == 2 else cv2.cvtColor(a, cv2.COLOR_BGR2RGB)  # noqa: E731
     pipe.process(rgb(left), rgb(right), cal)  # warm-up
     times = []
     for _ in range(n):
@@ -137,6 +139,9 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=4.0, help="trigger rate, Hz (default 4)")
     ap.add_argument("--size", default="640x480", help="frame size (default 640x480)")
     ap.add_argument("--queue-size", type=int, default=4)
+    ap.add_argument("--raw-format", choices=["png", "tiff"], default="png")
+    ap.add_argument("--mono", action="store_true", help="Mono8 cameras instead of BGR8")
+    ap.add_argument("--peer-runs", type=int, default=2, help="timed standalone pipeline runs")
     ap.add_argument("--json", default="bench/results/service.json")
     args = ap.parse_args(argv)
     os.environ.setdefault("PYLON_CAMEMU", "2")
@@ -163,24 +168,28 @@ def main(argv=None):
 def _soak(args, tmp, size, serials, make_scene, BoardSimulator):
     w, h = size
     scene = make_scene(h, w, seed=2)
+    left, right = scene.left, scene.right
+    if args.mono:
+        left, right = (cv2.cvtColor(v, cv2.COLOR_BGR2GRAY) for v in (left, right))
     files = (tmp / "left.png", tmp / "right.png")
-    cv2.imwrite(str(files[0]), scene.left)
-    cv2.imwrite(str(files[1]), scene.right)
+    cv2.imwrite(str(files[0]), left)
+    cv2.imwrite(str(files[1]), right)
     calib = tmp / "calib.txt"
     f = 0.9 * w
     calib.write_text(f"cam0=[{f} 0 {(w - 1) / 2}; 0 {f} {(h - 1) / 2}; 0 0 1]\n"
                      f"cam1=[{f} 0 {(w - 1) / 2}; 0 {f} {(h - 1) / 2}; 0 0 1]\n"
                      f"doffs=0\nbaseline=100\nwidth={w}\nheight={h}\nndisp=256\n")
     (tmp / "peer").mkdir()
-    peer_write = _peer_write(scene.left, scene.right, tmp / "peer")
-    peer_pipe = _peer_pipeline(scene.left, scene.right, calib)
+    peer_write = _peer_write(left, right, tmp / "peer", args.raw_format)
+    peer_pipe = _peer_pipeline(left, right, calib, args.peer_runs)
     print(f"peers: raw store alone {1e3 * peer_write:.1f} ms/pair, pipeline {peer_pipe:.2f} s/pair",
           file=sys.stderr)
 
     sim = BoardSimulator(rate_hz=args.rate)
     sim.start()
     log_path = tmp / "serve.log"
-    config = _config(tmp, sim.port, serials, size, args.rate, files, calib, args.queue_size)
+    config = _config(tmp, sim.port, serials, size, args.rate, files, calib, args.queue_size,
+                     args.raw_format, args.mono)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("NOTIFY_SOCKET", None)
     samples = []
@@ -215,12 +224,12 @@ def _soak(args, tmp, size, serials, make_scene, BoardSimulator):
     triggered = sim.pulses
     return {
         "duration_s": args.duration, "rate_hz": args.rate, "size": [w, h],
-        "queue_size": args.queue_size, "exit_code": rc, "sigterm_to_exit_s": round(stop_s, 2),
+        "queue_size": args.queue_size, "raw_format": args.raw_format, "mono": args.mono, "exit_code": rc, "sigterm_to_exit_s": round(stop_s, 2),
         "triggered": triggered, "captured": len(acks), "processed": processed,
         "backlogged": backlog, "raw_lost": triggered - len(acks),
         "service_counters": counters,
         "raw_bytes_per_pair": int(np.median([p.stat().st_size for p in
-                                             (data / "raw").glob("*/im0.png")]) * 2),
+                                             (data / "raw").glob("*/im0.*")]) * 2),
         "latency_ms": {"median": float(np.median(lat) * 1e3), "p95": float(np.percentile(lat, 95) * 1e3),
                        "max": float(lat.max() * 1e3), "n": int(lat.size)},
         "peer_raw_write_ms": peer_write * 1e3,
@@ -239,7 +248,7 @@ def _report(r, json_path):
     lat, rss = r["latency_ms"], r["rss_mib"]
     rows = [
         ("soak", f"{r['duration_s']:.0f} s at {r['rate_hz']:g} Hz, {r['size'][0]}x{r['size'][1]} "
-                 f"BGR, queue {r['queue_size']}"),
+                 f"{'mono' if r['mono'] else 'BGR'}, raw {r['raw_format']}, queue {r['queue_size']}"),
         ("pairs triggered", r["triggered"]), ("pairs captured (raw, acknowledged)", r["captured"]),
         ("pairs processed (depth maps)", r["processed"]), ("pairs backlogged", r["backlogged"]),
         ("raw lost", r["raw_lost"]),

@@ -20,6 +20,7 @@ import time
 
 from ..camera.pairing import FramePairer, match_trigger
 from ..errors import CameraError, CameraTimeout, TriggerError
+from ..trigger.ratelog import RateLimitedLog
 
 __all__ = ["Capture", "Progress"]
 
@@ -89,6 +90,9 @@ class Capture:
         self._events = collections.deque()
         self._events_lock = threading.Lock()
         self._last_pulse = 0.0
+        self._latency = trigger_config.match_latency
+        self._warn_unmatched = RateLimitedLog(_log, logging.WARNING)
+        self._warn_missed = RateLimitedLog(_log, logging.WARNING)
         self._last_frame = {}
         self._shapes = {}
         self._expected = None
@@ -169,8 +173,8 @@ class Capture:
         while self._events and now - self._events[0].received > _EVENT_KEEP_S:
             ev = self._events.popleft()
             self.counters.add("missed")
-            _log.warning("trigger seq %d: no pair arrived for it within %.0f s", ev.seq,
-                         _EVENT_KEEP_S)
+            self._warn_missed("trigger seq %d: no pair arrived for it within %.0f s", ev.seq,
+                              _EVENT_KEEP_S)
 
     def _frame_overdue(self, side):
         # a timeout matters only when a pulse older than the grab timeout has no frame yet;
@@ -278,11 +282,15 @@ class Capture:
 
     # -- one pair ----------------------------------------------------------------------------
     def _take_event(self, left, right):
+        # frames reach the host a little after their pulse (exposure, readout, transfer); the
+        # delay is learnt from the pairs matched so far, starting from [trigger] match_latency
+        arrived = min(left.host_time, right.host_time)
         with self._events_lock:
-            ev = match_trigger(min(left.host_time, right.host_time), list(self._events),
-                               self.trig_cfg.match_tolerance)
+            ev = match_trigger(arrived, list(self._events), self.trig_cfg.match_tolerance,
+                               latency=self._latency)
             if ev is not None:
                 self._events.remove(ev)
+                self._latency = max(0.0, 0.9 * self._latency + 0.1 * (arrived - ev.host_time))
             return ev
 
     def _name(self, ev, left):
@@ -295,9 +303,9 @@ class Capture:
     def _save(self, left, right):
         ev = self._take_event(left, right)
         if ev is None:
-            _log.warning("pair of frames %s/%s matches no trigger pulse within %.3f s; saved "
-                         "without a seq", left.frame_id, right.frame_id,
-                         self.trig_cfg.match_tolerance)
+            self._warn_unmatched("pair of frames %s/%s matches no trigger pulse within %.3f s "
+                                 "(latency %.3f s); saved without a seq", left.frame_id,
+                                 right.frame_id, self.trig_cfg.match_tolerance, self._latency)
         name = self._name(ev, left)
         expected = self._expected or (left.image.nbytes + right.image.nbytes)
         if not self.disk.admit(expected):

@@ -126,6 +126,7 @@ class TriggerSection:
     control: bool = True
     software_trigger: bool = False
     match_tolerance: float = 0.05
+    match_latency: float = 0.0
     read_timeout: float = 0.2
 
     def __post_init__(self):
@@ -136,6 +137,7 @@ class TriggerSection:
         _kind(f"{t} control", self.control, bool, "true or false")
         _kind(f"{t} software_trigger", self.software_trigger, bool, "true or false")
         _number(f"{t} match_tolerance", self.match_tolerance, 0, 10, lo_open=True)
+        _number(f"{t} match_latency", self.match_latency, 0, 10)
         _number(f"{t} read_timeout", self.read_timeout, 0, 10, lo_open=True)
 
 
