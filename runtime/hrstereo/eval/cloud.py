@@ -7,15 +7,20 @@ zero error.
 
 A survey scanner puts thousands of points in a 0.05 m ball; gathering all of them for a million
 predicted points would take minutes and gigabytes. The reference is therefore shuffled once, so
-that each prefix of it is a uniform random sample, and a ball holding more than
-:data:`FIT_POINTS` points is fitted from the prefix that leaves between ``FIT_POINTS / 4`` and
-``FIT_POINTS`` of them: the same ball, a uniform sample of its points, so the same plane up to
-the scanner noise divided by ``sqrt(FIT_POINTS / 4)``. Balls with at most ``FIT_POINTS`` points use
-every one of them, exactly as the paper does.
+that each prefix of it is a uniform random sample. A ball holding more than :data:`FIT_POINTS`
+points is fitted from the longest of the prefixes of 1/8, 1/16, 1/32, ... of the scan that leaves
+fewer than ``FIT_POINTS`` of them (usually 16 to 64, at least 8): the same ball, a uniform sample
+of its points, so the same plane up to the scan noise over ``sqrt(8)`` at worst (1 mm noise:
+0.35 mm, added in quadrature to the errors measured). Balls with at most ``FIT_POINTS`` points use
+every one of them, exactly as the paper does. (No 1/2 and 1/4 prefixes: their KD-trees would cost
+as much to build as the full one, for the few balls that need them.)
 """
 from __future__ import annotations
 
 import logging
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,7 +110,7 @@ class ReferenceIndex:
     seed : int
         Seed of the shuffle that makes every prefix a uniform sample (results are reproducible).
     workers : int
-        Threads for the KD-tree queries; -1 uses every core.
+        Threads for the queries and plane fits; -1 uses every core.
     name : str
         What error messages call the cloud.
 
@@ -120,27 +125,39 @@ class ReferenceIndex:
         self.points = pts[np.random.default_rng(seed).permutation(len(pts))]
         self.workers = workers
         n = len(pts)
-        # level l holds the first ceil(n / 2**l) points; the top one holds fewer than FIT_POINTS,
-        # so a query there can never fill all its FIT_POINTS slots
+        # level 0 holds all n points, level l > 0 the first ceil(n / 2**(l + 2)); the top one
+        # holds fewer than FIT_POINTS, so a query there can never fill all its slots
         self.sizes = [n]
         while self.sizes[-1] >= FIT_POINTS:
-            self.sizes.append(-(-n // 2 ** len(self.sizes)))
+            self.sizes.append(-(-n // 2 ** (len(self.sizes) + 2)))
+        self._neg_sizes = -np.asarray(self.sizes, np.float64)
         self._trees = {}
+        self._lock = threading.Lock()  # batches run in threads; each tree is built once
         self._origin = self.points.min(0)
         self._grids = {}
 
     def __len__(self):
         return len(self.points)
 
+    def _level_at_most(self, size):
+        """The finest level holding at most ``size`` points (the top where none does)."""
+        j = np.searchsorted(self._neg_sizes, -np.asarray(size, np.float64), side="left")
+        return np.minimum(j, len(self.sizes) - 1)
+
     def _tree(self, level):
-        if level not in self._trees:
-            from scipy.spatial import cKDTree
-            self._trees[level] = cKDTree(self.points[:self.sizes[level]])
-        return self._trees[level]
+        with self._lock:
+            if level not in self._trees:
+                from scipy.spatial import cKDTree
+                self._trees[level] = cKDTree(self.points[:self.sizes[level]])
+            return self._trees[level]
 
     def _density(self, radius):
         """Occupied cubes of side 2 * radius: sorted keys, and the most points any cube of each
         one's 3x3x3 block holds (a query near a face of its cube sees its neighbour's points)."""
+        with self._lock:
+            return self._density_locked(radius)
+
+    def _density_locked(self, radius):
         if radius not in self._grids:
             cell = 2 * radius
             ijk = np.floor((self.points - self._origin) / cell).astype(np.int64) + 1
@@ -159,7 +176,8 @@ class ReferenceIndex:
         return self._grids[radius]
 
     def _start_level(self, q, radius):
-        """Level expected to leave about FIT_POINTS / 2 of a query's ball, from the cube counts.
+        """Level expected to leave about FIT_POINTS / 2 of a query's ball, from the cube counts,
+        and whether its 3x3x3 block of cubes is empty (then no point lies within the radius).
 
         A deterministic function of the point, so its result never depends on the batch it is in;
         on a surface a ball holds about pi / 4 of a cube's points.
@@ -170,24 +188,24 @@ class ReferenceIndex:
         key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
         pos = np.minimum(np.searchsorted(keys, key), len(keys) - 1)
         est = np.where(inside & (keys[pos] == key), most[pos], 0) * (np.pi / 4)
-        level = np.ceil(np.log2(np.maximum(est, 1) / (FIT_POINTS / 2)))
-        return np.clip(level, 0, len(self.sizes) - 1).astype(int)
+        level = self._level_at_most(len(self.points) * (FIT_POINTS / 2) / np.maximum(est, 1))
+        return level.astype(int), est == 0
 
-    def _neighbours(self, q, radius):
+    def _neighbours(self, q, radius, workers):
         """Per query: the indices (-1 pads) of the sample its plane is fitted to, and its level.
 
         Starting from :meth:`_start_level`, a full ball (FIT_POINTS found, there may be more)
         moves one level coarser; a complete ball with few points (at most FIT_POINTS / 4) moves
-        finer, by the levels expected to double its count to about FIT_POINTS / 2, but never to
-        a level known full. Each prefix holds the next, so counts only shrink with the level.
+        finer, to the level expected to give about FIT_POINTS / 2, but never to a level known
+        full. Each prefix holds the next, so counts only shrink with the level.
         """
         b, k, top = len(q), FIT_POINTS, len(self.sizes) - 1
-        level = self._start_level(q, radius)
+        level, empty = self._start_level(q, radius)
         best = np.full((b, k), -1, np.int64)
-        best_level = np.full(b, top + 1)  # no complete query yet
+        best_level = np.where(empty, 0, top + 1)  # top + 1: no complete query yet
         finest_full = np.full(b, -1)      # finest level known to hold more than k (-1: none)
         bound = np.nextafter(radius, np.inf)  # a closed ball, as query_ball_point's
-        todo = np.arange(b)
+        todo = np.flatnonzero(~empty)
         while todo.size:
             lv_todo = level[todo]
             done = np.zeros(len(todo), bool)
@@ -195,7 +213,7 @@ class ReferenceIndex:
                 at = np.flatnonzero(lv_todo == lv)
                 sel = todo[at]
                 d, i = self._tree(lv).query(q[sel], k=k, distance_upper_bound=bound,
-                                            workers=self.workers)
+                                            workers=workers)
                 hit = np.isfinite(d)
                 found = hit.sum(1)
                 full = found == k
@@ -210,13 +228,14 @@ class ReferenceIndex:
                 best_level[s] = lv
                 enough = (found[c] > k // 4) | (lv == 0) | (finest_full[s] == lv - 1)
                 done[at[c]] = enough
-                step = np.maximum(np.floor(np.log2((k / 2) / (found[c] + 1.0))), 1).astype(int)
+                # expected to give about k / 2 points, and at least one level finer
+                aim = self._level_at_most(self.sizes[lv] * (k / 2) / (found[c] + 1.0))
                 few = s[~enough]
-                level[few] = np.maximum(lv - step[~enough], finest_full[few] + 1)
+                level[few] = np.maximum(np.minimum(aim[~enough], lv - 1), finest_full[few] + 1)
             todo = todo[~done]
         return best, best_level
 
-    def planes(self, queries, radius):
+    def planes(self, queries, radius, workers=None):
         """Fit the local plane of the reference around each query point.
 
         Parameters
@@ -225,13 +244,16 @@ class ReferenceIndex:
             Query points (already in the reference frame).
         radius : float
             Neighbourhood radius in metres.
+        workers : int, optional
+            Threads for the KD-tree queries (default: the index's).
 
         Returns
         -------
         Planes
         """
         q = np.ascontiguousarray(queries, np.float64)
-        idx, level = self._neighbours(q, _check_radius(radius))
+        idx, level = self._neighbours(q, _check_radius(radius),
+                                      self.workers if workers is None else workers)
         w = idx >= 0
         fitted = w.sum(1)
         # local coordinates around each query keep survey-sized (UTM) coordinates exact, and
@@ -312,11 +334,19 @@ def point_to_plane(points, reference, radius=0.05, *, progress=None, name="predi
     error = np.full(len(p), np.nan)
     neighbours = np.zeros(len(p), np.int64)
     fitted = np.zeros(len(p), np.int64)
+    index._density(radius)  # once, before the threads
+    threads = (os.cpu_count() or 1) if index.workers == -1 else index.workers
     starts = range(0, len(p), BATCH)
-    for a in (progress(starts) if progress else starts):
+
+    def one(a):  # a batch's queries and numpy work both release the GIL: one thread each
         q = p[a:a + BATCH]
-        pl = index.planes(q, radius)
+        pl = index.planes(q, radius, workers=1)
         error[a:a + BATCH] = np.abs(np.einsum("ij,ij->i", q - pl.centroid, pl.normal))
         neighbours[a:a + BATCH] = pl.neighbours
         fitted[a:a + BATCH] = pl.fitted
+
+    with ThreadPoolExecutor(max(threads, 1)) as pool:
+        jobs = [pool.submit(one, a) for a in starts]
+        for job in (progress(jobs) if progress else jobs):
+            job.result()
     return CloudErrors(error, neighbours, fitted)
