@@ -214,6 +214,8 @@ def _soak(args, tmp, size, serials, make_scene, BoardSimulator):
     finally:
         sim.stop()
     text = log_path.read_text()
+    Path(args.json).with_suffix(".log").parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).with_suffix(".log").write_text(text)  # the service's log, to look into
     final = re.findall(r"stopped: (.*)", text)
     counters = dict(kv.split("=") for kv in final[-1].split()) if final else {}
     data = tmp / "data"
