@@ -15,10 +15,10 @@ its own process (so peak memory, VmHWM, is its own):
   ``np.fromfile`` of the same bytes.
 
 Each method runs once at a small size first (imports, thread pools), then once timed; ``--repeat``
-times it more and reports the median. Besides the wall time, the table gives the CPU time of all
-the process's threads: on this shared 2-core machine the wall time depends on what else runs,
-and the CPU time bounds the wall time on one idle core. The training process in ``runs/train.pid`` is paused with
-SIGSTOP while timing and always resumed. Writes ``bench/results/cloud_eval.json``.
+times it more and reports the median. Besides the wall time, the table gives the CPU time of all the
+process's threads: on this shared 2-core machine the wall time depends on what else runs, and the
+CPU time bounds the wall time on one idle core. The training process in ``runs/train.pid`` is paused
+with SIGSTOP while timing and always resumed. Writes ``bench/results/cloud_eval.json``.
 
     python bench/cloud_eval.py
     python bench/cloud_eval.py --pred 100000 --ref 500000     # a quick run
@@ -108,7 +108,8 @@ def _call(method, pred, ref, tmp):
         return sec, {k: s[k] for k in ("mean_m", "median_m", "rms_m", "p95_m", "share_unmatched")}
     if method == "cloud-eval CLI":
         from hrstereo.eval.cloud_command import run_cloud_eval
-        s = run_cloud_eval(tmp / "pred.ply", tmp / "ref.ply", tmp / "report", radius=RADIUS)["stats"]
+        s = run_cloud_eval(tmp / "pred.ply", tmp / "ref.ply", tmp / "report",
+                           radius=RADIUS)["stats"]
         sec = time.perf_counter() - t0
         return sec, {k: s[k] for k in ("mean_m", "median_m", "rms_m", "p95_m", "share_unmatched")}
     if method == "cKDTree NN":
@@ -218,11 +219,13 @@ def main(argv=None):
     print("(cKDTree NN is point-to-point to the nearest scan point: it counts the scan's 1 mm "
           "noise and spacing as error, and no plane)")
     import scipy
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
     result = {"pred_points": args.pred, "ref_points": args.ref, "frame_points": args.frame,
               "radius_m": RADIUS, "seed": args.seed, "repeat": args.repeat, "commit": commit,
               "training_paused": paused, "target": {"s": 60, "peak_mb": 4096},
-              "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+              "machine": {"cpu": platform.processor() or platform.machine(),
+                          "cores": os.cpu_count(),
                           "loadavg_at_start": load, "python": platform.python_version(),
                           "numpy": np.__version__, "scipy": scipy.__version__},
               "methods": rows}

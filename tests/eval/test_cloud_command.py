@@ -134,10 +134,10 @@ def test_demo_cloud_agrees_with_its_disparity_errors(tmp_path):
     planes are slanted up to ~75 deg to the rays at range, so |r . n| matters and comes from the
     ground truth's own geometry. Kept: points inside one plane with dZ < radius / 2, whose ball
     then crosses their own plane; the median must agree within 1% and 95% of the points within
-    5% (balls near a plane's border also see its neighbour; the first-order dZ). Points with dZ * |r . n| > radius
-    have no plane within reach and must be unmatched; others only where the reference is
-    sparse (fewer than 3 of its points in the ball, or all from one image row, on a line: on
-    grazing far planes).
+    5% (balls near a plane's border also see its neighbour; the first-order dZ). Points with
+    dZ * |r . n| > radius have no plane within reach and must be unmatched; others only where the
+    reference is sparse (fewer than 3 of its points in the ball, or all from one image row, on a
+    line: on grazing far planes).
     """
     demo = tmp_path / "demo"
     assert main(["-q", "demo", "--out", str(demo), "--size", "512x384", "--seed", "5",

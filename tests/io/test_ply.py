@@ -53,7 +53,8 @@ class TestReadPly:
         code = {"ushort": "H", "float": "f"}[kind]
         head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
                 "property float y\nproperty float z\n"
-                + "".join(f"property {kind} {c}\n" for c in ("red", "green", "blue")) + "end_header\n")
+                + "".join(f"property {kind} {c}\n" for c in ("red", "green", "blue"))
+                + "end_header\n")
         body = b"".join(struct.pack("<fff" + code * 3, *p, *(c * scale for c in rgb))
                         for p, rgb in zip(PTS.tolist(), RGB.tolist()))
         _, cols = read_ply(_write(tmp_path / "w.ply", head, body))
@@ -85,7 +86,8 @@ class TestReadPly:
     def test_error_no_xyz(self, tmp_path):
         with pytest.raises(ConfigError, match="no z property"):
             read_ply(_write(tmp_path / "x.ply", "ply\nformat ascii 1.0\nelement vertex 1\n"
-                                                "property float x\nproperty float y\nend_header\n1 2\n"))
+                                                "property float x\nproperty float y\n"
+                                                "end_header\n1 2\n"))
 
     def test_error_truncated_binary(self, tmp_path):
         head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
@@ -133,7 +135,8 @@ class TestReadPoints:
 
     @pytest.mark.parametrize("sep", [" ", "\t", ","])
     def test_xyz(self, tmp_path, sep):
-        text = "# x y z r g b\n" + "".join(sep.join(map(repr, p)) + f"{sep}1{sep}2{sep}3\n" for p in PTS.tolist())
+        text = "# x y z r g b\n" + "".join(sep.join(map(repr, p)) + f"{sep}1{sep}2{sep}3\n"
+                                          for p in PTS.tolist())
         (tmp_path / "p.xyz").write_text(text)
         np.testing.assert_array_equal(read_points(tmp_path / "p.xyz"), PTS)
 

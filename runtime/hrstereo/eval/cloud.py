@@ -1,17 +1,18 @@
 """Point-to-plane error of a point cloud against a reference scan (the paper's Fig. 7 check).
 
-For every predicted point: the reference points within ``radius`` (a :class:`scipy.spatial.cKDTree`),
-a plane fitted to them by PCA, and the absolute distance of the point to that plane. A point with
-fewer than :data:`MIN_NEIGHBOURS` reference points within the radius is unmatched (NaN), never a
-zero error.
+For every predicted point: the reference points within ``radius`` (a
+:class:`scipy.spatial.cKDTree`), a plane fitted to them by PCA, and the absolute distance of the
+point to that plane. A point with fewer than :data:`MIN_NEIGHBOURS` reference points within the
+radius is unmatched (NaN), never a zero error.
 
 A survey scanner puts thousands of points in a 0.05 m ball; gathering all of them for a million
 predicted points would take minutes and gigabytes. The reference is therefore shuffled once, so
 that each prefix of it is a uniform random sample. A ball holding more than :data:`FIT_POINTS`
 points is fitted from the longest of the prefixes of 1/8, 1/16, 1/32, ... of the scan that leaves
-fewer than ``FIT_POINTS`` of them (usually 16 to 64, at least 8): the same ball, a uniform sample
-of its points, so the same plane up to the scan noise over ``sqrt(8)`` at worst (1 mm noise:
-0.35 mm, added in quadrature to the errors measured). Balls with at most ``FIT_POINTS`` points use
+fewer than ``FIT_POINTS`` of them (17 to 63): the same ball, a uniform sample of its points, so
+the same plane up to the scan noise over 4 (1 mm noise: 0.25 mm, in quadrature with the errors
+measured). Where even the 1/8 prefix leaves 16 or fewer of a ball holding more than
+``FIT_POINTS``, its ``FIT_POINTS`` nearest points are fitted instead. Balls with at most ``FIT_POINTS`` points use
 every one of them, exactly as the paper does. (No 1/2 and 1/4 prefixes: their KD-trees would cost
 as much to build as the full one, for the few balls that need them.)
 """
@@ -65,7 +66,8 @@ def check_cloud(points, name):
     return np.ascontiguousarray(p, np.float64)
 
 
-def _check_radius(radius):
+def check_radius(radius):
+    """``radius`` as a float; ValueError unless it is a finite distance > 0 (m)."""
     if isinstance(radius, bool) or not isinstance(radius, (int, float, np.floating)) \
             or not np.isfinite(radius) or radius <= 0:
         raise ValueError(f"radius must be a finite distance > 0 (m), got {radius!r}")
@@ -192,7 +194,8 @@ class ReferenceIndex:
         return level.astype(int), est == 0
 
     def _neighbours(self, q, radius, workers):
-        """Per query: the indices (-1 pads) of the sample its plane is fitted to, and its level.
+        """Per query: the indices (-1 pads) of the sample its plane is fitted to, and the
+        number of reference points within the radius (exact at level 0, else estimated).
 
         Starting from :meth:`_start_level`, a full ball (FIT_POINTS found, there may be more)
         moves one level coarser; a complete ball with few points (at most FIT_POINTS / 4) moves
@@ -203,7 +206,8 @@ class ReferenceIndex:
         level, empty = self._start_level(q, radius)
         best = np.full((b, k), -1, np.int64)
         best_level = np.where(empty, 0, top + 1)  # top + 1: no complete query yet
-        finest_full = np.full(b, -1)      # finest level known to hold more than k (-1: none)
+        nearest = np.full((b, k), -1, np.int64)   # the k nearest, from the last full query
+        full_at = np.full(b, -1)  # coarsest level found full (-1: none); all finer ones are too
         bound = np.nextafter(radius, np.inf)  # a closed ball, as query_ball_point's
         todo = np.flatnonzero(~empty)
         while todo.size:
@@ -218,7 +222,8 @@ class ReferenceIndex:
                 found = hit.sum(1)
                 full = found == k
                 s = sel[full]
-                finest_full[s] = lv
+                full_at[s] = lv
+                nearest[s] = i[full]
                 back = best_level[s] == lv + 1  # the coarser level is already done: keep it
                 done[at[full]] = back
                 level[s[~back]] = lv + 1
@@ -226,14 +231,21 @@ class ReferenceIndex:
                 s = sel[c]
                 best[s] = np.where(hit[c], i[c], -1)
                 best_level[s] = lv
-                enough = (found[c] > k // 4) | (lv == 0) | (finest_full[s] == lv - 1)
+                enough = (found[c] > k // 4) | (lv == 0) | (full_at[s] == lv - 1)
                 done[at[c]] = enough
                 # expected to give about k / 2 points, and at least one level finer
                 aim = self._level_at_most(self.sizes[lv] * (k / 2) / (found[c] + 1.0))
                 few = s[~enough]
-                level[few] = np.maximum(np.minimum(aim[~enough], lv - 1), finest_full[few] + 1)
+                level[few] = np.maximum(np.minimum(aim[~enough], lv - 1), full_at[few] + 1)
             todo = todo[~done]
-        return best, best_level
+        n, sizes = len(self.points), np.asarray(self.sizes, np.float64)
+        found = (best >= 0).sum(1)
+        neighbours = np.where(best_level == 0, found, np.rint(found * n / sizes[best_level]))
+        # a ball of more than k points whose 1/8 sample leaves few: its k nearest fit better
+        swap = (best_level > 0) & (full_at == best_level - 1) & (found <= k // 4)
+        best[swap] = nearest[swap]
+        neighbours[swap] = np.maximum(neighbours[swap], np.rint(k * n / sizes[full_at[swap]]))
+        return best, neighbours.astype(np.int64)
 
     def planes(self, queries, radius, workers=None):
         """Fit the local plane of the reference around each query point.
@@ -252,7 +264,7 @@ class ReferenceIndex:
         Planes
         """
         q = np.ascontiguousarray(queries, np.float64)
-        idx, level = self._neighbours(q, _check_radius(radius),
+        idx, neighbours = self._neighbours(q, check_radius(radius),
                                       self.workers if workers is None else workers)
         w = idx >= 0
         fitted = w.sum(1)
@@ -263,13 +275,12 @@ class ReferenceIndex:
         pw = p * w[..., None]
         n = np.maximum(fitted, 1)[:, None]
         mean = pw.sum(1) / n
-        cov = np.matmul(pw.transpose(0, 2, 1), p) / n[..., None] - mean[:, :, None] * mean[:, None, :]
+        cov = (np.matmul(pw.transpose(0, 2, 1), p) / n[..., None]
+               - mean[:, :, None] * mean[:, None, :])
         vals, vecs = np.linalg.eigh(cov)
         ok = (fitted >= MIN_NEIGHBOURS) & (vals[:, 1] > _COLLINEAR * vals[:, 2])
         centroid = np.where(ok[:, None], q + mean, np.nan)
         normal = np.where(ok[:, None], vecs[:, :, 0], np.nan)
-        scale = len(self.points) / np.asarray(self.sizes, np.float64)[level]
-        neighbours = np.where(level == 0, fitted, np.rint(fitted * scale)).astype(np.int64)
         variation = np.where(ok, vals[:, 0] / np.where(ok, vals.sum(1), 1), np.nan)
         return Planes(centroid, normal, fitted, neighbours, ok, variation)
 
@@ -329,7 +340,7 @@ def point_to_plane(points, reference, radius=0.05, *, progress=None, name="predi
     array([0.01, 0.01, 0.01, 0.01, 0.01])
     """
     p = check_cloud(points, name)
-    radius = _check_radius(radius)
+    radius = check_radius(radius)
     index = reference if isinstance(reference, ReferenceIndex) else ReferenceIndex(reference)
     error = np.full(len(p), np.nan)
     neighbours = np.zeros(len(p), np.int64)

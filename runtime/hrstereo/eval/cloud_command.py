@@ -19,7 +19,8 @@ import numpy as np
 from .. import __version__
 from ..errors import ConfigError
 from ..io import atomic_write, read_points
-from .cloud import FIT_POINTS, MIN_NEIGHBOURS, ReferenceIndex, check_cloud, point_to_plane
+from .cloud import (FIT_POINTS, MIN_NEIGHBOURS, ReferenceIndex, check_cloud, check_radius,
+                    point_to_plane)
 from .cloud_icp import apply, read_transform, refine_icp
 from .cloud_report import (SATURATE_M, histogram, summarize, write_error_cloud,
                            write_histogram)
@@ -63,10 +64,9 @@ def run_cloud_eval(pred, ref, report, *, transform=None, radius=0.05, icp=False,
         An empty cloud, a non-finite point, a malformed file, a transform that is not rigid, or
         no predicted point with a reference plane within ``radius`` (nothing written then).
     """
+    import scipy
     t_start = time.perf_counter()
-    if isinstance(radius, bool) or not isinstance(radius, (int, float)) \
-            or not np.isfinite(radius) or radius <= 0:
-        raise ValueError(f"radius must be a finite distance > 0 (m), got {radius!r}")
+    radius = check_radius(radius)
     t = read_transform(transform) if transform else np.eye(4)
     p = _load(pred, "predicted")
     index = ReferenceIndex(_load(ref, "reference"), name=f"reference cloud {ref}")
@@ -106,7 +106,7 @@ def run_cloud_eval(pred, ref, report, *, transform=None, radius=0.05, icp=False,
         files["transform"] = FILES["transform"]
     timings["total"] = time.perf_counter() - t_start
     record = {"software": {"hrstereo": __version__, "python": platform.python_version(),
-                           "numpy": np.__version__},
+                           "numpy": np.__version__, "scipy": scipy.__version__},
               "inputs": {"predicted": str(pred), "reference": str(ref),
                          "transform": str(transform) if transform else None,
                          "reference_points": len(index)},
