@@ -2,9 +2,10 @@
 
 On the same pair, in the same run, each method in its own process (so peak memory is its own):
 
-- ``pipeline``: :class:`hrstereo.pipeline.Pipeline`, guidance included, with the built-in PSMNU
-  model (or ``--model``); where no model is installed, the simulated guide of the demo, and the
-  table says so;
+- ``pipeline-psmnu``, ``pipeline-coarse``, ``pipeline-fused``: :class:`hrstereo.pipeline.Pipeline`,
+  guidance included, with that guide over 1024 disparities (PSMNU: the built-in model or
+  ``--model``; where no model is installed, the simulated guide of the demo, and the table says
+  so); ``pipeline``: the default guide;
 - ``MODE_SGBM`` and ``MODE_SGBM_3WAY``: ``cv2.StereoSGBM`` with the paper's parameters over
   1024 disparities.
 
@@ -88,14 +89,17 @@ def child(case_path, method, model, out_path):
     sampler = RssSampler()
     sampler.start()
     row = {}
+    name = method.partition("-")[2] or None  # "pipeline-coarse" -> "coarse"
     try:
-        pipe, guide = Pipeline(model=model), "psmnu"
+        pipe = Pipeline(model=model if name != "coarse" else None, guide=name, num_disparities=num)
+        guide = pipe.describe()["guide"]
     except ModelError as e:
         print(f"no model ({e}); using the simulated guide", file=sys.stderr)
         pipe, guide = Pipeline(guide=FixedGuide(data["y"], data["sigma"])), "simulated"
     small = (slice(0, 256), slice(0, 320))  # warm-up: sessions, thread pools, page faults
-    if guide == "psmnu":
-        pipe.process(np.ascontiguousarray(left[small]), np.ascontiguousarray(right[small]))
+    if guide != "simulated":
+        Pipeline(guide=pipe.guide).process(np.ascontiguousarray(left[small]),
+                                           np.ascontiguousarray(right[small]))
     t0 = time.perf_counter()
     r = pipe.process(left, right)
     wall = time.perf_counter() - t0
@@ -129,7 +133,8 @@ def main(argv=None):
     ap.add_argument("--size", default="4112x3008")
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
-    ap.add_argument("--methods", default="pipeline,MODE_SGBM,MODE_SGBM_3WAY")
+    ap.add_argument("--methods", default="pipeline-psmnu,pipeline-coarse,pipeline-fused,"
+                    "MODE_SGBM,MODE_SGBM_3WAY")
     ap.add_argument("--json", default="bench/results/pipeline.json")
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
@@ -168,18 +173,19 @@ def main(argv=None):
     for r in rows.values():
         r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
     print(f"\n{size[0]}x{size[1]}, seed {args.seed}; training paused: {paused}")
-    head = (f"{'method':<26}{'time s':>8}{'x SGBM':>8}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}"
+    head = (f"{'method':<34}{'time s':>8}{'x SGBM':>8}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}"
             f"{'bad2 %':>8}{'bad2+inv %':>11}{'avgErr':>8}")
     print(head + "\n" + "-" * len(head))
     for name, r in rows.items():
         label = f"{name} ({r['guide']} guide)" if "guide" in r else name
         ratio = f"{r['x_MODE_SGBM']:.3f}" if r["x_MODE_SGBM"] is not None else "-"
-        print(f"{label:<26}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
+        print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
-    if "pipeline" in rows:
-        print(f"\n{'pipeline stage':<16}{'time s':>8}{'peak MB':>9}")
-        for k, v in rows["pipeline"]["stages"].items():
-            print(f"{k:<16}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")
+    for name, r in rows.items():
+        if "stages" in r:
+            print(f"\n{name + ' stage':<24}{'time s':>8}{'peak MB':>9}")
+            for k, v in r["stages"].items():
+                print(f"{k:<24}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {"size": list(size), "seed": args.seed, "commit": commit, "training_paused": paused,
               "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),

@@ -75,7 +75,8 @@ def _add_pipeline_options(p, guide=True):
     g = p.add_argument_group("pipeline")
     if guide:
         g.add_argument("--guide", choices=GUIDES, default=None,
-                       help=f"guidance source (default: psmnu with --model, else {DEFAULT_GUIDE})")
+                       help=f"guidance source (default: psmnu with --model, else {DEFAULT_GUIDE}, or "
+                       "coarse where the built-in model is missing)")
     g.add_argument("--model", help="PSMNU ONNX model for the psmnu and fused guides (default: "
                    "the built-in one)")
     g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
@@ -175,8 +176,8 @@ def build_parser():
                    help="WIDTHxHEIGHT (default 4112x3008)")
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--guide", choices=["auto", "psmnu", "coarse", "fused", "model", "simulated"],
-                   default="auto", help="auto (default): the default guide, or a simulated one "
-                   "where that needs a model that is not installed; model = psmnu")
+                   default="auto", help="auto (default): the pipeline's default guide; "
+                   "model = psmnu; simulated: spoiled ground truth")
     p.add_argument("--no-ply", action="store_true", help="skip the point cloud")
     _add_pipeline_options(p, guide=False)
     p.set_defaults(func=cmd_demo)

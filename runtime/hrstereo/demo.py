@@ -2,9 +2,9 @@
 
 Concrete-like textured slanted planes, a beam and a pillar crossing the image, and objects in
 front, with disparities of about 100-1000 px and exact ground truth (:mod:`hrstereo.synthetic`).
-Guidance comes from the default guide (:data:`hrstereo.guidance.DEFAULT_GUIDE`) or the one named;
-where a guide needs the PSMNU model and it is not installed, ``"auto"`` falls back to a simulated
-guide, and the summary says so.
+Guidance comes from the default guide (:data:`hrstereo.guidance.DEFAULT_GUIDE`; the pipeline falls
+back to ``coarse`` where the built-in model is missing) or the one named, or from a simulated guide;
+the summary says which.
 """
 from __future__ import annotations
 
@@ -60,8 +60,8 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
     Parameters
     ----------
     guide : {"auto", "psmnu", "coarse", "fused", "model", "simulated"}
-        "auto": the default guide, or the simulated one (with a warning) where that needs a model
-        that cannot be loaded; "model" is "psmnu".
+        "auto": the pipeline's default guide (``--model`` given: psmnu); "model" is "psmnu";
+        "simulated": the ground truth spoiled like an up-sampled network output.
     """
     choices = ("auto", *GUIDES, "model", "simulated")
     if guide not in choices:
@@ -77,7 +77,8 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
     pipe, kind = None, "simulated"
     if guide != "simulated":
         try:
-            pipe, kind = Pipeline(model=model, guide=name, **params), name
+            pipe = Pipeline(model=model, guide=None if guide == "auto" else name, **params)
+            kind = pipe.describe()["guide"]
         except ModelError as e:
             if guide != "auto":
                 raise

@@ -63,3 +63,14 @@ def test_run_rejects_a_model_for_the_coarse_guide(tmp_path, capsys):
     rc = main(["run", str(a), str(a), "--guide", "coarse", "--model", "m.onnx", "--out",
                str(tmp_path / "o")])
     assert rc == 2 and "coarse guide uses no model" in capsys.readouterr().err
+
+
+def test_default_falls_back_to_coarse_without_the_built_in_model(monkeypatch, tmp_path, caplog):
+    import hrstereo.guidance.onnx_guide as og
+    from hrstereo.errors import ModelError
+    monkeypatch.setattr(og, "DEFAULT_MODEL", tmp_path / "psmnu_small.onnx")
+    with caplog.at_level("WARNING"):
+        p = Pipeline()
+    assert p.describe()["guide"] == "coarse" and "using the coarse guide instead" in caplog.text
+    with pytest.raises(ModelError):  # a guide that needs the model, named: no fallback
+        Pipeline(guide="fused")

@@ -3,9 +3,9 @@ from .coarse import CoarseGuide
 from .fixed import FixedGuide
 from .fused import FusedGuide, full_resolution, fuse
 from .onnx_guide import DEFAULT_MODEL, LowResGuide, OnnxGuide, available_providers
-from .registry import DEFAULT_GUIDE, GUIDES, make_guide
+from .registry import DEFAULT_GUIDE, FALLBACK_GUIDE, GUIDES, make_guide
 from .simulated import simulated_guide
 
-__all__ = ["CoarseGuide", "DEFAULT_GUIDE", "DEFAULT_MODEL", "FixedGuide", "FusedGuide", "GUIDES",
+__all__ = ["CoarseGuide", "DEFAULT_GUIDE", "DEFAULT_MODEL", "FALLBACK_GUIDE", "FixedGuide", "FusedGuide", "GUIDES",
            "LowResGuide", "OnnxGuide", "available_providers", "full_resolution", "fuse",
            "make_guide", "simulated_guide"]

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..guidance import DEFAULT_GUIDE
+from ..errors import ConfigError, ModelError
+from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
 from ..sgbmp import SGBMP
 from .depth import DepthParams, depth
 from .guidance import GuidanceParams, guidance, make_guide
@@ -70,7 +70,8 @@ class Pipeline:
     guide : str, or object with ``predict(left, right) -> LowResGuide``, optional
         A guide by name, "psmnu", "coarse" or "fused" (:mod:`hrstereo.guidance.registry`), or
         any guidance source (for example :class:`hrstereo.guidance.FixedGuide`). Default: "psmnu"
-        when a model is given, else :data:`hrstereo.guidance.DEFAULT_GUIDE`.
+        when a model is given, else :data:`hrstereo.guidance.DEFAULT_GUIDE`, or "coarse" (with a
+        warning) where that needs the built-in model and it is not installed.
     **params
         Any field of the stages' parameter classes (:data:`STAGES`) or of
         :class:`hrstereo.sgbmp.SGBMP` (``num_disparities`` defaults to the guide's range).
@@ -107,14 +108,21 @@ class Pipeline:
             SGBMP(**{"num_disparities": 16, **matcher})  # validate now, not on the first pair
         except (ValueError, TypeError) as e:
             raise ConfigError(str(e)) from e
+        fallback = guide is None and model is None
         if guide is None:
             guide = "psmnu" if model is not None else DEFAULT_GUIDE
         if isinstance(guide, str):
+            build = lambda name: make_guide(model, self.params["guidance"], name,  # noqa: E731
+                                            matcher.get("num_disparities"))
             try:
-                guide = make_guide(model, self.params["guidance"], guide,
-                                   matcher.get("num_disparities"))
+                guide = build(guide)
             except ValueError as e:
                 raise ConfigError(str(e)) from e
+            except ModelError as e:
+                if not fallback or FALLBACK_GUIDE == DEFAULT_GUIDE:
+                    raise
+                _log.warning("%s; using the %s guide instead", e, FALLBACK_GUIDE)
+                guide = build(FALLBACK_GUIDE)
         self.guide = guide
 
     def describe(self):
