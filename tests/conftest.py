@@ -1,5 +1,6 @@
 """Shared fixtures."""
 
+import os
 import pathlib
 
 import pytest
@@ -23,3 +24,25 @@ def middlebury_q(shared_data):
     if not path.is_dir():
         pytest.skip(f"Middlebury trainingQ not found at {path}")
     return path
+
+
+# pylon reads PYLON_CAMEMU when it enumerates: set it before anything imports pypylon, so the
+# camera and service tests run against two emulated cameras.
+if int(os.environ.get("PYLON_CAMEMU", "0") or 0) < 2:
+    os.environ["PYLON_CAMEMU"] = "2"
+
+
+@pytest.fixture(scope="session")
+def pylon_serials():
+    """Serial numbers of two emulated pylon cameras; skips where pypylon or the emulator is
+    missing."""
+    from hrstereo.camera.pylon import list_pylon_cameras
+    from hrstereo.errors import CameraError
+    try:
+        cameras = list_pylon_cameras()
+    except CameraError as e:
+        pytest.skip(f"pypylon cannot be imported: {e}")
+    serials = [serial for serial, _, kind in cameras if kind == "BaslerCamEmu"]
+    if len(serials) < 2:
+        pytest.skip("the pylon camera emulator did not enumerate two cameras")
+    return serials[:2]

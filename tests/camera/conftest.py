@@ -1,30 +1,9 @@
-"""Camera fixtures: the pylon camera emulator and small generated stereo images on disk."""
-
-import os
+"""Camera fixtures (pylon_serials is in tests/conftest.py): small generated stereo images on disk."""
 
 import cv2
 import pytest
 
-from hrstereo.camera.pylon import list_pylon_cameras
-from hrstereo.errors import CameraError
 from hrstereo.synthetic import make_scene
-
-# pylon reads PYLON_CAMEMU when it enumerates; set it before anything imports pypylon.
-if int(os.environ.get("PYLON_CAMEMU", "0") or 0) < 2:
-    os.environ["PYLON_CAMEMU"] = "2"
-
-
-@pytest.fixture(scope="session")
-def pylon_serials():
-    """Serial numbers of two emulated pylon cameras; skips where pypylon is missing."""
-    try:
-        cameras = list_pylon_cameras()
-    except CameraError as e:
-        pytest.skip(f"pypylon cannot be imported: {e}")
-    serials = [serial for serial, _, kind in cameras if kind == "BaslerCamEmu"]
-    if len(serials) < 2:
-        pytest.skip("the pylon camera emulator did not enumerate two cameras")
-    return serials[:2]
 
 
 @pytest.fixture(scope="session")

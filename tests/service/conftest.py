@@ -1,14 +1,8 @@
 """Fixtures of the service tests (helpers are in conftest_service.py)."""
-import os
 import shutil
 import subprocess
 
 import pytest
-
-# pylon reads PYLON_CAMEMU when it enumerates; set it before anything imports pypylon.
-if int(os.environ.get("PYLON_CAMEMU", "0") or 0) < 2:
-    os.environ["PYLON_CAMEMU"] = "2"
-
 
 @pytest.fixture
 def small_fs(tmp_path):
@@ -32,22 +26,6 @@ def small_fs(tmp_path):
     for path in mounted:
         subprocess.run(["umount", "-l", str(path)], check=False)
 
-
-
-@pytest.fixture(scope="session")
-def pylon_serials():
-    """Serial numbers of two emulated pylon cameras; skips where pypylon or the emulator is
-    missing."""
-    from hrstereo.camera.pylon import list_pylon_cameras
-    from hrstereo.errors import CameraError
-    try:
-        cameras = list_pylon_cameras()
-    except CameraError as e:
-        pytest.skip(f"pypylon cannot be imported: {e}")
-    serials = [serial for serial, _, kind in cameras if kind == "BaslerCamEmu"]
-    if len(serials) < 2:
-        pytest.skip("the pylon camera emulator did not enumerate two cameras")
-    return serials[:2]
 
 
 @pytest.fixture
