@@ -74,3 +74,13 @@ def test_default_falls_back_to_coarse_without_the_built_in_model(monkeypatch, tm
     assert p.describe()["guide"] == "coarse" and "using the coarse guide instead" in caplog.text
     with pytest.raises(ModelError):  # a guide that needs the model, named: no fallback
         Pipeline(guide="fused")
+
+
+def test_eval_methods_run():
+    from hrstereo.eval.methods import build
+    s = make_scene(128, 192, seed=9)
+    for name, (method, run) in build("sgbmp-coarse,sgbmp-fused").items():
+        d = run(s.left, s.right, 64)
+        ok = np.isfinite(d) & np.isfinite(s.disparity)
+        assert d.shape == s.disparity.shape and ok.mean() > 0.7, name
+        assert np.median(np.abs(d - s.disparity)[ok]) < 0.5, name
