@@ -203,11 +203,13 @@ def main(argv=None):
     for m, r in rows.items():
         p = rows.get(peers.get(m))
         r["x_peer"] = r["s"] / p["s"] if p else None
+        r["cpu_x_peer"] = r["cpu_s"] / p["cpu_s"] if p and p["cpu_s"] > 0 else None
         r["peer"] = peers.get(m) if p else None
     print(f"\n{args.pred} predicted vs {args.ref} reference points, radius {RADIUS} m; read_ply: "
           f"{args.frame} points; "
           f"training paused: {paused}; load at start {load[0]:.2f}")
-    head = (f"{'method':<18}{'time s':>8}{'x peer':>8}{'CPU s':>8}{'peak MiB':>10}{'mean mm':>9}"
+    head = (f"{'method':<18}{'time s':>8}{'x peer':>8}{'CPU s':>8}{'x peer':>8}{'peak MiB':>10}"
+            f"{'mean mm':>9}"
             f"{'median mm':>11}{'RMS mm':>8}{'95% mm':>8}{'unmatched %':>13}")
     print(head + "\n" + "-" * len(head))
     for m, r in rows.items():
@@ -215,7 +217,9 @@ def main(argv=None):
         stats = (f"{1000 * r['mean_m']:>9.2f}{1000 * r['median_m']:>11.2f}{1000 * r['rms_m']:>8.2f}"
                  f"{1000 * r['p95_m']:>8.2f}{100 * r['share_unmatched']:>13.2f}"
                  if "mean_m" in r else "")
-        print(f"{m:<18}{r['s']:>8.2f}{ratio:>8}{r['cpu_s']:>8.2f}{r['peak_mb']:>10.0f}{stats}")
+        cpu_ratio = f"{r['cpu_x_peer']:.2f}" if r["cpu_x_peer"] is not None else "-"
+        print(f"{m:<18}{r['s']:>8.2f}{ratio:>8}{r['cpu_s']:>8.2f}{cpu_ratio:>8}{r['peak_mb']:>10.0f}"
+              f"{stats}")
     print("(cKDTree NN is point-to-point to the nearest scan point: it counts the scan's 1 mm "
           "noise and spacing as error, and no plane)")
     import scipy

@@ -95,23 +95,16 @@ class TestReadPly:
         with pytest.raises(ConfigError, match="truncated PLY file: 3 vertices in the header, 2"):
             read_ply(_write(tmp_path / "t.ply", head, struct.pack("<6f", *PTS[:2].ravel())))
 
-    def test_error_ascii_not_numbers(self, tmp_path):
-        head = ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-                "property float z\nend_header\n")
-        with pytest.raises(ConfigError, match="malformed ASCII PLY vertex data"):
-            read_ply(_write(tmp_path / "n.ply", head, b"1 2 3\n4 five 6\n"))
-
-    def test_error_ascii_short_line(self, tmp_path):
-        head = ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-                "property float z\nend_header\n")
-        with pytest.raises(ConfigError, match="malformed ASCII PLY vertex data"):
-            read_ply(_write(tmp_path / "s.ply", head, b"1 2 3\n4 5\n"))
-
-    def test_error_ascii_truncated(self, tmp_path):
-        head = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-                "property float z\nend_header\n")
-        with pytest.raises(ConfigError, match="truncated"):
-            read_ply(_write(tmp_path / "s.ply", head, b"1 2 3\n4 5 6\n"))
+    @pytest.mark.parametrize("count, body, message", [
+        (2, b"1 2 3\n4 five 6\n", "malformed ASCII PLY vertex data"),
+        (2, b"1 2 3\n4 5\n", "malformed ASCII PLY vertex data"),
+        (3, b"1 2 3\n4 5 6\n", "truncated PLY file: 3 vertices in the header, 2"),
+    ])
+    def test_error_ascii_data(self, tmp_path, count, body, message):
+        head = (f"ply\nformat ascii 1.0\nelement vertex {count}\nproperty float x\n"
+                "property float y\nproperty float z\nend_header\n")
+        with pytest.raises(ConfigError, match=message):
+            read_ply(_write(tmp_path / "a.ply", head, body))
 
     def test_error_list_in_vertex(self, tmp_path):
         head = ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import ConfigError
-from .cloud import ReferenceIndex, check_cloud
+from .cloud import BATCH, ReferenceIndex, check_cloud
 
 _log = logging.getLogger(__name__)
 
@@ -119,9 +119,15 @@ class IcpResult:
 
 
 def _residuals(index, p, radius):
-    pl = index.planes(p, radius)
-    ok = pl.ok & (pl.variation <= ICP_MAX_VARIATION)
-    return p[ok], pl.normal[ok], np.einsum("ij,ij->i", p[ok] - pl.centroid[ok], pl.normal[ok])
+    """Flat-ball points, their planes' normals, signed residuals; batched to bound memory."""
+    out = []
+    for a in range(0, len(p), BATCH):
+        q = p[a:a + BATCH]
+        pl = index.planes(q, radius)
+        ok = pl.ok & (pl.variation <= ICP_MAX_VARIATION)
+        out.append((q[ok], pl.normal[ok],
+                    np.einsum("ij,ij->i", q[ok] - pl.centroid[ok], pl.normal[ok])))
+    return tuple(np.concatenate(parts) for parts in zip(*out))
 
 
 def refine_icp(points, reference, transform=None, radius=0.05, max_iterations=30,
