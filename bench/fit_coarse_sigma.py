@@ -13,8 +13,8 @@ alone, sigma covered 96% of them but only 72% of MiddEval3 trainingQ.
 2. At full resolution (the guide up-sampled as the pipeline does, filled pixels included), the
    smallest SIGMA_SCALE for which |err| <= 3 sigma holds on --coverage (92.5%) of the pixels
    with ground truth. The contract asks for 90%; fitted to exactly 90% here, sigma covered only
-   81% of MiddEval3 trainingQ (scale 0.49), at 92% 87% (0.69), at 92.5% 90% (~1). That choice
-   of target is the only thing trainingQ was used for.
+   81% of MiddEval3 trainingQ's non-occluded pixels (scale 0.49), at 92% 87% (0.69), at 92.5%
+   91.6% (1.20). That choice of target is the only thing trainingQ was used for.
 
 Prints the constants to paste into runtime/hrstereo/guidance/coarse.py, and how coverage grows
 with the scale; writes bench/results/coarse_sigma_fit.json.

@@ -31,9 +31,10 @@ exact ground truth) of the fitting scenes: 18 generated scenes, seeds 1000-1017,
 cameras (gain, gamma, vignetting, blur, noise) of strength 0, 0.5 and 1. ``bench/fit_coarse_sigma.py``
 does the fit and prints these constants; tests and evaluations use other seeds. Why cameras and
 92.5% rather than the 90% the contract asks: clean renderings are easier than real pairs, and
-a sigma fitted on them alone covered 96% of them but only 72% of MiddEval3 trainingQ; fitted to
-exactly 90% of the camera-varied scenes it covers 81% of trainingQ, at 92.5% it covers 90% there
-and ~98% of clean generated scenes (the target is all that trainingQ was used for).
+a sigma fitted on them alone covered 96% of them but only 72% of MiddEval3 trainingQ's
+non-occluded pixels; fitted to exactly 90% of the camera-varied scenes it covers 81% there
+(scale 0.49), at 92.5% (scale 1.20) 91.6% (85.6% with the occluded pixels) and ~98% of clean
+generated scenes. The target is all that trainingQ was used for.
 
 Pixels that the coarse matcher leaves invalid (left-right check, speckles, no band) are filled
 along their row from the nearest valid pixels on each side: ``y`` the lower of the two (an
