@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -38,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import TRAIN_PID, _signal  # bench/pipeline.py: this script's folder is sys.path[0]
+from _record import commit, machine, training_paused, write_json
 
 RADIUS = 0.05
 METHODS = ("cloud-eval", "cloud-eval CLI", "cKDTree NN", "read_ply", "np.fromfile")
@@ -183,10 +181,7 @@ def main(argv=None):
         print("writing the PLY files ...", file=sys.stderr, flush=True)
         _write_files(case, tmp, args.frame, args.seed)
         _write_files(small, tmp / "small", 10_000, args.seed)
-        pid = int(TRAIN_PID.read_text()) if TRAIN_PID.exists() else None
-        paused = pid is not None and _signal(pid, signal.SIGSTOP)
-        signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # so the finally below still runs
-        try:
+        with training_paused() as paused:
             load = os.getloadavg()
             for m in methods:
                 print(f"{m} ...", file=sys.stderr, flush=True)
@@ -195,9 +190,6 @@ def main(argv=None):
                                      check=True, capture_output=True, text=True)
                 sys.stderr.write(res.stderr)
                 rows[m] = json.loads(res.stdout.strip().splitlines()[-1])
-        finally:
-            if paused:
-                _signal(pid, signal.SIGCONT)
     peers = {"cloud-eval": "cKDTree NN", "cloud-eval CLI": "cKDTree NN",
              "read_ply": "np.fromfile"}
     for m, r in rows.items():
@@ -223,19 +215,11 @@ def main(argv=None):
     print("(cKDTree NN is point-to-point to the nearest scan point: it counts the scan's 1 mm "
           "noise and spacing as error, and no plane)")
     import scipy
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    result = {"pred_points": args.pred, "ref_points": args.ref, "frame_points": args.frame,
-              "radius_m": RADIUS, "seed": args.seed, "repeat": args.repeat, "commit": commit,
-              "training_paused": paused, "target": {"s": 60, "peak_mb": 4096},
-              "machine": {"cpu": platform.processor() or platform.machine(),
-                          "cores": os.cpu_count(),
-                          "loadavg_at_start": load, "python": platform.python_version(),
-                          "numpy": np.__version__, "scipy": scipy.__version__},
-              "methods": rows}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2))
-    print(f"wrote {args.json}")
+    write_json(args.json, {
+        "pred_points": args.pred, "ref_points": args.ref, "frame_points": args.frame,
+        "radius_m": RADIUS, "seed": args.seed, "repeat": args.repeat, "commit": commit(),
+        "training_paused": paused, "target": {"s": 60, "peak_mb": 4096},
+        "machine": machine(load, numpy=np.__version__, scipy=scipy.__version__), "methods": rows})
     return 0
 
 

@@ -22,9 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
-import signal
 import subprocess
 import sys
 import tempfile
@@ -35,8 +33,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from _record import commit, machine, training_paused, write_json
+
 OPENCV_MODES = ("MODE_SGBM", "MODE_SGBM_3WAY")
-TRAIN_PID = Path(__file__).resolve().parent.parent / "runs" / "train.pid"
 
 
 def make_case(size, seed, cache):
@@ -120,14 +119,6 @@ def child(case_path, method, model, out_path):
     print(json.dumps(row))
 
 
-def _signal(pid, sig):
-    try:
-        os.kill(pid, sig)
-        return True
-    except (ProcessLookupError, PermissionError):
-        return False
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="4112x3008")
@@ -150,11 +141,8 @@ def main(argv=None):
     case = make_case(size, args.seed, cache)
     gt = np.load(case)["gt"]
     methods = args.methods.split(",")
-    pid = int(TRAIN_PID.read_text()) if TRAIN_PID.exists() else None
-    paused = pid is not None and _signal(pid, signal.SIGSTOP)
-    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # so the finally below still runs
     rows = {}
-    try:
+    with training_paused() as paused:
         load = os.getloadavg()
         with tempfile.TemporaryDirectory() as tmp:
             for m in methods:
@@ -166,9 +154,6 @@ def main(argv=None):
                 row = json.loads(res.stdout.strip().splitlines()[-1])
                 row.update(errors_against(np.load(out), gt))
                 rows[m] = row
-    finally:
-        if paused:
-            _signal(pid, signal.SIGCONT)
     ref = rows.get("MODE_SGBM")
     for r in rows.values():
         r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
@@ -186,15 +171,10 @@ def main(argv=None):
             print(f"\n{name + ' stage':<24}{'time s':>8}{'peak MB':>9}")
             for k, v in r["stages"].items():
                 print(f"{k:<24}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    result = {"size": list(size), "seed": args.seed, "commit": commit, "training_paused": paused,
-              "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                          "loadavg_at_start": load, "python": platform.python_version(),
-                          "opencv": cv2.__version__, "numpy": np.__version__},
-              "methods": rows}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2))
-    print(f"wrote {args.json}")
+    write_json(args.json, {"size": list(size), "seed": args.seed, "commit": commit(),
+                           "training_paused": paused,
+                           "machine": machine(load, opencv=cv2.__version__, numpy=np.__version__),
+                           "methods": rows})
     return 0
 
 

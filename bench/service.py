@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import signal
 import subprocess
@@ -29,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline import TRAIN_PID, _signal  # bench/pipeline.py: pausing the training process
+from _record import commit, machine, training_paused, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -150,16 +149,9 @@ def main(argv=None):
 
     size = tuple(int(v) for v in args.size.lower().split("x"))
     serials = _serials()
-    pid = int(TRAIN_PID.read_text()) if TRAIN_PID.exists() else None
-    paused = pid is not None and _signal(pid, signal.SIGSTOP)
-    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # so the finally below still runs
-    try:
-        with tempfile.TemporaryDirectory(prefix="hrstereo-soak-") as tmpdir:
-            tmp = Path(tmpdir)
-            result = _soak(args, tmp, size, serials, make_scene, BoardSimulator)
-    finally:
-        if paused:
-            _signal(pid, signal.SIGCONT)
+    with training_paused() as paused, \
+            tempfile.TemporaryDirectory(prefix="hrstereo-soak-") as tmpdir:
+        result = _soak(args, Path(tmpdir), size, serials, make_scene, BoardSimulator)
     result["training_paused"] = paused
     _report(result, args.json)
     return 0 if result["raw_lost"] == 0 else 1
@@ -272,14 +264,8 @@ def _report(r, json_path):
     print()
     for k, v in rows:
         print(f"{k:<{width}}  {v}")
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=ROOT).stdout.strip()
-    r.update(commit=commit, machine={"cpu": platform.processor() or platform.machine(),
-                                     "cores": os.cpu_count(), "python": platform.python_version(),
-                                     "opencv": cv2.__version__, "numpy": np.__version__})
-    Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-    Path(json_path).write_text(json.dumps(r, indent=2))
-    print(f"wrote {json_path}")
+    r.update(commit=commit(), machine=machine(opencv=cv2.__version__, numpy=np.__version__))
+    write_json(json_path, r)
 
 
 if __name__ == "__main__":

@@ -11,11 +11,7 @@ is paused with SIGSTOP for the run and resumed with SIGCONT.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,23 +21,9 @@ import serial
 
 from hrstereo.trigger import BoardSimulator, TriggerBoard
 
+from _record import commit, machine, training_paused, write_json
+
 RESULTS = Path(__file__).resolve().parent / "results"
-TRAIN_PID = Path(__file__).resolve().parent.parent / "runs" / "train.pid"
-
-
-def _train_pid():
-    try:
-        return int(TRAIN_PID.read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _signal(pid, sig):
-    try:
-        os.kill(pid, sig)
-        return True
-    except OSError:
-        return False
 
 
 def run(seconds, rate, offset_us, drift_ppm):
@@ -62,6 +44,8 @@ def run(seconds, rate, offset_us, drift_ppm):
     t0 = events[0].received
     rows = {}
     for part, chosen in (("all", events), ("after 5 s", [e for e in events if e.received > t0 + 5])):
+        if not chosen:  # a run shorter than 5 s has no settled part
+            continue
         model = np.array([e.host_time - fired[e.seq] for e in chosen]) * 1e6
         naive = np.array([e.received - fired[e.seq] for e in chosen]) * 1e6
         for name, err in (("clock model", model), ("receive time", naive)):
@@ -82,13 +66,8 @@ def main(argv=None):
     ap.add_argument("--json", default=str(RESULTS / "trigger.json"))
     args = ap.parse_args(argv)
     load = os.getloadavg()
-    pid = _train_pid()
-    paused = pid is not None and _signal(pid, signal.SIGSTOP)
-    try:
+    with training_paused() as paused:
         rows, stats, clock = run(args.seconds, args.rate, args.offset_us, args.drift_ppm)
-    finally:
-        if paused:
-            _signal(pid, signal.SIGCONT)
     print(f"\n{args.seconds:g} s at {args.rate:g} Hz, drift {args.drift_ppm:g} ppm; "
           f"training paused: {paused}")
     head = (f"{'pulse timestamp':<28}{'events':>7}{'median us':>11}{'p99 us':>9}{'max us':>9}"
@@ -101,17 +80,10 @@ def main(argv=None):
               f"{r['max_us']:>9.1f}{r['x_receive_time_median']:>11.3f}")
     print(f"\ndrift fitted {clock['drift_ppm_fitted']:.1f} ppm (true {args.drift_ppm:g}); "
           f"min RTT {clock['min_rtt_us']:.0f} us; counters {stats}")
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).resolve().parent).stdout.strip()
-    result = {"seconds": args.seconds, "rate_hz": args.rate, "offset_us": args.offset_us,
-              "commit": commit, "training_paused": paused, "clock": clock, "stats": stats,
-              "machine": {"cpu": platform.processor() or platform.machine(),
-                          "cores": os.cpu_count(), "loadavg_at_start": load,
-                          "python": platform.python_version(), "pyserial": serial.__version__},
-              "rows": rows}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2))
-    print(f"wrote {args.json}")
+    write_json(args.json, {"seconds": args.seconds, "rate_hz": args.rate,
+                           "offset_us": args.offset_us, "commit": commit(),
+                           "training_paused": paused, "clock": clock, "stats": stats,
+                           "machine": machine(load, pyserial=serial.__version__), "rows": rows})
     return 0
 
 

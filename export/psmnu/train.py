@@ -15,7 +15,6 @@ import signal
 import sys
 import time
 
-import numpy as np
 import torch
 from tqdm import tqdm
 

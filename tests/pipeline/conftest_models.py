@@ -1,7 +1,6 @@
 """Tiny ONNX models with PSMNU's interface, built with the onnx helper API (no torch)."""
 import json
 
-import numpy as np
 import onnx
 from onnx import TensorProto, helper
 

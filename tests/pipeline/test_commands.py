@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from hrstereo.cli import main
-from hrstereo.io import Calibration
 from hrstereo.synthetic import make_scene
 
 

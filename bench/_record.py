@@ -1,0 +1,63 @@
+"""What every benchmark does around its timed runs: pause the background training, and record
+the commit and the machine beside its rows in a JSON file.
+
+The bench scripts import this as ``_record``: a script's own folder is ``sys.path[0]``.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TRAIN_PID = ROOT / "runs" / "train.pid"
+
+
+def _signal(pid, sig):
+    try:
+        os.kill(pid, sig)
+        return True
+    except OSError:
+        return False
+
+
+@contextlib.contextmanager
+def training_paused(pid_file=TRAIN_PID):
+    """SIGSTOP the training process named in ``pid_file`` (if any) for the block, and always
+    SIGCONT it afterwards, SIGTERM included. Yields whether it was paused."""
+    try:
+        pid = int(Path(pid_file).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        pid = None
+    paused = pid is not None and _signal(pid, signal.SIGSTOP)
+    previous = signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # so finally still runs
+    try:
+        yield paused
+    finally:
+        if paused:
+            _signal(pid, signal.SIGCONT)
+        signal.signal(signal.SIGTERM, previous)
+
+
+def commit():
+    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                          cwd=ROOT).stdout.strip()
+
+
+def machine(load=None, **versions):
+    """CPU, cores, load average at the start and the versions that matter to this benchmark."""
+    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "loadavg_at_start": load if load is not None else os.getloadavg(),
+            "python": platform.python_version(), **versions}
+
+
+def write_json(path, result):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(f"wrote {path}")
