@@ -50,8 +50,10 @@ class BuildExt(build_ext):
         else:
             flags = ["-O3", "-fno-math-errno", "-fno-trapping-math"]
             if os.environ.get("HRSTEREO_PORTABLE") != "1":
-                native = [f for f in ("-march=native", "-mcpu=native") if _accepts(self.compiler, f)]
-                flags += native[:1]
+                # probe lazily: gcc on x86 warns about -mcpu even when only asked
+                native = next((f for f in ("-march=native", "-mcpu=native")
+                               if _accepts(self.compiler, f)), None)
+                flags += [native] if native else []
             # Bands are a few dozen entries: 512-bit vectors would leave most of a
             # band to the scalar remainder, so cap the width where the flag exists.
             if _accepts(self.compiler, "-mprefer-vector-width=256"):
