@@ -15,6 +15,11 @@ Pixels evaluated: ground truth known (``all``; MiddEval3's occluded pixels inclu
 
     python bench/guides.py                                     # trainingQ + 8 generated scenes
     python bench/guides.py --data synthetic:2:512x384          # quick
+    python bench/guides.py --guides fused --reuse bench/results/guides.json
+                                  # re-measure fused only; psmnu and coarse rows from an earlier run
+
+Errors are deterministic (times are not), so rows reused from an earlier run of the same data,
+code and model are what a new run would give; the JSON says which guides were reused.
 """
 from __future__ import annotations
 
@@ -75,7 +80,20 @@ def evaluate_case(case, name, psmnu):
     return row
 
 
-def run(data, names, model):
+def reused_rows(path, data, case_names, skip):
+    """Per-case rows of the guides not in ``skip`` from an earlier output of this benchmark, for
+    the same data and cases."""
+    for res in json.loads(Path(path).read_text())["results"]:
+        if res["data"] == str(data):
+            rows = {n: r for n, r in res["per_case"].items() if n not in skip}
+            for n, r in rows.items():
+                if [c["case"] for c in r] != list(case_names):
+                    raise SystemExit(f"{path}: guide {n} on {data} has other cases than this run")
+            return rows
+    raise SystemExit(f"{path} has no results for {data}")
+
+
+def run(data, names, model, reuse=None):
     src = open_cases(data)
     psmnu = make_guide("psmnu", model=model) if {"psmnu", "fused"} & set(names) else None
     per = {n: [] for n in names}
@@ -87,6 +105,9 @@ def run(data, names, model):
             per[n].append(row)
         print(f"  {cname}: " + ", ".join(f"{n} {per[n][-1]['avgErr']:.2f}" for n in names),
               file=sys.stderr, flush=True)
+    if reuse:
+        old = reused_rows(reuse, data, src.names, names)
+        per = {n: per.get(n) or old[n] for n in GUIDE_NAMES if n in per or n in old}
     keys = ("avgErr", "invalid", "bad2", "totbad2", "pipeline_s", "guide_avgErr", "coverage",
             "coverage_nonocc", "spearman", "guide_s", "mean_band")
     mean = {n: {k: float(np.nanmean([r[k] for r in rows])) for k in keys}
@@ -113,12 +134,15 @@ def main(argv=None):
                     "(repeatable; default trainingQ and 8 generated 1028x752 scenes)")
     ap.add_argument("--guides", default=",".join(GUIDE_NAMES))
     ap.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
+    ap.add_argument("--reuse", metavar="JSON", help="take the rows of the guides not in --guides "
+                    "from this earlier output (same data, code and model)")
     ap.add_argument("--json", default="bench/results/guides.json")
     args = ap.parse_args(argv)
     names = [n for n in args.guides.split(",") if n]
-    out = {"guides": names, "loadavg_at_start": os.getloadavg(), "results": []}
+    out = {"guides": names, "reused_from": args.reuse, "loadavg_at_start": os.getloadavg(),
+           "results": []}
     for data in args.data or _DEFAULT_DATA:
-        res = run(data, names, args.model)
+        res = run(data, names, args.model, args.reuse)
         print_table(res)
         out["results"].append(res)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
