@@ -18,8 +18,10 @@ and ``s = sqrt(s1^2 + s2^2)``, source 1 being the preferred one (PSMNU):
 - **one source** where the other has NaN (no opinion): that one, unchanged; NaN where both are.
 
 K, the centre and the two sigmas were chosen by measuring the whole pipeline with
-``bench/guides.py`` (README, "Guides"): the union of both bands, the lower-sigma source widened
-to reach the other ``y``, and K = 1 to 8 all measured worse on one of the two data sets.
+``bench/guides.py`` (README, "Guides"): the union of both bands, the independent-errors sigma,
+the lower-sigma source widened to reach the other ``y``, a stricter agreement test and K of 1.5
+to 3 each measured worse on one of the two data sets. This rule is still not better than both
+guides everywhere: on generated scenes it leaves 0.5% more pixels invalid than the coarse guide.
 A sigma of 0 counts as a very confident source (it is floored at 1e-6 before the weights).
 """
 from __future__ import annotations
