@@ -2,26 +2,25 @@
 
 Both guides are brought to one grid, the finer of their two (in that grid's pixels: a guide's y and
 sigma are multiplied by its old width over the new one). Then, per pixel, with ``d = |y1 - y2|``
-and ``s = sqrt(s1^2 + s2^2)``, source 1 being the preferred one (PSMNU):
+and ``s = sqrt(s1^2 + s2^2)``, the band ``y +- 3 sigma`` that SGBMP searches always **reaches
+both guides' y**:
 
-- **agree** (``d <= K * s``, K = 2): the inverse-variance mean for the centre,
-  ``y = (y1/s1^2 + y2/s2^2) / (1/s1^2 + 1/s2^2)``, and the *lower* of the two sigmas,
-  ``sigma = min(s1, s2)``, not the inverse-variance one. Both guides look at the same pixels, so
-  their errors are correlated (a textureless wall fools both); the independent-errors sigma
-  ``(1/s1^2 + 1/s2^2) ** -0.5`` is over-confident and its narrow band shuts the truth out;
-  with fully correlated errors the pair is as certain as its more certain member;
-- **disagree** (``d > K * s``): one of them is wrong. The lower sigma is a poor judge of which:
-  on the disagreeing pixels of MiddEval3 trainingQ and of generated scenes PSMNU is the closer
-  one on 56% and 79% of them, yet has the lower sigma on only 38% and 60% (the coarse matcher is
-  confidently wrong on repeated texture). So the preferred source is taken as it is,
-  ``(y1, s1)``;
+- **agree** (``d <= K * s``, K = 3, the band's own lambda_b): the inverse-variance mean for the
+  centre, ``y = (y1/s1^2 + y2/s2^2) / (1/s1^2 + 1/s2^2)``, and the inverse-variance sigma
+  ``(1/s1^2 + 1/s2^2) ** -0.5`` widened to ``max(|y - y1|, |y - y2|) / 3``. The two guides look
+  at the same pixels, so their errors are correlated and the independent-errors sigma alone is
+  over-confident: where a confident guide is wrong, its narrow band shut the other's y out;
+- **disagree** (``d > K * s``): one of them is wrong and neither says which, so take the source
+  with the lower sigma and widen its sigma to ``max(s_low, d / 3)``: its band still reaches the
+  other source's ``y``;
 - **one source** where the other has NaN (no opinion): that one, unchanged; NaN where both are.
 
-K, the centre and the two sigmas were chosen by measuring the whole pipeline with
-``bench/guides.py`` (README, "Guides"): the union of both bands, the independent-errors sigma,
-the lower-sigma source widened to reach the other ``y``, a stricter agreement test and K of 1.5
-to 3 each measured worse on one of the two data sets. This rule is still not better than both
-guides everywhere: on generated scenes it leaves 0.5% more pixels invalid than the coarse guide.
+The rule was chosen by measuring the whole pipeline (``bench/guides.py`` and
+``bench/pipeline.py``; README, "Guides") against the plain inverse-variance sigma, a band covering
+the union of both ``y_i +- 3 s_i``, the lower of the two sigmas, preferring PSMNU on
+disagreement, a stricter agreement test and K of 1 to 3. It is within two standard errors of the
+better single guide on every figure of MiddEval3 trainingQ and of generated scenes, not better
+than it everywhere: PSMNU alone has a lower mean avgErr on generated scenes (3.31 px against 3.57).
 A sigma of 0 counts as a very confident source (it is floored at 1e-6 before the weights).
 """
 from __future__ import annotations
@@ -31,8 +30,10 @@ import numpy as np
 
 from .onnx_guide import LowResGuide
 
-#: Agreement threshold, in combined sigmas (measured: 1.5 to 3 are close, 2 the best balance).
-K = 2.0
+#: Agreement threshold, in combined sigmas; equal to SGBMP's lambda_b.
+K = 3.0
+#: SGBMP's band half-width in sigmas: a sigma of ``distance / LAMBDA_B`` reaches ``distance``.
+LAMBDA_B = 3.0
 _TINY = np.float32(1e-6)
 
 
@@ -56,11 +57,10 @@ def full_resolution(low, shape):
 
 
 def fuse(y1, s1, y2, s2, k=K):
-    """The per-pixel fusion rule of the module docstring on two (y, sigma) pairs of one grid;
-    source 1 is the preferred one.
+    """The per-pixel fusion rule of the module docstring on two (y, sigma) pairs of one grid.
 
     Returns ``(y, sigma, source)``: float32 maps and an int8 map of which rule applied
-    (1: source 1, alone or on disagreement; 2: source 2 alone; 3: both agree; 0: neither).
+    (1 or 2: that source alone or preferred on disagreement, 3: both agree, 0: neither).
     """
     y1, s1, y2, s2 = (np.asarray(a, np.float32) for a in (y1, s1, y2, s2))
     if not y1.shape == s1.shape == y2.shape == s2.shape:
@@ -72,15 +72,19 @@ def fuse(y1, s1, y2, s2, k=K):
     a2 = np.maximum(np.where(ok2, s2, 1), _TINY)
     b1, b2 = np.where(ok1, y1, 0), np.where(ok2, y2, 0)
     w1, w2 = 1 / a1 ** 2, 1 / a2 ** 2
-    agree = ok1 & ok2 & (np.abs(b1 - b2) <= k * np.sqrt(a1 ** 2 + a2 ** 2))
-    pick1 = ok1 & ~agree
-    pick2 = ok2 & ~ok1
+    diff = np.abs(b1 - b2)
+    agree = ok1 & ok2 & (diff <= k * np.sqrt(a1 ** 2 + a2 ** 2))
+    pick1 = ok1 & (~ok2 | (~agree & (a1 <= a2)))
+    pick2 = ok2 & ~agree & ~pick1
     y = np.full(y1.shape, np.nan, np.float32)
     sigma = np.full(y1.shape, np.nan, np.float32)
-    y[agree] = ((b1 * w1 + b2 * w2) / (w1 + w2))[agree]
-    sigma[agree] = np.minimum(s1, s2)[agree]
-    y[pick1], sigma[pick1] = y1[pick1], s1[pick1]
-    y[pick2], sigma[pick2] = y2[pick2], s2[pick2]
+    mean = (b1 * w1 + b2 * w2) / (w1 + w2)
+    reach = np.maximum(np.abs(mean - b1), np.abs(mean - b2)) / np.float32(LAMBDA_B)
+    y[agree] = mean[agree]
+    sigma[agree] = np.maximum(1 / np.sqrt(w1 + w2), reach)[agree]
+    widened = np.where(ok1 & ok2, diff / np.float32(LAMBDA_B), 0)
+    y[pick1], sigma[pick1] = b1[pick1], np.maximum(s1, widened)[pick1]
+    y[pick2], sigma[pick2] = b2[pick2], np.maximum(s2, widened)[pick2]
     source = np.zeros(y1.shape, np.int8)
     source[pick1], source[pick2], source[agree] = 1, 2, 3
     return y, sigma, source
@@ -92,7 +96,6 @@ class FusedGuide:
     Parameters
     ----------
     first, second : objects with ``predict(left, right) -> LowResGuide``
-        ``first`` is the preferred source: it is kept where the two disagree.
     k : float
         Agreement threshold in combined sigmas.
     """
