@@ -239,7 +239,8 @@ class HarvestersCamera(Camera):
             return comp.data.reshape(h, w).astype(np.uint16, copy=True)
         if fmt in ("RGB8", "BGR8"):
             img = comp.data.reshape(h, w, 3)
-            return np.ascontiguousarray(img[:, :, ::-1] if fmt == "RGB8" else img)
+            # copy: the buffer goes back to the driver when the `with buf:` block ends
+            return img[:, :, ::-1].copy() if fmt == "RGB8" else img.copy()
         raise CameraError(f"{self.name}: pixel format {fmt} is not supported; use an unpacked "
                           f"Mono or Bayer format, RGB8 or BGR8")
 

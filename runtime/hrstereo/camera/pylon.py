@@ -238,7 +238,9 @@ class PylonCamera(Camera):
         if not res.GrabSucceeded():
             raise CameraError(f"{self.name}: frame {res.GetBlockID()} failed: "
                               f"{res.GetErrorDescription()} (error 0x{res.GetErrorCode():x})")
-        image = np.array(res.GetArray())  # copy: the buffer goes back to the SDK on Release
+        # GetArray already copies the buffer out (GetArrayZeroCopy is the view), so only a
+        # padded row layout needs another copy here
+        image = np.ascontiguousarray(res.GetArray())
         if res.GetPixelType() == _rgb8_type():
             image = np.ascontiguousarray(image[:, :, ::-1])  # RGB -> BGR like OpenCV
         if image.ndim == 3 and image.shape[2] != 3:

@@ -143,8 +143,10 @@ class OnnxGuide:
         return max(1, min(self.height, round(height * s))), max(1, min(self.width, round(width * s)))
 
     def _prepare(self, img, top, h, w):
-        img = img if img.ndim == 3 else np.repeat(img[:, :, None], 3, axis=2)
-        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        if small.ndim == 2:  # grey: three channels after the resize, not before (same values)
+            small = np.repeat(small[:, :, None], 3, axis=2)
+        small = small.astype(np.float32)
         small *= np.float32(1.0 / top)
         if self.channel_order == "BGR":
             small = small[:, :, ::-1]

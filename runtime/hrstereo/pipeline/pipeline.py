@@ -174,9 +174,10 @@ class Pipeline:
                                                          kw.get("min_disparity", 0)))
         m = SGBMP(**kw)
         lo, hi = m.ranges(*shape, y, sigma)
-        cap = band_cap(hi - lo, self.params["ppsr"].max_mean_band, m.max_band)
-        mean_band = float((hi - lo).mean())
-        del lo, hi
+        widths = hi - lo
+        cap = band_cap(widths, self.params["ppsr"].max_mean_band, m.max_band)
+        mean_band = float(widths.mean())
+        del lo, hi, widths
         if cap < m.max_band:
             _log.info("mean band %.1f > budget %.0f: bands capped at %d (of %d)", mean_band,
                       self.params["ppsr"].max_mean_band, cap, m.max_band)
