@@ -25,7 +25,7 @@ __all__ = ["FramePairer", "match_trigger", "SIDES"]
 _log = logging.getLogger(__name__)
 
 SIDES = ("left", "right")
-_KEYS = ("frame_id", "timestamp")
+PAIRING_KEYS = ("frame_id", "timestamp")
 _CLOCKS = ("auto", "camera", "host")
 
 
@@ -65,8 +65,8 @@ class FramePairer:
     """
 
     def __init__(self, key="frame_id", tolerance=0.05, window=8, clock="auto"):
-        if key not in _KEYS:
-            raise ValueError(f"key must be one of {_KEYS}, got {key!r}")
+        if key not in PAIRING_KEYS:
+            raise ValueError(f"key must be one of {PAIRING_KEYS}, got {key!r}")
         if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
                 and tolerance > 0):
             raise ValueError(f"tolerance must be a positive number of seconds, got {tolerance!r}")

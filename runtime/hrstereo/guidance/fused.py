@@ -25,7 +25,6 @@ A sigma of 0 counts as a very confident source (it is floored at 1e-6 before the
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from .onnx_guide import LowResGuide
@@ -40,20 +39,21 @@ _TINY = np.float32(1e-6)
 def resample(low, shape):
     """``low`` on another (h, w) grid, y and sigma in that grid's pixels (linear interpolation;
     NaN spreads to the neighbours it touches, which then have no opinion either)."""
+    from ..pipeline.upsample import upsample  # here: pipeline/ imports guidance/ at load time
     h, w = shape
     if low.y.shape == (h, w):
         return low
-    k = np.float32(w / low.y.shape[1])
-    y = cv2.resize(np.asarray(low.y, np.float32), (w, h), interpolation=cv2.INTER_LINEAR) * k
-    s = cv2.resize(np.asarray(low.sigma, np.float32), (w, h), interpolation=cv2.INTER_LINEAR) * k
+    y, s = upsample(np.asarray(low.y, np.float32), np.asarray(low.sigma, np.float32), (h, w),
+                    w / low.y.shape[1])
     return LowResGuide(y, s, low.scale * low.y.shape[1] / w, low.max_disparity)
 
 
 def full_resolution(low, shape):
     """Full-resolution ``(y, sigma)`` (float32, full-resolution px) of a guide's output: what the
     pipeline's linear up-sampling stage gives, for a guide used outside the pipeline."""
-    r = resample(low, shape)
-    return r.y * np.float32(r.scale), r.sigma * np.float32(r.scale)
+    from ..pipeline.upsample import upsample
+    return upsample(np.asarray(low.y, np.float32), np.asarray(low.sigma, np.float32), shape,
+                    low.scale)
 
 
 def fuse(y1, s1, y2, s2, k=K):

@@ -81,6 +81,8 @@ class OnnxGuide:
         the PSMNU interface; the message names the file and what is wrong.
     """
 
+    name = "psmnu"  # the guide's name in the registry and in describe()
+
     def __init__(self, model=None, threads=None, providers=None):
         import onnxruntime as ort
         self.path = Path(model) if model is not None else DEFAULT_MODEL

@@ -43,5 +43,4 @@ def make_guide(name=DEFAULT_GUIDE, *, model=None, threads=None, providers=None,
             raise ValueError("the coarse guide uses no model; pick guide psmnu or fused for --model")
         return CoarseGuide(num_disparities)
     psmnu = OnnxGuide(model, threads=threads, providers=providers)
-    psmnu.name = "psmnu"
     return psmnu if name == "psmnu" else FusedGuide(psmnu, CoarseGuide(num_disparities))

@@ -97,3 +97,10 @@ class Backlog:
                       "removed; %d to do (hrstereo batch %s --out %s)", self.folder, added,
                       removed, len(self), self.folder, self.out_root)
         return added, removed
+
+
+def backlog_pair(backlog, counters, name, why):
+    """Put ``name`` in ``backlog`` and count it, once (the service and the processor both do)."""
+    if backlog.add(name):
+        counters.add("backlog")
+        _log.debug("pair %s to the backlog: %s", name, why)

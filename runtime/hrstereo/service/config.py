@@ -12,6 +12,9 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..camera.base import TRIGGER_ACTIVATIONS, TRIGGER_MODES
+from ..camera.factory import BACKEND_KEYS
+from ..camera.pairing import PAIRING_KEYS
 from ..errors import ConfigError
 
 if sys.version_info >= (3, 11):
@@ -27,8 +30,7 @@ _UNITS = {"b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
           "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
 QUEUE_POLICIES = ("newest-first", "oldest-first")
 RAW_FORMATS = ("png", "tiff")
-PAIRING_KEYS = ("frame_id", "timestamp")
-BACKENDS = ("pylon", "harvesters", "opencv", "replay")
+BACKENDS = tuple(BACKEND_KEYS)
 
 
 def parse_size(text, where):
@@ -164,10 +166,9 @@ class CameraSection:
             if not isinstance(spec, dict) or not spec:
                 raise ConfigError(f"[camera.{side}] is missing: give at least its backend")
             _choice(f"[camera.{side}] backend", spec.get("backend"), BACKENDS)
-        _choice(f"{t} mode", self.mode, ("On", "Off"))
+        _choice(f"{t} mode", self.mode, TRIGGER_MODES)
         _choice(f"{t} source", self.source, ("Line1", "Line2", "Line3", "Line4", "Software"))
-        _choice(f"{t} activation", self.activation,
-                ("RisingEdge", "FallingEdge", "AnyEdge", "LevelHigh", "LevelLow"))
+        _choice(f"{t} activation", self.activation, TRIGGER_ACTIVATIONS)
         if self.exposure_us is not None:
             _number(f"{t} exposure_us", self.exposure_us, 0, 10_000_000, lo_open=True)
         if self.gain_db is not None:

@@ -15,6 +15,7 @@ import time
 
 from ..pipeline.files import PairSpec, process_pair
 from ..pipeline.outputs import SIDECAR
+from .backlog import backlog_pair
 
 __all__ = ["Processor", "clean_outputs"]
 
@@ -93,9 +94,7 @@ class Processor:
         self._thread.start()
 
     def to_backlog(self, name, why):
-        if self.backlog.add(name):
-            self.counters.add("backlog")
-            _log.debug("pair %s to the backlog: %s", name, why)
+        backlog_pair(self.backlog, self.counters, name, why)
 
     def _lower_priority(self):
         # Linux nice values are per thread, and threads this one starts (onnxruntime's,

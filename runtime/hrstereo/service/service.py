@@ -16,7 +16,7 @@ import time
 from ..camera import TriggerConfig
 from ..errors import HRStereoError, TriggerError
 from ..trigger.board import TriggerBoard
-from .backlog import Backlog
+from .backlog import Backlog, backlog_pair
 from .capture import Capture, Progress
 from .disk import DiskGuard
 from .notify import Notifier, watchdog_interval
@@ -140,9 +140,7 @@ class Service:
             self._to_backlog(skipped, "queue full")
 
     def _to_backlog(self, name, why):
-        if self.backlog.add(name):
-            self.counters.add("backlog")
-            _log.debug("pair %s to the backlog: %s", name, why)
+        backlog_pair(self.backlog, self.counters, name, why)
 
     def start(self):
         """Open everything and start the threads; READY=1 when done."""
