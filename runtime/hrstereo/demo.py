@@ -13,10 +13,10 @@ import logging
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .errors import ModelError
+from .eval.figures import write_png as write_rgb_png
 from .eval.metrics import disparity_metrics
 from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
 from .io import Calibration, atomic_write, write_pfm, write_ply
@@ -46,12 +46,6 @@ def errors_against(d, gt):
     return {"valid_pct": round(valid, 3), "bad1_pct": own("bad1"), "bad2_pct": own("bad2"),
             "bad2_all_pct": round(m["totbad2"], 3),
             "avg_err_px": round(m["avgErr"], 4) if valid > 0 else None}
-
-
-def _write_rgb(path, img):
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    with atomic_write(path, "wb") as f:
-        f.write(buf.tobytes())
 
 
 def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=True, **params):
@@ -92,8 +86,8 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
     r = pipe.process(scene.left, scene.right, calib)
     errs = errors_against(r.disparity, scene.disparity)
     errs_guide = errors_against(r.y, scene.disparity)
-    _write_rgb(out / "left.png", scene.left)
-    _write_rgb(out / "right.png", scene.right)
+    write_rgb_png(out / "left.png", scene.left)
+    write_rgb_png(out / "right.png", scene.right)
     write_pfm(out / "disp0GT.pfm", scene.disparity)
     if ply:  # the exact scene as a reference scan: every surface point the left view sees
         write_ply(out / "cloud0GT.ply",

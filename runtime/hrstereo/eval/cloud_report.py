@@ -6,7 +6,8 @@ import math
 import cv2
 import numpy as np
 
-from ..io import atomic_write, write_ply
+from ..io import write_ply
+from ..io.images import write_png
 
 #: Errors at or beyond this (m) are drawn pure red in the coloured cloud.
 SATURATE_M = 0.05
@@ -125,9 +126,7 @@ def draw_histogram(hist, stats, radius, size=(960, 560)):
 
 def write_histogram(path, hist, stats, radius):
     """Write :func:`draw_histogram` as a PNG, atomically."""
-    ok, buf = cv2.imencode(".png", draw_histogram(hist, stats, radius))
-    with atomic_write(path, "wb") as f:
-        f.write(buf.tobytes())
+    write_png(path, draw_histogram(hist, stats, radius))
 
 
 def write_error_cloud(path, points, errors, saturate=SATURATE_M):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..io import atomic_write
+from ..io.images import write_png as write_bgr_png
 
 __all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_disparity", "colour_error", "fit_width",
            "label_tile", "write_png"]
@@ -148,8 +148,4 @@ class GridFigure:
 
 def write_png(path, rgb):
     """Write an RGB uint8 image as PNG, atomically."""
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise ValueError(f"cannot encode {path} as PNG")
-    with atomic_write(path, "wb") as f:
-        f.write(buf.tobytes())
+    write_bgr_png(path, np.ascontiguousarray(rgb[..., ::-1]))

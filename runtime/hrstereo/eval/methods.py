@@ -17,6 +17,7 @@ SGBMP, so the comparison changes one thing at a time.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -130,12 +131,24 @@ def _sgbmur(**_):
                                                                uniquenessRatio=0)
 
 
+def _psmnu_guide(model, threads):
+    # one onnxruntime session per model file for every method of a run (predict keeps no state)
+    from ..guidance import onnx_guide
+    return _cached_guide(str(model or onnx_guide.DEFAULT_MODEL), threads)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_guide(model, threads):
+    from ..pipeline import GuidanceParams, make_guide
+    return make_guide(model, GuidanceParams(threads=threads))
+
+
 def make_pipeline(model=None, threads=None, guide=None, **params):
     """A Pipeline with the PSMNU guide (``model``, the built-in one when None) unless ``guide``
     gives another source; ``params`` as :class:`hrstereo.pipeline.Pipeline` takes them."""
-    from ..pipeline import GuidanceParams, Pipeline, make_guide
+    from ..pipeline import Pipeline
     if guide is None:  # the paper's method: PSMNU, whatever the pipeline's default guide
-        guide = make_guide(model, GuidanceParams(threads=threads))
+        guide = _psmnu_guide(model, threads)
     return Pipeline(guide=guide, **params)
 
 
@@ -143,11 +156,11 @@ def make_pipeline(model=None, threads=None, guide=None, **params):
 def _psmnu(model=None, threads=None, guide=None, **_):
     from ..pipeline import upsample
     from ..pipeline.guidance import guidance
-    pipe = make_pipeline(model, threads, guide)
+    guide = guide if guide is not None else _psmnu_guide(model, threads)
 
     def run(left, right, num_disparities):
-        low = guidance(pipe.guide, left, right)
-        y, _ = upsample(low.y, low.sigma, left.shape[:2], low.scale, pipe.params["upsample"])
+        low = guidance(guide, left, right)
+        y, _ = upsample(low.y, low.sigma, left.shape[:2], low.scale)
         return y
     return run
 
@@ -156,7 +169,7 @@ def _ranged(model, threads, guide, **params):
     """The pipeline searching the case's range (the OpenCV methods get the same one); the model
     is loaded once and shared by the per-case pipelines."""
     from ..pipeline import Pipeline
-    guide = make_pipeline(model, threads, guide).guide
+    guide = guide if guide is not None else _psmnu_guide(model, threads)
 
     def run(left, right, num_disparities):
         pipe = Pipeline(guide=guide, num_disparities=search_range(num_disparities), **params)
@@ -189,7 +202,7 @@ def _sgbmp_coarse(**_):
 def _sgbmp_fused(model=None, threads=None, guide=None, **_):
     from ..guidance import CoarseGuide, FusedGuide
     from ..pipeline import Pipeline
-    psmnu = make_pipeline(model, threads, guide).guide  # loaded once, shared by the cases
+    psmnu = guide if guide is not None else _psmnu_guide(model, threads)
 
     def run(left, right, num_disparities):
         num = int(num_disparities)

@@ -63,7 +63,7 @@ def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
     pair = load_pair(spec.left, spec.right, spec.calib)
     if warmup:
         pipeline.process(pair.left, pair.right)
-    side = process_pair(pipeline, spec, base / "sgbmp")
+    side = process_pair(pipeline, spec, base / "sgbmp", pair=pair)
     t_sgbmp = side["timings_s"]["total"]  # the pipeline itself, not its file reads and writes
     num = int(side["num_disparities"])
     t0 = time.perf_counter()
@@ -72,8 +72,7 @@ def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
     (base / "sgbm").mkdir(parents=True, exist_ok=True)
     write_pfm(base / "sgbm" / "disparity.pfm", d_sgbm)
     write_disparity_preview(base / "sgbm" / "disparity.png", d_sgbm, num)
-    d_sgbmp = read_pfm(base / "sgbmp" / "disparity.pfm")
-    d_sgbmp[~np.isfinite(d_sgbmp)] = np.nan
+    d_sgbmp = read_pfm(base / "sgbmp" / "disparity.pfm")  # inf = invalid; all below tests isfinite
     valid = {"sgbm": 100.0 * float(np.isfinite(d_sgbm).mean()),
              "sgbmp": 100.0 * float(np.isfinite(d_sgbmp).mean())}
     # One scale for the row ("disparity predictions inside a row are normalized"): the 1st..99th

@@ -91,7 +91,8 @@ def _read_scaled_u16(path, what, scale):
     return out
 
 
-def _write_png(path, img):
+def write_png(path, img):
+    """Write a grey, BGR (OpenCV order) or uint16 image as PNG, atomically."""
     ok, buf = cv2.imencode(".png", img)
     if not ok:  # pragma: no cover - OpenCV encodes uint8 and uint16 PNG
         raise ValueError(f"cannot encode {path} as PNG")
@@ -122,7 +123,7 @@ def write_depth_png(path, depth_m):
     mm = np.rint(d.astype(np.float64) * DEPTH_PNG_SCALE)
     bad = ~np.isfinite(mm) | (mm <= 0) | (mm > np.iinfo(np.uint16).max)
     mm[bad] = DEPTH_PNG_INVALID
-    _write_png(path, mm.astype(np.uint16))
+    write_png(path, mm.astype(np.uint16))
 
 
 def read_depth_png(path):
@@ -166,4 +167,4 @@ def write_disparity_preview(path, disparity, max_disparity=None):
     grey = np.clip(np.where(ok, d, 0) * (255.0 / max(top, 1e-6)), 0, 255).astype(np.uint8)
     rgb = cv2.applyColorMap(grey, cv2.COLORMAP_TURBO)
     rgb[~ok] = 0
-    _write_png(path, rgb)
+    write_png(path, rgb)

@@ -82,10 +82,17 @@ def find_pairs(source, calib=None):
     return pairs
 
 
-def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams()):
-    """Load, process and write one pair into ``out``; returns the sidecar dict."""
-    pair = load_pair(spec.left, spec.right, spec.calib, load_params)
+def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pair=None,
+                 before_write=None):
+    """Load, process and write one pair into ``out``; returns the sidecar dict.
+
+    ``pair``: the pair already loaded from ``spec`` (it is not read again). ``before_write``:
+    called between processing and writing (the service checks the disk there: capture may have
+    taken the room meanwhile); what it raises stops the pair before anything is written."""
+    pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib, load_params)
     result = pipeline.process(pair.left, pair.right, pair.calibration)
+    if before_write is not None:
+        before_write()
     inputs = {"left": str(spec.left), "right": str(spec.right),
               "calibration": str(spec.calib) if spec.calib else None,
               "rectified_here": pair.rectified_here}

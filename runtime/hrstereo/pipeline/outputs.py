@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..io import atomic_write, write_depth_png, write_disparity_preview, write_pfm, write_ply
-from ..io.images import _write_png
+from ..io.images import write_png
 from .depth import point_cloud
 
 _log = logging.getLogger(__name__)
@@ -31,7 +31,7 @@ FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sig
 
 
 def _write_mask(path, mask):
-    _write_png(path, np.where(mask, MASK_ON, 0).astype(np.uint8))
+    write_png(path, np.where(mask, MASK_ON, 0).astype(np.uint8))
 
 
 def _jsonable(v):

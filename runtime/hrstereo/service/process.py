@@ -26,23 +26,6 @@ class _NoRoom(Exception):
     pass
 
 
-class _RoomCheckedPipeline:
-    """The pipeline, checking the disk between computing and writing: raw capture goes on
-    while a pair is processed, and may have taken the room its products were to use."""
-
-    def __init__(self, pipeline, disk, nbytes):
-        self._pipeline, self._disk, self._nbytes = pipeline, disk, nbytes
-
-    def process(self, *args, **kw):
-        result = self._pipeline.process(*args, **kw)
-        if not self._disk.derived_room_for(self._nbytes):
-            raise _NoRoom
-        return result
-
-    def describe(self):
-        return self._pipeline.describe()
-
-
 def clean_outputs(out_root):
     """Remove output folders without ``result.json`` (a pair cut off mid-write by a crash).
 
@@ -143,9 +126,15 @@ class Processor:
         try:
             raw = self.store.pair(name)
             # first guess: float maps of 4 bytes a pixel are about 3x a compressed raw pair
-            guarded = _RoomCheckedPipeline(self.pipeline, self.disk, self._out_bytes or 3 * raw.nbytes)
+            nbytes = self._out_bytes or 3 * raw.nbytes
+
+            def room_check():  # raw capture goes on meanwhile and may have taken the room
+                if not self.disk.derived_room_for(nbytes):
+                    raise _NoRoom
+
             spec = PairSpec(name, raw.left, raw.right, raw.calib)
-            side = process_pair(guarded, spec, self.out_root / name, ply=self.ply)
+            side = process_pair(self.pipeline, spec, self.out_root / name, ply=self.ply,
+                                before_write=room_check)
             self._out_bytes = int(1.25 * sum(f.stat().st_size
                                              for f in (self.out_root / name).iterdir()))
         except _NoRoom:
