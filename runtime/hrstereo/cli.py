@@ -42,13 +42,17 @@ def _add_matcher_options(p):
     g.add_argument("--no-prior", action="store_true", help="restrict the range only; no prior weight")
 
 
-def _matcher(args, **defaults):
-    from .sgbmp import SGBMP
-    kw = dict(defaults)
-    kw.update({k: getattr(args, k) for k in _MATCHER_OPTIONS if getattr(args, k) is not None})
+def _matcher_kw(args):
+    """The matcher options given on the command line, as SGBMP keywords."""
+    kw = {k: getattr(args, k) for k in _MATCHER_OPTIONS if getattr(args, k) is not None}
     if args.no_prior:
         kw["prior"] = False
-    return SGBMP(**kw)
+    return kw
+
+
+def _matcher(args, **defaults):
+    from .sgbmp import SGBMP
+    return SGBMP(**{**defaults, **_matcher_kw(args)})
 
 
 def _parse_size(text):
@@ -87,9 +91,7 @@ def _add_pipeline_options(p, guide=True):
 
 
 def _pipeline_params(args):
-    params = {k: getattr(args, k) for k in _MATCHER_OPTIONS if getattr(args, k) is not None}
-    if args.no_prior:
-        params["prior"] = False
+    params = _matcher_kw(args)
     if args.threads is not None:
         params["threads"] = args.threads
     params.update(dict(args.param))
@@ -170,12 +172,13 @@ def build_parser():
     ap.add_argument("-q", "--quiet", action="store_true")
     sub = ap.add_subparsers(dest="command", required=True)
 
+    from .demo import DEMO_GUIDES
     p = sub.add_parser("demo", help="the whole pipeline on a generated 4K scene with exact ground truth")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--size", type=_parse_size, default=(4112, 3008),
                    help="WIDTHxHEIGHT (default 4112x3008)")
     p.add_argument("--seed", type=int, default=11)
-    p.add_argument("--guide", choices=["auto", "psmnu", "coarse", "fused", "model", "simulated"],
+    p.add_argument("--guide", choices=DEMO_GUIDES,
                    default="auto", help="auto (default): the pipeline's default guide; "
                    "model = psmnu; simulated: spoiled ground truth")
     p.add_argument("--no-ply", action="store_true", help="skip the point cloud")

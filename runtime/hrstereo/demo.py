@@ -23,6 +23,9 @@ from .io import Calibration, atomic_write, write_pfm, write_ply
 from .pipeline import Pipeline, depth, point_cloud, write_outputs
 from .synthetic import make_scene
 
+#: What ``run_demo(guide=...)`` and ``hrstereo demo --guide`` take.
+DEMO_GUIDES = ("auto", *GUIDES, "model", "simulated")
+
 _log = logging.getLogger(__name__)
 
 DEMO_SIZE = (4112, 3008)
@@ -57,9 +60,8 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
         "auto": the pipeline's default guide (``--model`` given: psmnu); "model" is "psmnu";
         "simulated": the ground truth spoiled like an up-sampled network output.
     """
-    choices = ("auto", *GUIDES, "model", "simulated")
-    if guide not in choices:
-        raise ValueError(f"guide must be one of {', '.join(choices)}, got {guide!r}")
+    if guide not in DEMO_GUIDES:
+        raise ValueError(f"guide must be one of {', '.join(DEMO_GUIDES)}, got {guide!r}")
     name = {"auto": DEFAULT_GUIDE, "model": "psmnu"}.get(guide, guide)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
