@@ -25,10 +25,8 @@ with the scale; writes bench/results/coarse_sigma_fit.json.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -37,6 +35,8 @@ from hrstereo.guidance.coarse import SIGMA_FLOOR, CoarseGuide, sigma_from_featur
 from hrstereo.guidance.fused import full_resolution
 from hrstereo.guidance.onnx_guide import LowResGuide
 from hrstereo.synthetic import make_scene
+from _record import write_json
+from psmnu.synth import photometric  # the training's camera model (numpy and OpenCV only)
 
 _EPS = 0.1
 #: full-resolution pixels kept for the coverage step: every STRIDE-th row and column
@@ -48,17 +48,6 @@ def _seeds(text):
     return list(range(int(a), int(b or a) + 1))
 
 
-def _training_camera():
-    """psmnu.synth.photometric, the training's camera model (numpy and OpenCV only). Loaded from
-    its file: this script's folder holds bench/psmnu.py, which shadows the psmnu package."""
-    import importlib.util
-    path = Path(__file__).resolve().parent.parent / "export" / "psmnu" / "synth.py"
-    spec = importlib.util.spec_from_file_location("_psmnu_synth", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.photometric
-
-
 def collect(size, seed, strength=0.0):
     """Coarse features and errors, and a full-resolution sample, for one generated scene whose
     views went through independent random cameras of ``strength`` (psmnu.synth.photometric)."""
@@ -66,7 +55,6 @@ def collect(size, seed, strength=0.0):
     s = make_scene(h, w, seed=seed)
     left, right = s.left, s.right
     if strength > 0:
-        photometric = _training_camera()
         rng = np.random.default_rng(seed)
         left, right = photometric(left, rng, strength), photometric(right, rng, strength)
     low, d, feats = CoarseGuide().predict_with_evidence(left, right)
@@ -146,9 +134,8 @@ def main(argv=None):
           f"{time.perf_counter() - t0:.0f} s")
     print("SIGMA_COEF = (" + ", ".join(f"{b:.4f}" for b in coef) + ")  # " + ", ".join(names))
     print(f"SIGMA_SCALE = {scale:.4f}  # coverage {100 * cov:.2f}% on the fitting scenes")
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps({"scenes": used, "coef": dict(zip(names, coef.tolist())),
-                                           "scale": scale, "coverage": cov}, indent=2))
+    write_json(args.json, {"scenes": used, "coef": dict(zip(names, coef.tolist())),
+                           "scale": scale, "coverage": cov})
     return 0
 
 

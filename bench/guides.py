@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -36,6 +35,8 @@ from hrstereo.eval.datasets import open_cases
 from hrstereo.eval.metrics import disparity_metrics, evaluation_mask
 from hrstereo.guidance import CoarseGuide, FusedGuide, full_resolution, make_guide
 from hrstereo.pipeline import Pipeline
+
+from _record import commit, machine, write_json
 
 GUIDE_NAMES = ("psmnu", "coarse", "fused")
 _DEFAULT_DATA = ("../shared/data/MiddEval3/trainingQ", "synthetic:8:1028x752")
@@ -139,15 +140,13 @@ def main(argv=None):
     ap.add_argument("--json", default="bench/results/guides.json")
     args = ap.parse_args(argv)
     names = [n for n in args.guides.split(",") if n]
-    out = {"guides": names, "reused_from": args.reuse, "loadavg_at_start": os.getloadavg(),
+    out = {"guides": names, "reused_from": args.reuse, "commit": commit(), "machine": machine(),
            "results": []}
     for data in args.data or _DEFAULT_DATA:
         res = run(data, names, args.model, args.reuse)
         print_table(res)
         out["results"].append(res)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.json}")
+    write_json(args.json, out)
     return 0
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -30,6 +29,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from _record import commit, machine, write_json
 
 PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
              uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
@@ -136,8 +137,8 @@ def main(argv=None):
         os.environ["HRSTEREO_BENCH_GREY"] = "1"
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    result = {"input": "grey" if args.grey else "RGB", "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                          "loadavg_at_start": os.getloadavg(), "opencv": cv2.__version__}}
+    result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
+              "machine": machine(opencv=cv2.__version__)}
     with tempfile.TemporaryDirectory() as tmp:
         if args.only in (None, "hh"):
             rows = run_case("hh", ["SGBMP-full", "MODE_HH"], 256, cache, tmp)
@@ -159,10 +160,8 @@ def main(argv=None):
                   f"/ MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f} (target <= 0.5); "
                   f"peak {stats['SGBMP']['peak_rss_mb'] / 1024:.2f} GiB (target <= 2)")
             result["4k"] = {"methods": stats, "time_ratio": r}
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"\nwrote {out}")
+    print()
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

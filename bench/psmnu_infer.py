@@ -4,26 +4,22 @@ Each measurement runs in its own child process so its peak resident memory (VmHW
 onnxruntime uses 2 intra-op threads with spinning off, torch eager 2 threads, same input. Training
 (runs/train.pid) is paused with SIGSTOP for the duration and resumed with SIGCONT.
 
-    python bench/psmnu.py --checkpoint runs/small/last.pt --sizes 384x512 768x1024 --precisions fp32 int8
+    python bench/psmnu_infer.py --checkpoint runs/small/last.pt --sizes 384x512 768x1024 --precisions fp32 int8
 """
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
 
+from _record import commit, machine, training_paused, write_json
+
 HERE = os.path.dirname(os.path.abspath(__file__))
-if sys.path and os.path.abspath(sys.path[0] or ".") == HERE:
-    # Run as a script, this file's folder comes first on sys.path and "psmnu" would import this
-    # file instead of the package; drop that entry (only that one).
-    sys.path.pop(0)
 RESULTS = os.path.join(HERE, "results")
 
 
@@ -68,22 +64,6 @@ def _measure(engine, path, h, w, repeats, threads):
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-@contextlib.contextmanager
-def paused(pid_file):
-    pid = None
-    if pid_file and os.path.exists(pid_file):
-        pid = int(open(pid_file).read().strip())
-        try:
-            os.kill(pid, signal.SIGSTOP)
-        except ProcessLookupError:
-            pid = None
-    try:
-        yield pid
-    finally:
-        if pid is not None:
-            os.kill(pid, signal.SIGCONT)
-
-
 def _onnx_for(config, source, h, w, precision, cache):
     """Export (once) the ONNX file for this configuration/size/precision; returns its path."""
     import torch
@@ -124,9 +104,9 @@ def main(argv=None):
     cache = os.path.join(RESULTS, "onnx")
     os.makedirs(cache, exist_ok=True)
     rows = []
-    with paused(opts.pause_pid_file) as pid:
-        if pid:
-            print(f"paused training pid {pid}", file=sys.stderr)
+    with training_paused(opts.pause_pid_file) as paused:
+        if paused:
+            print("paused the training process", file=sys.stderr)
         for config in opts.configs:
             source = opts.checkpoint if (config == "small" and opts.checkpoint) else config
             for size in opts.sizes:
@@ -148,10 +128,9 @@ def main(argv=None):
         else:
             print(f"{r['config']:7s} {r['size']:9s} {r['engine']:12s} {r['precision']:5s} "
                   f"{r['seconds']:8.3f} {r['peak_rss_mb']:8.0f}")
-    os.makedirs(os.path.dirname(opts.json), exist_ok=True)
-    with open(opts.json, "w") as f:
-        json.dump({"threads": opts.threads, "spinning": False, "checkpoint": opts.checkpoint,
-                   "rows": rows}, f, indent=2)
+    write_json(opts.json, {"threads": opts.threads, "spinning": False,
+                           "checkpoint": opts.checkpoint, "training_paused": paused,
+                           "commit": commit(), "machine": machine(), "rows": rows})
     return 0
 
 
