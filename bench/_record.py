@@ -44,6 +44,13 @@ def training_paused(pid_file=TRAIN_PID):
         signal.signal(signal.SIGTERM, previous)
 
 
+def peak_rss_mb():
+    """This process's peak resident memory (VmHWM), MiB. Unlike ru_maxrss it starts afresh at
+    exec, so a benchmark child never reports its parent's peak as its own."""
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) for ln in f if ln.startswith("VmHWM:")) / 1024
+
+
 def commit():
     return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                           cwd=ROOT).stdout.strip()

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _record import commit, machine, training_paused, write_json
+from _record import commit, machine, peak_rss_mb, training_paused, write_json
 
 RADIUS = 0.05
 METHODS = ("cloud-eval", "cloud-eval CLI", "cKDTree NN", "read_ply", "np.fromfile")
@@ -81,12 +81,6 @@ def make_case(n_pred, n_ref, seed, cache):
         pred[away] = rng.uniform([5, 4, 3], [6, 5, 4], (away.sum(), 3))  # where nothing was scanned
         np.savez(path, pred=pred, ref=ref)
     return path
-
-
-def _vmhwm_mb():
-    with open("/proc/self/status") as f:
-        line = next(ln for ln in f if ln.startswith("VmHWM:"))
-    return int(line.split()[1]) / 1024
 
 
 def _run(method, pred, ref, tmp):
@@ -140,7 +134,7 @@ def child(case, method, small_case, tmp, repeat):
     sec = sorted(r[0] for r in runs)[len(runs) // 2]
     cpu = sorted(r[1] for r in runs)[len(runs) // 2]
     print(json.dumps({"s": sec, "cpu_s": cpu, "all_s": [r[0] for r in runs],
-                      "peak_mb": _vmhwm_mb(), **runs[0][2]}))
+                      "peak_mb": peak_rss_mb(), **runs[0][2]}))
 
 
 def _write_files(case, folder, frame_points, seed):

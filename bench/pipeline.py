@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -33,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _record import commit, machine, training_paused, write_json
+from _record import commit, machine, peak_rss_mb, training_paused, write_json
 
 OPENCV_MODES = ("MODE_SGBM", "MODE_SGBM_3WAY")
 
@@ -114,7 +113,7 @@ def child(case_path, method, model, out_path):
                      for k, (a, b) in edges.items()}
     sampler.stop.set()
     sampler.join()
-    row.update(wall_s=wall, peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    row.update(wall_s=wall, peak_rss_mb=peak_rss_mb())
     np.save(out_path, d)
     print(json.dumps(row))
 

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from _record import commit, machine, training_paused, write_json
+from _record import commit, machine, peak_rss_mb, training_paused, write_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
@@ -50,10 +50,7 @@ def _child(engine, path, h, w, repeats, threads):
         t = time.perf_counter()
         run()
         times.append(time.perf_counter() - t)
-    # VmHWM belongs to this exec'd image; ru_maxrss can carry the parent's peak across fork.
-    with open("/proc/self/status") as f:
-        peak = next(int(line.split()[1]) for line in f if line.startswith("VmHWM")) / 1024.0
-    print(json.dumps({"seconds": float(np.median(times)), "peak_rss_mb": peak}))
+    print(json.dumps({"seconds": float(np.median(times)), "peak_rss_mb": peak_rss_mb()}))
 
 
 def _measure(engine, path, h, w, repeats, threads):

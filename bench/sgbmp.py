@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -30,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _record import commit, machine, write_json
+from _record import commit, machine, peak_rss_mb, write_json
 
 PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
              uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
@@ -61,7 +60,7 @@ def run_one(case_path, method, num, out_path):
     left, right = data["left"], data["right"]
     if GREY:
         left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    base = peak_rss_mb()
     if method.startswith("MODE_"):
         sgbm = cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=num, blockSize=PAPER["block_size"], P1=PAPER["P1"],
@@ -83,9 +82,9 @@ def run_one(case_path, method, num, out_path):
         t0 = time.perf_counter()
         d = m.compute(left, right, **kw)
         wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak = peak_rss_mb()
     np.save(out_path, d)
-    print(json.dumps({"wall_s": wall, "peak_rss_mb": peak / 1024, "compute_extra_mb": (peak - base) / 1024}))
+    print(json.dumps({"wall_s": wall, "peak_rss_mb": peak, "compute_extra_mb": peak - base}))
 
 
 def metrics(d, gt):
