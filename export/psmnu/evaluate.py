@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from .data import Middlebury, Synthetic
+from .data import KITTI2015, Middlebury, Synthetic
 from .metrics import fit_sigma_scale, stereo_metrics, summarise
 from .normalise import normalise
 
@@ -109,9 +109,20 @@ def evaluate_synthetic(pred, n=24, size=(384, 512)):
     return summarise(synthetic_rows(pred, n, VAL_SEED, size))
 
 
-def fit_scale(pred, n=24, size=(384, 512), coverage=0.92):
-    """Sigma factor so that |err| <= 3 sigma on ``coverage`` of calibration-scene pixels."""
-    rows = synthetic_rows(pred, n, CALIB_SEED, size, sigma_scale=1.0)
+def fit_scale(pred, n=24, size=(384, 512), coverage=0.92, kitti=None):
+    """Sigma factor so that |err| <= 3 sigma on ``coverage`` of calibration pixels.
+
+    The calibration pixels are ``n`` synthetic scenes (seed CALIB_SEED), or, with ``kitti`` (a KITTI
+    2015 folder), every frame there: real data in neither training nor the Middlebury evaluation.
+    The shipped model uses KITTI because a synthetic fit under-covers real scenes.
+    """
+    if kitti:
+        ds, rows = KITTI2015(kitti), []
+        for k in range(len(ds)):
+            left, right, gt = ds.read(k)
+            rows.append(stereo_metrics(*pred(left, right, sigma_scale=1.0), gt))
+    else:
+        rows = synthetic_rows(pred, n, CALIB_SEED, size, sigma_scale=1.0)
     err = np.concatenate([r["err"] for r in rows])
     sig = np.concatenate([r["sig"] for r in rows])
     return fit_sigma_scale(err, sig, coverage=coverage)
@@ -123,12 +134,16 @@ def evaluate_cli(opts):
     if opts.fit_sigma:
         if pred.model is None:
             raise ValueError("--fit-sigma needs a checkpoint (.pt), not an ONNX file")
-        scale = fit_scale(pred, opts.synth_scenes, tuple(opts.size))
+        kitti = opts.fit_sigma_on[len("kitti:"):] if opts.fit_sigma_on.startswith("kitti:") else None
+        if not kitti and opts.fit_sigma_on != "synth":
+            raise ValueError(f"--fit-sigma-on must be synth or kitti:PATH, got {opts.fit_sigma_on!r}")
+        scale = fit_scale(pred, max(opts.synth_scenes, 1), tuple(opts.size), kitti=kitti)
         pred.sigma_scale = scale
         pred.state["sigma_scale"] = scale
         out = opts.model[:-3] + ".calibrated.pt"
         torch.save(pred.state, out)
         result["sigma_scale"] = scale
+        result["sigma_fit_on"] = opts.fit_sigma_on
         print(f"sigma scale {scale:.4f} -> {out}")
     if opts.synth_scenes > 0:
         result["synthetic"] = evaluate_synthetic(pred, opts.synth_scenes, tuple(opts.size))

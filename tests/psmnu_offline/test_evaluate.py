@@ -41,3 +41,21 @@ def test_metrics_and_sigma_fit():
     assert m["bad2"] == pytest.approx(100 / 3) and m["cov3"] == pytest.approx(200 / 3)
     s = fit_sigma_scale(m["err"], m["sig"], coverage=0.99)
     assert np.mean(m["err"] <= 3 * s * m["sig"]) >= 0.99
+
+
+def test_sigma_fit_on_kitti_frames(shared_data):
+    """The KITTI calibration fit equals the coverage quantile of |err| / (3 sigma) over its frames."""
+    from psmnu.data import KITTI2015
+    from psmnu.evaluate import fit_scale
+    root = shared_data / "kitti2015"
+    pred = _Constant((64, 192))
+    scale = fit_scale(pred, kitti=str(root), coverage=0.92)
+    ds = KITTI2015(str(root))
+    ratios = []
+    for k in range(len(ds)):
+        left, right, gt = ds.read(k)
+        disp, sigma = pred(left, right, sigma_scale=1.0)
+        ok = np.isfinite(gt)
+        ratios.append(np.abs(disp[ok] - gt[ok]) / (3 * sigma[ok]))
+    assert scale == pytest.approx(np.quantile(np.concatenate(ratios), 0.92, method="higher"))
+    assert pred.sigma_scale == 1.5  # the fit itself does not change the predictor

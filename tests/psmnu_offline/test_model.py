@@ -62,3 +62,17 @@ def test_concat_volume_matches_shift_definition():
         assert torch.equal(vol[:, :2, d, :, d:], left[..., d:])
         assert torch.equal(vol[:, 2:, d, :, d:], right[..., : 9 - d])
         assert float(vol[:, :, d, :, :d].abs().sum()) == 0.0
+
+
+
+@pytest.mark.parametrize("mode", ["full", "quarter"])
+def test_exported_regression_equals_eager_softmax(mode, monkeypatch):
+    """The written-out softmax of the exported graph gives torch's softmax-weighted means."""
+    from psmnu.model.regression import regress
+    torch.manual_seed(0)
+    vol = 20 * torch.randn(1, 2, 8, 4, 6)  # large scores: the max subtraction must keep it finite
+    eager = regress(vol, 32, (16, 24), mode)
+    monkeypatch.setattr(torch.onnx, "is_in_onnx_export", lambda: True)
+    exported = regress(vol, 32, (16, 24), mode)
+    for a, b in zip(exported, eager):
+        assert torch.isfinite(a).all() and torch.allclose(a, b, atol=1e-4)

@@ -7,6 +7,20 @@ import torch.nn.functional as F
 __all__ = ["regress"]
 
 
+def _softmax_parts(score):
+    """(unnormalised weights, their sum over axis 1) of the softmax over the disparity axis.
+
+    Exported graphs get the softmax written out and normalised after the sums: ONNX Softmax on a
+    non-last axis makes onnxruntime's CPU kernel transpose the whole volume twice, which cost the
+    paper config 2.2 of its 8.5 s at 384x512 (``bench/psmnu_profile.py``). torch eager keeps its
+    fused softmax, which is the faster of the two there.
+    """
+    if torch.onnx.is_in_onnx_export():
+        weight = torch.exp(score - score.amax(dim=1, keepdim=True))
+        return weight, weight.sum(dim=1)
+    return F.softmax(score, dim=1), 1.0
+
+
 def regress(volume: torch.Tensor, max_disparity: int, size, mode: str = "full"):
     """Turn a 2-channel classifier volume into disparity and delta = log(sigma^2) maps.
 
@@ -43,10 +57,10 @@ def regress(volume: torch.Tensor, max_disparity: int, size, mode: str = "full"):
     else:
         raise ValueError(f"mode must be 'full' or 'quarter', got {mode!r}")
     levels = vol.shape[2]
-    prob = F.softmax(vol[:, 0], dim=1)
+    weight, norm = _softmax_parts(vol[:, 0])
     disp_values = torch.arange(levels, dtype=vol.dtype, device=vol.device).view(1, levels, 1, 1)
-    disparity = (prob * disp_values).sum(dim=1) * scale
-    delta = (prob * vol[:, 1]).sum(dim=1)
+    disparity = (weight * disp_values).sum(dim=1) / norm * scale
+    delta = (weight * vol[:, 1]).sum(dim=1) / norm
     if mode == "quarter":
         both = torch.stack([disparity, delta], dim=1)
         both = F.interpolate(both, size=(size[0], size[1]), mode="bilinear", align_corners=False)
