@@ -5,6 +5,8 @@ onnxruntime uses 2 intra-op threads with spinning off, torch eager 2 threads, sa
 (runs/train.pid) is paused with SIGSTOP for the duration and resumed with SIGCONT.
 
     python bench/psmnu_infer.py --checkpoint runs/small/last.pt --sizes 384x512 768x1024 --precisions fp32 int8
+
+The paper configuration runs with random weights (its speed does not depend on them).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -62,7 +65,7 @@ def _measure(engine, path, h, w, repeats, threads):
 
 
 def _onnx_for(config, source, h, w, precision, cache):
-    """Export (once) the ONNX file for this configuration/size/precision; returns its path."""
+    """Export (once per run) the ONNX file for this configuration/size/precision; returns its path."""
     import torch
     from psmnu.export import export_onnx, load_trained
     from psmnu.model import build_model
@@ -87,7 +90,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--checkpoint", default=None, help="trained small checkpoint (else random weights)")
-    p.add_argument("--configs", nargs="+", default=["small"])
+    p.add_argument("--configs", nargs="+", default=["small", "paper"])
     p.add_argument("--sizes", nargs="+", default=["384x512", "768x1024"])
     p.add_argument("--precisions", nargs="+", default=["fp32", "int8"])
     p.add_argument("--repeats", type=int, default=3)
@@ -98,10 +101,9 @@ def main(argv=None):
     if opts.child:
         e, path, h, w, r, t = opts.child
         return _child(e, path, int(h), int(w), int(r), int(t))
-    cache = os.path.join(RESULTS, "onnx")
-    os.makedirs(cache, exist_ok=True)
     rows = []
-    with training_paused(opts.pause_pid_file) as paused:
+    # A fresh export each run: a cached file would hide changes to the model or the exporter.
+    with tempfile.TemporaryDirectory() as cache, training_paused(opts.pause_pid_file) as paused:
         if paused:
             print("paused the training process", file=sys.stderr)
         for config in opts.configs:
@@ -118,13 +120,19 @@ def main(argv=None):
                         r = {"error": f"{type(exc).__name__}: {str(exc)[:200]}"}
                     rows.append({"config": config, "size": size, "engine": "onnxruntime", "precision": prec, **r})
                     print(rows[-1], file=sys.stderr)
-    print(f"{'config':7s} {'size':9s} {'engine':12s} {'prec':5s} {'seconds':>8s} {'peak MB':>8s}")
+    torch_s = {(r["config"], r["size"]): r.get("seconds") for r in rows if r["engine"] == "torch"}
+    for r in rows:  # the peer is torch eager on the same configuration and input, same run
+        peer = torch_s.get((r["config"], r["size"]))
+        if "seconds" in r and peer:
+            r["x_torch"] = r["seconds"] / peer
+    print(f"{'config':7s} {'size':9s} {'engine':12s} {'prec':5s} {'seconds':>8s} {'x torch':>8s} {'peak MB':>8s}")
     for r in rows:
         if "error" in r:
             print(f"{r['config']:7s} {r['size']:9s} {r['engine']:12s} {r['precision']:5s}  error: {r['error']}")
         else:
+            ratio = f"{r['x_torch']:8.2f}" if "x_torch" in r else f"{'-':>8s}"
             print(f"{r['config']:7s} {r['size']:9s} {r['engine']:12s} {r['precision']:5s} "
-                  f"{r['seconds']:8.3f} {r['peak_rss_mb']:8.0f}")
+                  f"{r['seconds']:8.3f} {ratio} {r['peak_rss_mb']:8.0f}")
     write_json(opts.json, {"threads": opts.threads, "spinning": False,
                            "checkpoint": opts.checkpoint, "training_paused": paused,
                            "commit": commit(), "machine": machine(), "rows": rows})
