@@ -57,7 +57,9 @@ def _add_evaluate(sub):
     p.add_argument("--size", type=int, nargs=2, default=(384, 512), metavar=("H", "W"))
     p.add_argument("--synth-scenes", type=int, default=24)
     p.add_argument("--fit-sigma", action="store_true",
-                   help="fit a sigma scale (92%% of pixels within 3 sigma) and store it in <model>.calibrated.pt")
+                   help="fit a sigma scale and store it in <model>.calibrated.pt")
+    p.add_argument("--fit-coverage", type=float, default=0.95,
+                   help="share of calibration pixels to bring within 3 sigma (default 0.95)")
     p.add_argument("--fit-sigma-on", default="synth", metavar="synth|kitti:PATH",
                    help="calibration data for --fit-sigma: synthetic scenes (seed 998) or a KITTI 2015 folder")
     p.add_argument("--json", default=None, help="write the metrics here")

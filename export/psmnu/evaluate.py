@@ -109,7 +109,7 @@ def evaluate_synthetic(pred, n=24, size=(384, 512)):
     return summarise(synthetic_rows(pred, n, VAL_SEED, size))
 
 
-def fit_scale(pred, n=24, size=(384, 512), coverage=0.92, kitti=None):
+def fit_scale(pred, n=24, size=(384, 512), coverage=0.95, kitti=None):
     """Sigma factor so that |err| <= 3 sigma on ``coverage`` of calibration pixels.
 
     The calibration pixels are ``n`` synthetic scenes (seed CALIB_SEED), or, with ``kitti`` (a KITTI
@@ -137,13 +137,13 @@ def evaluate_cli(opts):
         kitti = opts.fit_sigma_on[len("kitti:"):] if opts.fit_sigma_on.startswith("kitti:") else None
         if not kitti and opts.fit_sigma_on != "synth":
             raise ValueError(f"--fit-sigma-on must be synth or kitti:PATH, got {opts.fit_sigma_on!r}")
-        scale = fit_scale(pred, max(opts.synth_scenes, 1), tuple(opts.size), kitti=kitti)
+        scale = fit_scale(pred, max(opts.synth_scenes, 1), tuple(opts.size), opts.fit_coverage, kitti)
         pred.sigma_scale = scale
         pred.state["sigma_scale"] = scale
         out = opts.model[:-3] + ".calibrated.pt"
         torch.save(pred.state, out)
         result["sigma_scale"] = scale
-        result["sigma_fit_on"] = opts.fit_sigma_on
+        result["sigma_fit_on"], result["sigma_fit_coverage"] = opts.fit_sigma_on, opts.fit_coverage
         print(f"sigma scale {scale:.4f} -> {out}")
     if opts.synth_scenes > 0:
         result["synthetic"] = evaluate_synthetic(pred, opts.synth_scenes, tuple(opts.size))
