@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -57,27 +58,18 @@ def _group_torch(name, rank):
 
 
 def _onnx_profile(path, left, right, repeats, threads):
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+    from psmnu.export import ort_session
     feeds = {"left": left, "right": right}
-    sess.run(None, feeds)  # warm-up outside the profile
-    so.enable_profiling = True
     with tempfile.TemporaryDirectory() as tmp:
-        so.profile_file_prefix = os.path.join(tmp, "ort")
-        sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
-        sess.run(None, feeds)
+        sess = ort_session(path, threads, profile_prefix=os.path.join(tmp, "ort"))
+        sess.run(None, feeds)  # warm-up: profiled too, and counted in the per-run average below
         runs = []
         for _ in range(repeats):
-            import time
             t = time.perf_counter()
             sess.run(None, feeds)
             runs.append(time.perf_counter() - t)
-        events = json.load(open(sess.end_profiling()))
+        with open(sess.end_profiling()) as f:
+            events = json.load(f)
     per = collections.Counter()
     ops = collections.Counter()
     for e in events:
@@ -89,12 +81,11 @@ def _onnx_profile(path, left, right, repeats, threads):
         rank = len(next(iter(shapes[0].values()), [])) if shapes and shapes[0] else 0
         per[_group_onnx(op, rank)] += e["dur"] * 1e-6
         ops[op] += e["dur"] * 1e-6
-    n = repeats + 1  # the profiled warm-up run counts too
+    n = repeats + 1
     return {k: v / n for k, v in per.items()}, {k: v / n for k, v in ops.most_common(8)}, float(np.median(runs))
 
 
 def _torch_profile(model, left, right, repeats, threads):
-    import time
     import torch
     from torch.profiler import ProfilerActivity, profile
     torch.set_num_threads(threads)

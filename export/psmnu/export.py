@@ -82,8 +82,9 @@ def export_onnx(model, path, size=(384, 512), opset=18, metadata=None):
     return path
 
 
-def ort_session(path, threads=2, providers=("CPUExecutionProvider",)):
-    """An onnxruntime session with ``threads`` intra-op threads and spinning off (shared CPU)."""
+def ort_session(path, threads=2, providers=("CPUExecutionProvider",), profile_prefix=None):
+    """An onnxruntime session with ``threads`` intra-op threads and spinning off (shared CPU);
+    with ``profile_prefix`` it records a per-node profile (``end_profiling()`` gives its file)."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -91,6 +92,9 @@ def ort_session(path, threads=2, providers=("CPUExecutionProvider",)):
     so.inter_op_num_threads = 1
     so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if profile_prefix:
+        so.enable_profiling = True
+        so.profile_file_prefix = profile_prefix
     return ort.InferenceSession(path, so, providers=list(providers))
 
 

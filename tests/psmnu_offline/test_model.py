@@ -64,7 +64,6 @@ def test_concat_volume_matches_shift_definition():
         assert float(vol[:, :, d, :, :d].abs().sum()) == 0.0
 
 
-
 @pytest.mark.parametrize("mode", ["full", "quarter"])
 def test_exported_regression_equals_eager_softmax(mode, monkeypatch):
     """The written-out softmax of the exported graph gives torch's softmax-weighted means."""
