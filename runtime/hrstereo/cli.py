@@ -86,6 +86,9 @@ def _add_pipeline_options(p, guide=True):
     g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
                    help="any stage parameter, e.g. occlusion_sigma=12 (repeatable)")
+    g.add_argument("--min-confidence", type=float, default=None, metavar="P",
+                   help="pixels whose confidence P(|err| <= 1 px) is below P are invalid (default "
+                   "0.45; 0 keeps every matched pixel)")
     g.add_argument("--ply", action="store_true", help="also write a coloured point cloud")
     _add_matcher_options(p)
 
@@ -94,6 +97,8 @@ def _pipeline_params(args):
     params = _matcher_kw(args)
     if args.threads is not None:
         params["threads"] = args.threads
+    if args.min_confidence is not None:
+        params["min_confidence"] = args.min_confidence
     params.update(dict(args.param))
     return params
 
@@ -109,9 +114,12 @@ def cmd_demo(args):
                  ply=not args.no_ply, **_pipeline_params(args))
     for stage, sec in s["timings_s"].items():
         _log.info("  %-14s %8.3f s", stage, sec)
-    _log.info("%dx%d with a %s guide: %.1f s; %.2f%% valid, bad2 %.2f%%, avgErr %.3f px; wrote %s",
-              *s["size"], s["guide"], s["seconds"], s["valid_pct"], s["bad2_pct"] or 0,
-              s["avg_err_px"] or 0, args.out)
+    dense = s["dense_errors"]
+    _log.info("%dx%d with a %s guide: %.1f s; at min_confidence %g: %.2f%% valid, bad2 %.2f%%, "
+              "avgErr %.3f px (every match: %.2f%% valid, bad2 %.2f%%, avgErr %.3f px); wrote %s",
+              *s["size"], s["guide"], s["seconds"], s["min_confidence"], s["valid_pct"],
+              s["bad2_pct"] or 0, s["avg_err_px"] or 0, dense["valid_pct"],
+              dense["bad2_pct"] or 0, dense["avg_err_px"] or 0, args.out)
     return 0
 
 

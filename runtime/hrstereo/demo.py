@@ -87,6 +87,7 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
                         cx1=(w - 1) / 2, baseline=_DEMO_BASELINE, width=w, height=h)
     r = pipe.process(scene.left, scene.right, calib)
     errs = errors_against(r.disparity, scene.disparity)
+    errs_dense = errors_against(r.disparity_dense, scene.disparity)
     errs_guide = errors_against(r.y, scene.disparity)
     write_rgb_png(out / "left.png", scene.left)
     write_rgb_png(out / "right.png", scene.right)
@@ -96,6 +97,7 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
                   *point_cloud(depth(scene.disparity_visible, calib), calib, scene.left))
     summary = {"size": [w, h], "seed": seed, "guide": kind, "scene_s": round(t_scene, 3),
                "seconds": round(r.timings["total"], 3), **errs,
+               "min_confidence": r.meta["min_confidence"], "dense_errors": errs_dense,
                "guide_errors": errs_guide,
                "timings_s": {k: round(v, 4) for k, v in r.timings.items()}}
     side = write_outputs(out, r, scene.left, params=pipe.describe(), ply=ply,

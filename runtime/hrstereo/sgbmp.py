@@ -195,7 +195,8 @@ class SGBMP:
             winner), ``curvature`` (``S[d-1] + S[d+1] - 2 S[d]``, 0 at a band edge) and
             ``lr_diff`` (whole-disparity left-right disagreement, -1 where the right view has no
             winner); float32, NaN where a pixel has no band. Costs are in S's units (they grow
-            with ``paths``, ``P1``/``P2`` and ``cost_scale``).
+            with ``paths``, ``P1``/``P2`` and ``cost_scale``). ``lo``, ``hi``: the bands searched
+            (int32, as :meth:`ranges`).
         """
         return self._run(left, right, y, sigma, evidence=True)
 
@@ -209,6 +210,8 @@ class SGBMP:
             y, sigma = _check_guide(y, sigma, (h, w))
         lo, hi = self.ranges(h, w, y, sigma)
         fixed, ev = self._match(left8, right8, lo, hi, y, sigma, guided, evidence)
+        if ev is not None:
+            ev.update(lo=lo, hi=hi)
         return self._postfilter(fixed), ev
 
     def ranges(self, h, w, y=None, sigma=None):

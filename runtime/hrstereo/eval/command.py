@@ -71,22 +71,27 @@ def main(args):
     from .datasets import open_cases
     from .figures import GridFigure, write_png
     from .report import FILES, write_report
+    from .confidence_report import ConfidenceSummary
     from .runner import evaluate
 
     out = Path(args.report)
     options = {"model": args.model, "threads": args.threads}
-    rows, built, grid = [], {}, None
+    rows, built, grid, curves = [], {}, None, {}
     if args.data is not None:
         source = _select(open_cases(args.data), args.cases)
         built = registry.build(args.methods, **options)
         grid = GridFigure(list(built), args.tile_width)
         (out / "figures").mkdir(parents=True, exist_ok=True)
 
-        def draw(case, disparities, case_rows):
+        confidence = ConfidenceSummary()
+
+        def draw(case, predictions, case_rows):
             notes = {r["method"]: f"{r['method']} b1 {r['bad1']:.1f} inv {r['invalid']:.1f}"
                      for r in case_rows if r["mask"] == "all"}
+            disparities = {n: p.disparity for n, p in predictions.items()}
             write_png(out / "figures" / f"{case.name}.png",
                       grid.row(case.name, case.left, case.gt, disparities, notes))
+            confidence.add(case, predictions, case_rows)
 
         _log.info("%s: %d %s cases, methods %s", args.data, len(source), source.kind,
                   ", ".join(built))
@@ -94,6 +99,7 @@ def main(args):
                                  file=sys.stderr, disable=args.quiet or None)
         rows = evaluate(source, built, progress=bar, warmup=not args.no_warmup, on_case=draw)
         write_png(out / FILES["grid"], grid.image())
+        curves = confidence.write(out)
     realworld = []
     if args.realworld:
         from .methods import make_pipeline
@@ -103,7 +109,7 @@ def main(args):
             realworld.append(run_realworld(folder, out / "realworld", pipe,
                                            warmup=not args.no_warmup))
     meta = {"data": args.data, "model": _model_info(args.model), "methods_run": list(built),
-            "cases": list(dict.fromkeys(r["scene"] for r in rows))}
+            "cases": list(dict.fromkeys(r["scene"] for r in rows)), **curves}
     write_report(out, rows, methods={n: m for n, (m, _) in built.items()}, meta=meta,
                  grid_written=grid is not None, realworld=realworld)
     _log.info("report in %s (open %s)", out, out / FILES["html"])

@@ -70,6 +70,18 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
                      "TURBO; black = no prediction) and error (0 to 4 px, VIRIDIS; white = no "
                      "prediction, black = no ground truth).</p>"
                      f'<a href="{esc(grid)}"><img src="{esc(grid)}" alt="figure grid"></a>')
+    figs = meta.get("confidence_figures")
+    if figs:
+        parts.append("<h2>Confidence</h2><p>Sparsification: each method's most confident "
+                     "pixels kept at a growing density (% of the pixels with ground truth), "
+                     "with the kept pixels' avgErr and bad2 (% of the kept); grey dashed: the "
+                     "oracle (pixels sorted by their true error); crosses: OpenCV's operating "
+                     "points. First row: the mean over the cases. Reliability: predicted "
+                     "P(|err| &lt;= 1 px) against the observed frequency per bin (% = the bin's "
+                     "share of the pixels), one panel per method. Areas under the curves are in "
+                     "results.json (<code>sparsification</code>).</p>"
+                     f'<img src="{esc(figs["sparsification"])}" alt="sparsification curves">'
+                     f'<p><img src="{esc(figs["reliability"])}" alt="reliability diagram"></p>')
     if realworld:
         parts.append("<h2>Real-world pairs (no ground truth)</h2>")
         for r in realworld:

@@ -1,7 +1,8 @@
 """The stereo methods ``hrstereo eval`` compares, by name.
 
 A method is registered with a *factory*: ``factory(**options) -> run`` where
-``run(left, right, num_disparities)`` returns an (H, W) float32 disparity, NaN = no prediction.
+``run(left, right, num_disparities)`` returns an (H, W) float32 disparity, NaN = no prediction,
+or a :class:`Prediction` that adds a confidence (for the sparsification curves).
 Options are what every factory is offered (``model``, ``threads``); a factory takes the ones it
 uses and ignores the rest (``**_``). Methods that are given the ground truth (``needs_gt``, for
 tests and sanity checks) are called ``run(left, right, num_disparities, gt=gt)``.
@@ -24,7 +25,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
-__all__ = ["METHODS", "PAPER_SGBM", "Method", "build", "register", "search_range",
+__all__ = ["METHODS", "PAPER_SGBM", "Method", "Prediction", "build", "register", "search_range",
            "sgbm_disparity"]
 
 #: The paper's StereoSGBM parameters (Fig. 5 caption), in OpenCV's own spelling.
@@ -42,6 +43,16 @@ class Method:
     factory: Callable
     dense: bool = False
     needs_gt: bool = False
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What a method with a confidence returns: the disparity it is scored on, the confidence of
+    every matched pixel and the matched pixels' disparities (``dense``)."""
+
+    disparity: np.ndarray
+    confidence: np.ndarray | None = None
+    dense: np.ndarray | None = None
 
 
 #: Every registered method, by name, in registration order.
@@ -165,6 +176,10 @@ def _psmnu(model=None, threads=None, guide=None, **_):
     return run
 
 
+def _prediction(result):
+    return Prediction(result.disparity, result.confidence, result.disparity_dense)
+
+
 def _ranged(model, threads, guide, **params):
     """The pipeline searching the case's range (the OpenCV methods get the same one); the model
     is loaded once and shared by the per-case pipelines."""
@@ -173,11 +188,12 @@ def _ranged(model, threads, guide, **params):
 
     def run(left, right, num_disparities):
         pipe = Pipeline(guide=guide, num_disparities=search_range(num_disparities), **params)
-        return pipe.process(left, right).disparity
+        return _prediction(pipe.process(left, right))
     return run
 
 
-@register("sgbmp", "the whole pipeline: PSMNU guidance, occlusion, guided filter, PPSR, SGBMP")
+@register("sgbmp", "the whole pipeline: PSMNU guidance, occlusion, guided filter, PPSR, SGBMP, "
+          "the default confidence threshold")
 def _sgbmp(model=None, threads=None, guide=None, **_):
     return _ranged(model, threads, guide)
 
@@ -198,17 +214,27 @@ def _sgbmp_coarse(**_):
     return run
 
 
-@register("sgbmp-fused", "the whole pipeline with PSMNU and the coarse guide fused by their sigmas")
-def _sgbmp_fused(model=None, threads=None, guide=None, **_):
+def _fused(model, threads, guide, **params):
     from ..guidance import CoarseGuide, FusedGuide
     from ..pipeline import Pipeline
     psmnu = guide if guide is not None else _psmnu_guide(model, threads)
 
     def run(left, right, num_disparities):
-        num = int(num_disparities)
-        pipe = Pipeline(guide=FusedGuide(psmnu, CoarseGuide(num)), num_disparities=num)
-        return pipe.process(left, right).disparity
+        num = search_range(num_disparities)
+        pipe = Pipeline(guide=FusedGuide(psmnu, CoarseGuide(num)), num_disparities=num, **params)
+        return _prediction(pipe.process(left, right))
     return run
+
+
+@register("sgbmp-fused", "the whole pipeline with the default guide (PSMNU and the coarse guide "
+          "fused by their sigmas), the default confidence threshold")
+def _sgbmp_fused(model=None, threads=None, guide=None, **_):
+    return _fused(model, threads, guide)
+
+
+@register("sgbmp-dense", "as sgbmp-fused, every matched pixel (min_confidence 0)")
+def _sgbmp_dense(model=None, threads=None, guide=None, **_):
+    return _fused(model, threads, guide, min_confidence=0)
 
 
 @register("gt", "the ground truth itself (a check: scores 0)", dense=True, needs_gt=True)

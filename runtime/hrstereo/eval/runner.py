@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from .methods import Prediction
 from .metrics import MASKS, METRIC_KEYS, disparity_metrics
 
 _log = logging.getLogger(__name__)
@@ -22,21 +23,28 @@ def _run(method, run, case):
 
 
 def run_method(method, run, case):
-    """``(disparity, seconds)`` of one method on one case; checks what the method returned.
+    """``(Prediction, seconds)`` of one method on one case; checks what the method returned.
 
     Raises
     ------
     ValueError
-        If the method returns anything but an (H, W) float disparity of the case's size.
+        If the method returns anything but an (H, W) float disparity of the case's size (alone
+        or in a Prediction).
     """
     t0 = time.perf_counter()
-    d = _run(method, run, case)
+    out = _run(method, run, case)
     seconds = time.perf_counter() - t0
-    if not isinstance(d, np.ndarray) or d.shape != case.gt.shape or d.dtype.kind != "f":
-        raise ValueError(f"method {method.name} returned {type(d).__name__} "
-                         f"{getattr(d, 'shape', '')} {getattr(d, 'dtype', '')} for {case.name}; "
-                         f"expected an {case.gt.shape} float disparity")
-    return d.astype(np.float32, copy=False), seconds
+    pred = out if isinstance(out, Prediction) else Prediction(out)
+    for name in ("disparity", "confidence", "dense"):
+        a = getattr(pred, name)
+        if a is None and name != "disparity":
+            continue
+        if not isinstance(a, np.ndarray) or a.shape != case.gt.shape or a.dtype.kind != "f":
+            raise ValueError(f"method {method.name} returned a {name} of {type(a).__name__} "
+                             f"{getattr(a, 'shape', '')} {getattr(a, 'dtype', '')} for "
+                             f"{case.name}; expected an {case.gt.shape} float array")
+    return Prediction(pred.disparity.astype(np.float32, copy=False), pred.confidence,
+                      pred.dense), seconds
 
 
 def score(case, method_name, disparity, seconds):
@@ -68,7 +76,7 @@ def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
         Run each method once on the first case before timing it, so one-time costs (model
         session start, first allocations) stay out of the time column.
     on_case : callable, optional
-        ``on_case(case, {name: disparity}, rows)`` after each case, with that case's rows
+        ``on_case(case, {name: Prediction}, rows)`` after each case, with that case's rows
         (figures are drawn from it, so the disparities of earlier cases need not be kept).
 
     Returns
@@ -83,9 +91,9 @@ def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
         for name, (method, run) in methods.items():
             if warmup and i == 0:
                 run_method(method, run, case)
-            d, seconds = run_method(method, run, case)
-            out[name] = d
-            mine.extend(score(case, name, d, seconds))
+            pred, seconds = run_method(method, run, case)
+            out[name] = pred
+            mine.extend(score(case, name, pred.disparity, seconds))
             _log.debug("%s %s: %.2f s", case.name, name, seconds)
         rows.extend(mine)
         if on_case is not None:

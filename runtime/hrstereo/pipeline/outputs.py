@@ -26,8 +26,9 @@ _log = logging.getLogger(__name__)
 MASK_ON = 255
 SIDECAR = "result.json"
 FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sigma.pfm",
-         "valid": "valid.png", "occlusion": "occlusion.png", "depth_png": "depth.png",
-         "depth": "depth.pfm", "cloud": "cloud.ply"}
+         "valid": "valid.png", "occlusion": "occlusion.png", "confidence": "confidence.pfm",
+         "confidence_preview": "confidence.png", "dense": "disparity_dense.pfm",
+         "depth_png": "depth.png", "depth": "depth.pfm", "cloud": "cloud.ply"}
 
 
 def _write_mask(path, mask):
@@ -50,7 +51,9 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     """Write a :class:`Result` as files in ``folder`` (created); returns the sidecar dict.
 
     Files: ``disparity.pfm`` (inf = invalid), ``disparity.png`` (preview), ``sigma.pfm``,
-    ``valid.png`` and ``occlusion.png`` (255 = yes), and with a calibration ``depth.png``
+    ``valid.png`` and ``occlusion.png`` (255 = yes), ``confidence.pfm`` (every matched pixel,
+    inf where none) and its preview ``confidence.png``, ``disparity_dense.pfm`` (every matched
+    pixel, only when the confidence threshold removed some), and with a calibration ``depth.png``
     (uint16 mm, 0 = invalid), ``depth.pfm`` (float32 m) and, if ``ply``, ``cloud.ply`` (valid
     pixels, coloured from ``left``); then ``result.json``.
 
@@ -80,6 +83,14 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     _write_mask(out / FILES["valid"], valid)
     _write_mask(out / FILES["occlusion"], result.occlusion)
     written = ["disparity", "preview", "sigma", "valid", "occlusion"]
+    if result.confidence is not None:
+        write_pfm(out / FILES["confidence"], result.confidence)
+        write_disparity_preview(out / FILES["confidence_preview"], result.confidence, 1.0)
+        written += ["confidence", "confidence_preview"]
+    dense = result.disparity_dense
+    if dense is not None and dense is not d:
+        write_pfm(out / FILES["dense"], dense)
+        written.append("dense")
     calib = result.calibration
     if result.depth is not None:
         write_depth_png(out / FILES["depth_png"], result.depth)
@@ -98,9 +109,14 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "size": [int(d.shape[1]), int(d.shape[0])],
         "num_disparities": result.num_disparities,
         "valid_pct": round(100.0 * float(valid.mean()), 3),
+        "confidence": {"min_confidence": result.meta.get("min_confidence"),
+                       "kept_pct": round(100.0 * result.meta.get("confidence_kept", 1.0), 3),
+                       "dense_valid_pct": round(100.0 * float(np.isfinite(
+                           d if dense is None else dense).mean()), 3)},
         "occlusion_pct": round(100.0 * float(result.occlusion.mean()), 3),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
-        "guide": dict(result.meta),
+        "guide": {k: v for k, v in result.meta.items()
+                  if k not in ("min_confidence", "confidence_kept")},
         "write_s": None,
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},

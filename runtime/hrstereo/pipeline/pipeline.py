@@ -1,5 +1,5 @@
 """The whole pipeline in the paper's order: guidance -> up-sampling -> occlusion proposal ->
-guided filter -> PPSR -> SGBMP -> depth."""
+guided filter -> PPSR -> SGBMP -> confidence -> depth."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
 from ..sgbmp import SGBMP
+from .confidence import ConfidenceParams, apply_threshold, confidence
 from .depth import DepthParams, depth
 from .guidance import GuidanceParams, guidance, make_guide
 from .guided_filter import GuidedFilterParams, guided_filter
@@ -25,7 +26,7 @@ _log = logging.getLogger(__name__)
 #: Stage parameter classes, in pipeline order; their field names are all distinct.
 STAGES = {"load": LoadParams, "guidance": GuidanceParams, "upsample": UpsampleParams,
           "occlusion": OcclusionParams, "guided_filter": GuidedFilterParams, "ppsr": PPSRParams,
-          "depth": DepthParams}
+          "confidence": ConfidenceParams, "depth": DepthParams}
 _SGBMP_FIELDS = tuple(f.name for f in dataclasses.fields(SGBMP))
 
 
@@ -36,7 +37,13 @@ class Result:
     Attributes
     ----------
     disparity : (H, W) float32 ndarray
-        SGBMP's output, full resolution, NaN = invalid.
+        Full resolution, NaN = invalid: SGBMP's output less the pixels whose confidence is below
+        ``min_confidence``.
+    disparity_dense : (H, W) float32 ndarray
+        SGBMP's output, every matched pixel (the same array as ``disparity`` when
+        ``min_confidence`` is 0).
+    confidence : (H, W) float32 ndarray
+        P(|err| <= 1 px) of every matched pixel, in [0, 1]; NaN where ``disparity_dense`` is NaN.
     y, sigma : (H, W) float32 ndarray
         The guide after up-sampling and the guided filter (sigma as given to SGBMP).
     occlusion : (H, W) bool ndarray
@@ -47,6 +54,8 @@ class Result:
         Seconds per stage, and ``total``.
     num_disparities : int
         The search range SGBMP was built with.
+    evidence : dict or None
+        SGBMP's evidence (:meth:`SGBMP.compute_evidence`), only when asked for.
     """
 
     disparity: np.ndarray
@@ -58,6 +67,9 @@ class Result:
     num_disparities: int
     calibration: object = None
     meta: dict = field(default_factory=dict)
+    disparity_dense: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    evidence: dict | None = None
 
 
 class Pipeline:
@@ -134,7 +146,7 @@ class Pipeline:
         out["guide"] = getattr(self.guide, "name", type(self.guide).__name__)
         return out
 
-    def process(self, left, right, calib=None):
+    def process(self, left, right, calib=None, *, keep_evidence=False):
         """Disparity (and depth, with ``calib``) of one rectified pair.
 
         Parameters
@@ -142,6 +154,8 @@ class Pipeline:
         left, right : (H, W[, 3]) uint8 or uint16 ndarray
             Rectified views, RGB or grey.
         calib : Calibration, optional
+        keep_evidence : bool
+            Return SGBMP's evidence in ``Result.evidence`` (for fitting the confidence).
 
         Returns
         -------
@@ -183,13 +197,22 @@ class Pipeline:
                       self.params["ppsr"].max_mean_band, cap, m.max_band)
             m = dataclasses.replace(m, max_band=cap)
         lap("ppsr")
-        d = m.compute(left, right, y=y, sigma=sigma); lap("sgbmp")
+        dense, ev = m.compute_evidence(left, right, y=y, sigma=sigma); lap("sgbmp")
+        conf = confidence(left, dense, ev, y, sigma, occ)
+        d = apply_threshold(dense, conf, self.params["confidence"].min_confidence)
+        if not keep_evidence:
+            ev = None
+        lap("confidence")
         z = None
         if calib is not None:
             z = depth(d, calib, self.params["depth"]); lap("depth")
         t["total"] = time.perf_counter() - t0
         _log.debug("pipeline %dx%d: %s", shape[1], shape[0],
                    ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
+        kept = np.isfinite(d).sum() / max(1, np.isfinite(dense).sum())
         return Result(d, y, sigma, occ, z, t, m.num_disparities, calib,
                       {"scale": low.scale, "guide_max_disparity": low.max_disparity,
-                       "mean_band": mean_band, "max_band": m.max_band})
+                       "mean_band": mean_band, "max_band": m.max_band,
+                       "min_confidence": self.params["confidence"].min_confidence,
+                       "confidence_kept": float(kept)},
+                      dense, conf, ev)

@@ -1,11 +1,12 @@
 """Stage 6a, PPSR: the per-pixel search range ``y +- lambda_b * sigma`` that SGBMP searches.
 
-Inside the occlusion proposal the guide is not trusted. We *widen the range* there rather than
-drop the prior: sigma is raised to at least ``occlusion_sigma``. SGBMP's prior weight
-``1 - lambda_s * exp(-lambda_d * |d - y| / sigma)`` flattens as sigma grows, so the same change
-also makes the prior nearly flat there (a 16 px sigma leaves a pull of at most 0.3% per px),
-and it needs no per-pixel switch in the matcher. Occluded pixels have no true match; their
-result is whatever survives SGBMP's left-right check, as in OpenCV.
+Inside the occlusion proposal the guide is not trusted, and there are two ways to treat it.
+``occlusion_sigma`` > 0 *widens the range* there: sigma is raised to at least that value, which
+also flattens SGBMP's prior (``1 - lambda_s * exp(-lambda_d * |d - y| / sigma)``), so no
+per-pixel switch is needed in the matcher. The default, 0, leaves the range as the guide gave it
+and leaves the occluded pixels to the confidence stage, which knows the proposal: measured on the
+confidence's fitting pairs (ETH3D and generated scenes) and on MiddEval3 trainingQ, widening made
+more wrong matches inside the occlusions than it found right ones (README, "Confidence").
 
 A memory and time budget. SGBMP stores two 16-bit costs per band entry, so its memory and time
 follow the total band width: a guide that is unsure everywhere (sigma of 20+ px, an early or
@@ -24,11 +25,11 @@ from ._params import StageParams, check_number
 
 @dataclass(frozen=True)
 class PPSRParams(StageParams):
-    """``occlusion_sigma`` (px): sigma floor inside the occlusion proposal (3 sigma = 48 px
-    with the default; SGBMP caps a band at ``max_band`` = 128). ``min_sigma`` (px): sigma floor
+    """``occlusion_sigma`` (px): sigma floor inside the occlusion proposal (0: none; 16 gives
+    3 sigma = 48 px; SGBMP caps a band at ``max_band`` = 128). ``min_sigma`` (px): sigma floor
     everywhere, so a very confident guide still leaves a few disparities for sub-pixel fitting."""
 
-    occlusion_sigma: float = 16.0
+    occlusion_sigma: float = 0.0
     min_sigma: float = 0.5
     #: mean band entries per pixel at most (None: no budget). SGBMP needs ~4.1 bytes per entry
     #: plus ~0.7 GB at 4112x3008, so 40 keeps the whole pipeline near 2.7 GB there.

@@ -1,0 +1,82 @@
+"""The confidence part of an eval report: sparsification curves per case and for the mean, the
+reliability diagram, and their entries in results.json.
+
+Only methods whose run returns a :class:`~hrstereo.eval.methods.Prediction` with a confidence
+take part. OpenCV SGBM and SGBMUR, where they were run, are drawn as operating points.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .figures import write_png
+from .sparsification import auc, curve, mean_curve, plot_curves, plot_reliability, reliability
+
+#: Figures of the report, relative to its folder.
+FIGURES = {"sparsification": "figures/sparsification.png",
+           "reliability": "figures/reliability.png"}
+#: OpenCV methods drawn as operating points, where they were run.
+MARKERS = ("sgbm", "sgbmur")
+
+
+class ConfidenceSummary:
+    """Collects one case at a time (:meth:`add`), then writes the figures (:meth:`write`)."""
+
+    def __init__(self):
+        self.curves = {}    # case -> {method: curve}
+        self.markers = {}   # case -> {method: (density, avgErr, bad2 of kept)}
+        self.pixels = {}    # method -> ([confidence], [ok])
+
+    def add(self, case, predictions, rows):
+        mine = {}
+        for name, p in predictions.items():
+            if p.confidence is None:
+                continue
+            dense = p.dense if p.dense is not None else p.disparity
+            mine[name] = curve(dense, p.confidence, case.gt, case.mask, case.num_disparities)
+            known = np.isfinite(case.gt) & np.isfinite(dense)
+            if case.mask is not None:
+                known &= case.mask > 0
+            err = np.abs(np.clip(dense[known], 0, case.num_disparities) - case.gt[known])
+            conf, ok = self.pixels.setdefault(name, ([], []))
+            conf.append(p.confidence[known].astype(np.float32))
+            ok.append(err <= 1)
+        if not mine:
+            return
+        self.curves[case.name] = mine
+        self.markers[case.name] = {
+            r["method"]: (100.0 - r["invalid"], r["avgErr"],
+                          100.0 * r["bad2"] / max(100.0 - r["invalid"], 1e-9))
+            for r in rows if r["mask"] == "all" and r["method"] in MARKERS}
+
+    def write(self, out):
+        """Write the figures into ``out``; returns results.json's entries (empty without a
+        method with a confidence)."""
+        if not self.curves:
+            return {}
+        methods = list(next(iter(self.curves.values())))
+        mean = {m: mean_curve([c[m] for c in self.curves.values()]) for m in methods}
+        marks = {}
+        for name in MARKERS:
+            pts = [mk[name] for mk in self.markers.values() if name in mk]
+            if pts:
+                marks[name] = tuple(float(np.mean([p[i] for p in pts])) for i in range(3))
+        rows = [("mean", mean, marks)] + [(case, c, self.markers[case])
+                                           for case, c in self.curves.items()]
+        write_png(out / FIGURES["sparsification"], plot_curves(rows))
+        bins = {m: reliability(np.concatenate(c), np.concatenate(o))
+                for m, (c, o) in self.pixels.items()}
+        panels = [plot_reliability(b) for b in bins.values()]
+        write_png(out / FIGURES["reliability"], np.concatenate(panels, axis=1))
+
+        def areas(c):
+            return {"auc_avgErr": auc(c["avgErr"]), "auc_bad2": auc(c["bad2"]),
+                    "oracle_auc_avgErr": auc(c["oracle_avgErr"]),
+                    "oracle_auc_bad2": auc(c["oracle_bad2"]),
+                    "dense_density": c["dense_density"]}
+
+        sparsification = {m: {"mean": {**areas(mean[m]), "curve": mean[m]},
+                              "cases": {case: {**areas(c[m]), "curve": c[m]}
+                                        for case, c in self.curves.items()}}
+                          for m in methods}
+        return {"sparsification": sparsification, "reliability": bins,
+                "confidence_figures": dict(FIGURES)}

@@ -1,0 +1,219 @@
+"""How good a confidence is: sparsification curves and reliability, with their plots.
+
+A *sparsification curve* keeps a method's most confident pixels at a growing density (the share
+of the pixels with ground truth that are kept) and gives the kept pixels' avgErr and bad2 (% of
+the kept pixels wrong by more than 2 px). The *oracle* keeps pixels in the order of their true
+error: no confidence can do better at any density. The area under a curve, as the mean avgErr
+over the densities from 0 to the method's own, summarises it (lower is better).
+
+The *reliability* of a confidence: predicted P(|err| <= 1 px), in bins, against the frequency
+observed in each bin.
+
+Plots are drawn with OpenCV (no matplotlib on the drone).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .metrics import evaluation_mask
+
+__all__ = ["DENSITIES", "auc", "curve", "mean_curve", "plot_curves", "plot_reliability",
+           "reliability"]
+
+#: Densities (% of the pixels with ground truth) at which the curves are read.
+DENSITIES = np.round(np.arange(2.5, 100.01, 2.5), 1)
+_BINS = 10
+
+
+def _stats(err_sorted, counts):
+    """avgErr and bad2 (% of kept) of the first ``counts`` entries of ``err_sorted``."""
+    csum = np.concatenate([[0.0], np.cumsum(err_sorted)])
+    cbad = np.concatenate([[0], np.cumsum(err_sorted > 2)])
+    k = np.maximum(counts, 1)
+    return csum[counts] / k, 100.0 * cbad[counts] / k
+
+
+def curve(disparity, confidence, gt, mask=None, max_disparity=None):
+    """The sparsification curve of one case, and the oracle's, at :data:`DENSITIES`.
+
+    Parameters
+    ----------
+    disparity : (H, W) float ndarray
+        Every matched pixel (NaN = none).
+    confidence : (H, W) float ndarray
+        Higher = more confident; NaN where ``disparity`` is NaN.
+    gt, mask : as :func:`hrstereo.eval.metrics.disparity_metrics` (the ``all`` pixels).
+    max_disparity : float, optional
+        Clip the predictions to ``[0, max_disparity]`` first, as the scores do.
+
+    Returns
+    -------
+    dict
+        ``density`` (% kept, the densities the method reaches), ``avgErr``, ``bad2``,
+        ``oracle_avgErr``, ``oracle_bad2`` (lists, one value per density), ``dense_density``.
+    """
+    ev = evaluation_mask(gt, mask, "all")
+    n = int(ev.sum())
+    d = np.asarray(disparity, np.float64)[ev]
+    c = np.asarray(confidence, np.float64)[ev]
+    g = np.asarray(gt, np.float64)[ev]
+    ok = np.isfinite(d) & np.isfinite(c)
+    if max_disparity is not None:
+        d = np.clip(d, 0.0, float(max_disparity))
+    err = np.abs(d[ok] - g[ok])
+    dense = 100.0 * err.size / max(n, 1)
+    dens = DENSITIES[DENSITIES <= dense + 1e-9]
+    counts = np.round(dens / 100.0 * n).astype(np.int64)
+    counts = np.minimum(counts, err.size)
+    by_conf = err[np.argsort(-c[ok], kind="stable")]
+    avg, bad2 = _stats(by_conf, counts)
+    oavg, obad2 = _stats(np.sort(err), counts)
+    return {"density": dens.tolist(), "avgErr": avg.tolist(), "bad2": bad2.tolist(),
+            "oracle_avgErr": oavg.tolist(), "oracle_bad2": obad2.tolist(),
+            "dense_density": dense}
+
+
+def auc(values):
+    """Mean of a curve's values over its densities (the area under it, per unit of density)."""
+    v = np.asarray(values, np.float64)
+    return float(v.mean()) if v.size else float("nan")
+
+
+def mean_curve(curves):
+    """The curves of several cases averaged at the densities that every case reaches."""
+    if not curves:
+        raise ValueError("no curves to average")
+    k = min(len(c["density"]) for c in curves)
+    out = {"density": curves[0]["density"][:k]}
+    for key in ("avgErr", "bad2", "oracle_avgErr", "oracle_bad2"):
+        out[key] = np.mean([c[key][:k] for c in curves], axis=0).tolist()
+    out["dense_density"] = float(np.mean([c["dense_density"] for c in curves]))
+    return out
+
+
+def reliability(confidence, ok, bins=_BINS):
+    """Predicted against observed P(|err| <= 1 px) in equal-width bins of the confidence.
+
+    Parameters
+    ----------
+    confidence : float ndarray
+        Predicted probabilities in [0, 1] (any shape; NaN ignored).
+    ok : bool ndarray
+        Whether each pixel is within 1 px, same shape.
+
+    Returns
+    -------
+    list of dict
+        One per non-empty bin: ``lo``, ``hi``, ``share`` (of the pixels), ``predicted``,
+        ``observed``, ``n``.
+    """
+    p = np.asarray(confidence, np.float64).ravel()
+    o = np.asarray(ok, bool).ravel()
+    keep = np.isfinite(p)
+    p, o = p[keep], o[keep]
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    idx = np.clip(np.digitize(p, edges) - 1, 0, bins - 1)
+    out = []
+    for i in range(bins):
+        m = idx == i
+        if m.any():
+            out.append({"lo": float(edges[i]), "hi": float(edges[i + 1]),
+                        "share": float(m.mean()), "predicted": float(p[m].mean()),
+                        "observed": float(o[m].mean()), "n": int(m.sum())})
+    return out
+
+
+# -- plots --------------------------------------------------------------------------------------
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_COLOURS = [(31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14)]
+_ORACLE = (120, 120, 120)
+
+
+class _Axes:
+    """A panel of ``size`` with data ranges mapped onto it, and simple drawing helpers."""
+
+    def __init__(self, img, x0, y0, w, h, xr, yr):
+        self.img, self.x0, self.y0, self.w, self.h, self.xr, self.yr = img, x0, y0, w, h, xr, yr
+        cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), (0, 0, 0), 1)
+
+    def px(self, x, y):
+        fx = (x - self.xr[0]) / max(self.xr[1] - self.xr[0], 1e-9)
+        fy = (y - self.yr[0]) / max(self.yr[1] - self.yr[0], 1e-9)
+        return (int(round(self.x0 + fx * self.w)),
+                int(round(self.y0 + self.h - min(max(fy, 0), 1) * self.h)))
+
+    def line(self, xs, ys, colour, dashed=False):
+        pts = [self.px(x, y) for x, y in zip(xs, ys) if np.isfinite(y)]
+        for i, (a, b) in enumerate(zip(pts, pts[1:])):
+            if not dashed or i % 2 == 0:
+                cv2.line(self.img, a, b, colour, 2, cv2.LINE_AA)
+
+    def marker(self, x, y, colour, label):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            return
+        p = self.px(x, y)
+        cv2.drawMarker(self.img, p, colour, cv2.MARKER_TILTED_CROSS, 12, 2)
+        cv2.putText(self.img, label, (p[0] + 6, p[1] - 6), _FONT, 0.4, colour, 1, cv2.LINE_AA)
+
+    def text(self, s, x, y, colour=(0, 0, 0), scale=0.45):
+        cv2.putText(self.img, s, (x, y), _FONT, scale, colour, 1, cv2.LINE_AA)
+
+    def ticks(self, xlabel, ylabel):
+        for v in np.linspace(*self.xr, 5):
+            p = self.px(v, self.yr[0])
+            self.text(f"{v:g}", p[0] - 10, p[1] + 14, scale=0.35)
+        for v in np.linspace(*self.yr, 5):
+            p = self.px(self.xr[0], v)
+            self.text(f"{v:.2g}", p[0] - 34, p[1] + 4, scale=0.35)
+        self.text(xlabel, self.x0 + self.w // 2 - 40, self.y0 + self.h + 28, scale=0.4)
+        self.text(ylabel, self.x0 + 4, self.y0 + 14, scale=0.4)
+
+
+def plot_curves(rows, *, panel=(360, 220)):
+    """One RGB image: a row per case (``rows``: list of (title, curves, markers)), each with an
+    avgErr and a bad2 panel against density.
+
+    ``curves``: {method: curve dict}; the first method's oracle is drawn dashed in grey.
+    ``markers``: {label: (density, avgErr, bad2)} operating points (e.g. OpenCV SGBM's).
+    """
+    pw, ph = panel
+    mx, my = 60, 44
+    img = np.full((len(rows) * (ph + my) + 30, 2 * (pw + mx) + 10, 3), 255, np.uint8)
+    for r, (title, curves, markers) in enumerate(rows):
+        y0 = 30 + r * (ph + my)
+        for k, (key, label) in enumerate((("avgErr", "avgErr px"), ("bad2", "bad2 % of kept"))):
+            values = [v for c in curves.values() for v in c[key]] + \
+                     [m[1 + k] for m in markers.values() if np.isfinite(m[1 + k])]
+            top = max(values) * 1.1 if values else 1.0
+            ax = _Axes(img, mx + k * (pw + mx), y0, pw, ph, (0, 100), (0, max(top, 1e-3)))
+            ax.ticks("density % of pixels with ground truth", f"{title}: {label}")
+            first = next(iter(curves.values()), None)
+            if first is not None:
+                ax.line(first["density"], first["oracle_" + key], _ORACLE, dashed=True)
+            for i, (name, c) in enumerate(curves.items()):
+                ax.line(c["density"], c[key], _COLOURS[i % len(_COLOURS)])
+            for label_m, m in markers.items():
+                ax.marker(m[0], m[1 + k], (0, 0, 0), label_m)
+    legend = "   ".join(curves) if rows else ""
+    cv2.putText(img, f"curves: {legend}   grey dashed: oracle   x: OpenCV operating points",
+                (10, 20), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def plot_reliability(bins, *, size=320):
+    """RGB image of a reliability diagram: observed against predicted per bin (bar width ~ the
+    bin's share of pixels), with the diagonal."""
+    m = 50
+    img = np.full((size + 2 * m, size + 2 * m, 3), 255, np.uint8)
+    ax = _Axes(img, m, m, size, size, (0, 1), (0, 1))
+    ax.ticks("predicted P(|err| <= 1 px)", "observed")
+    ax.line([0, 1], [0, 1], _ORACLE, dashed=True)
+    for b in bins:
+        a = ax.px(b["lo"], 0)
+        t = ax.px(b["hi"], b["observed"])
+        cv2.rectangle(img, (a[0] + 2, t[1]), (t[0] - 2, a[1]), (180, 200, 230), -1)
+        cv2.circle(img, ax.px(b["predicted"], b["observed"]), 4, _COLOURS[0], -1)
+        ax.text(f"{100 * b['share']:.0f}%", a[0] + 3, t[1] - 4, scale=0.3)
+    return img

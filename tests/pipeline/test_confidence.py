@@ -1,0 +1,179 @@
+"""The confidence stage: its range and NaN pattern, that it ranks, the threshold in every output,
+min_confidence 0 as SGBMP's own output, and its wiring."""
+import json
+
+import numpy as np
+import pytest
+
+from hrstereo.errors import ConfigError
+from hrstereo.guidance import FixedGuide, simulated_guide
+from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
+from hrstereo.pipeline import Pipeline, write_outputs
+from hrstereo.pipeline.confidence import (FEATURES, WEIGHTS, ConfidenceParams, apply_threshold,
+                                          confidence, features, neighbourhood)
+from hrstereo.sgbmp import SGBMP
+from hrstereo.synthetic import make_scene
+
+THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(240, 320, seed=2003, max_disparity=60.0, style="flying")
+
+
+@pytest.fixture(scope="module")
+def guided(scene):
+    """A pipeline with a simulated guide (outliers included) and its dense result."""
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    p = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64, min_confidence=0)
+    return p, p.process(scene.left, scene.right, keep_evidence=True)
+
+
+def test_weights_are_fitted():
+    # zeros (the placeholder before a fit) give 0.5 everywhere: no ranking at all
+    assert WEIGHTS.shape == (len(FEATURES) + 1,) and np.abs(WEIGHTS[:-1]).max() > 0.05
+
+
+def test_range_and_nan_pattern(guided):
+    _, r = guided
+    c = r.confidence
+    assert c.dtype == np.float32 and c.shape == r.disparity.shape
+    np.testing.assert_array_equal(np.isnan(c), np.isnan(r.disparity_dense))
+    ok = c[np.isfinite(c)]
+    assert ok.min() >= 0 and ok.max() <= 1
+    # it says something: not one value for every pixel
+    assert ok.std() > 0.1
+
+
+def test_kept_error_falls_as_the_threshold_rises(scene, guided):
+    _, r = guided
+    err = np.abs(r.disparity_dense - scene.disparity_visible)  # occluded pixels too ("all")
+    avg, kept = [], []
+    for t in THRESHOLDS:
+        k = np.isfinite(err) & (r.confidence >= t)
+        avg.append(err[k].mean())
+        kept.append(k.sum())
+    assert all(a > b for a, b in zip(avg, avg[1:])), avg
+    assert all(a > b for a, b in zip(kept, kept[1:])), kept
+    # measured: 0.438 px dense -> 0.242 px at 0.9; a confidence that did not rank stays near 0.44
+    assert avg[-1] < 0.62 * avg[0]
+    # measured: the most confident tenth is all within 1 px, the least confident tenth 63%
+    # (95% over all pixels: what a confidence that did not rank would give)
+    ok = np.isfinite(err)
+    e = err[ok][np.argsort(-r.confidence[ok])]
+    tenth = len(e) // 10
+    assert np.mean(e[:tenth] <= 1) > 0.99 and np.mean(e[-tenth:] <= 1) < 0.72
+
+
+def test_min_confidence_zero_is_sgbmps_output(scene, guided):
+    p, r = guided
+    assert r.disparity is r.disparity_dense
+    m = SGBMP(num_disparities=64)
+    d = m.compute(scene.left, scene.right, y=r.y, sigma=r.sigma)
+    np.testing.assert_array_equal(d, r.disparity)
+
+
+def test_threshold_removes_exactly_the_pixels_below_it(scene, guided):
+    _, dense = guided
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    r = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64,
+                 min_confidence=0.7).process(scene.left, scene.right)
+    np.testing.assert_array_equal(r.disparity_dense, dense.disparity_dense)
+    np.testing.assert_array_equal(r.confidence, dense.confidence)
+    keep = np.isfinite(dense.disparity_dense) & (dense.confidence >= 0.7)
+    np.testing.assert_array_equal(np.isfinite(r.disparity), keep)
+    np.testing.assert_array_equal(r.disparity[keep], dense.disparity_dense[keep])
+    assert r.meta["confidence_kept"] == pytest.approx(keep.sum() / np.isfinite(
+        dense.disparity_dense).sum())
+
+
+def test_confidence_is_computed_from_what_sgbmp_was_given(scene, guided):
+    # recomputing from the evidence and the guide the pipeline returns gives the same map, and
+    # changing the occlusion proposal changes it: the stage reads all three
+    _, r = guided
+    again = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion)
+    np.testing.assert_array_equal(again, r.confidence)
+    other = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, ~r.occlusion)
+    assert not np.array_equal(other, r.confidence)
+    wider = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma * 4, r.occlusion)
+    assert not np.array_equal(wider, r.confidence)
+
+
+def test_features_mark_a_guide_outside_the_band(scene, guided):
+    _, r = guided
+    d = r.disparity_dense
+    ev = dict(r.evidence)
+    around = neighbourhood(scene.left, d, r.y)
+    X, keep = features(d, ev, r.y, r.sigma, r.occlusion, around)
+    cut = FEATURES.index("y_cut")
+    assert X.shape == (int(np.isfinite(d).sum()), len(FEATURES))
+    # where the left image edge cut the band (x < y) y lies outside it; elsewhere y is rarely
+    # outside (only the guide's outliers beyond the range searched): measured 0.3% of pixels
+    cols = np.nonzero(keep)[1]
+    edge = r.y[keep] > cols + 0.5
+    assert edge.sum() > 100 and X[edge, cut].all()
+    assert np.mean(X[~edge, cut]) < 0.01
+    ev["lo"] = np.ceil(np.nan_to_num(r.y)).astype(np.int32) + 2  # every band above y
+    X2, _ = features(d, ev, r.y, r.sigma, r.occlusion, around)
+    assert X2[:, cut].all()
+
+
+def test_threshold_in_every_output_file(tmp_path, scene):
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    p = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64, min_confidence=0.7)
+    calib = Calibration(f=300.0, cx0=160.0, cy=120.0, cx1=160.0, baseline=0.3)
+    r = p.process(scene.left, scene.right, calib)
+    side = write_outputs(tmp_path, r, scene.left, params=p.describe(), ply=True)
+    keep = np.isfinite(r.disparity)
+    dropped = np.isfinite(r.disparity_dense) & ~keep
+    assert dropped.sum() > 100
+    assert np.isinf(read_pfm(tmp_path / "disparity.pfm")[dropped]).all()
+    assert not np.isfinite(read_pfm(tmp_path / "depth.pfm")[dropped]).any()
+    assert np.isnan(read_depth_png(tmp_path / "depth.png")[dropped]).all()  # stored as 0
+    pts, _ = read_ply(tmp_path / "cloud.ply")
+    assert len(pts) == np.isfinite(r.depth).sum() <= keep.sum()
+    conf = read_pfm(tmp_path / "confidence.pfm")
+    matched = np.isfinite(r.disparity_dense)
+    np.testing.assert_array_equal(np.isfinite(conf), matched)  # every matched pixel
+    np.testing.assert_array_equal(conf[matched], r.confidence[matched])
+    dense = read_pfm(tmp_path / "disparity_dense.pfm")
+    np.testing.assert_array_equal(dense[matched], r.disparity_dense[matched])
+    assert (tmp_path / "confidence.png").is_file()
+    on_disk = json.loads((tmp_path / "result.json").read_text())
+    assert on_disk == side
+    assert on_disk["confidence"]["min_confidence"] == 0.7
+    assert on_disk["confidence"]["kept_pct"] == pytest.approx(
+        100 * keep.sum() / matched.sum(), abs=1e-3)
+    assert on_disk["params"]["confidence"] == {"min_confidence": 0.7}
+    assert {"confidence", "confidence_preview", "dense"} <= set(on_disk["files"])
+
+
+def test_no_dense_copy_without_a_threshold(tmp_path, scene, guided):
+    _, r = guided
+    write_outputs(tmp_path, r, scene.left)
+    assert (tmp_path / "confidence.pfm").is_file()
+    assert not (tmp_path / "disparity_dense.pfm").exists()
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "high", True])
+def test_bad_min_confidence_is_one_clear_error(bad):
+    with pytest.raises(ConfigError, match="min_confidence"):
+        Pipeline(guide="coarse", min_confidence=bad)
+    with pytest.raises(ConfigError, match="min_confidence"):
+        ConfidenceParams(min_confidence=bad)
+
+
+def test_confidence_rejects_mismatched_maps(guided):
+    _, r = guided
+    with pytest.raises(ValueError, match="must be"):
+        confidence(r.y, r.disparity_dense, r.evidence, r.y[:-1], r.sigma, r.occlusion)
+
+
+def test_apply_threshold():
+    d = np.array([[1.0, 2.0, np.nan]], np.float32)
+    c = np.array([[0.2, 0.8, np.nan]], np.float32)
+    assert apply_threshold(d, c, 0) is d
+    out = apply_threshold(d, c, 0.5)
+    np.testing.assert_array_equal(out, [[np.nan, 2.0, np.nan]])
+    assert np.isfinite(d[0, 0])  # the input is not changed
