@@ -37,6 +37,7 @@ from hrstereo.eval.datasets import NONOCC, OCCLUDED, Case, open_cases
 from hrstereo.eval.methods import search_range
 from hrstereo.eval.metrics import evaluation_mask
 from hrstereo.pipeline import Pipeline
+from hrstereo.pipeline import confidence as stage
 from hrstereo.pipeline.confidence import FEATURES, features, logistic, neighbourhood
 from hrstereo.synthetic import make_scene
 from _record import write_json
@@ -44,7 +45,7 @@ from _record import write_json
 ETH3D = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "eth3d"
 ETH3D_NUM_DISPARITIES = 96
 SAMPLES_PER_PAIR = 20000
-L2 = 1e-3
+L2 = 1e-2
 GRID = np.round(np.arange(0.05, 0.951, 0.05), 2)
 
 
@@ -109,6 +110,9 @@ def main(argv=None):
     ap.add_argument("--eth3d", default=str(ETH3D))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
+    # the pipeline computes a confidence on the way; the weights in force do not enter the fit,
+    # and zeros of the current feature count let a changed feature set be fitted
+    stage.WEIGHTS = np.zeros(len(FEATURES) + 1, np.float32)
     pairs = []
     if not a.no_eth3d:
         if not Path(a.eth3d).is_dir():

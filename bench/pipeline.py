@@ -11,7 +11,8 @@ On the same pair, in the same run, each method in its own process (so peak memor
 
 Reports time and peak RSS per stage of the pipeline (RSS sampled every 5 ms), the methods' times
 as ratios to MODE_SGBM, and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
-among the pixels visible in both views). The training process in ``runs/train.pid`` (if any) is
+among the pixels visible in both views), for the pipeline both at the default ``min_confidence``
+and with every matched pixel (the ``dense`` rows: the same run, before the threshold). The training process in ``runs/train.pid`` (if any) is
 paused with SIGSTOP while timing and always resumed. Writes ``bench/results/pipeline.json``.
 
     python bench/pipeline.py
@@ -102,6 +103,7 @@ def child(case_path, method, model, out_path):
     r = pipe.process(left, right)
     wall = time.perf_counter() - t0
     d = r.disparity
+    np.save(str(out_path) + ".dense.npy", r.disparity_dense)
     edges, acc = {}, t0
     for stage, sec in r.timings.items():
         if stage != "total":
@@ -153,6 +155,9 @@ def main(argv=None):
                 row = json.loads(res.stdout.strip().splitlines()[-1])
                 row.update(errors_against(np.load(out), gt))
                 rows[m] = row
+                dense = Path(str(out) + ".dense.npy")
+                if dense.exists():
+                    rows[m + " dense"] = {**row, **errors_against(np.load(dense), gt)}
     ref = rows.get("MODE_SGBM")
     for r in rows.values():
         r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
@@ -166,7 +171,7 @@ def main(argv=None):
         print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
     for name, r in rows.items():
-        if "stages" in r:
+        if "stages" in r and not name.endswith(" dense"):
             print(f"\n{name + ' stage':<24}{'time s':>8}{'peak MB':>9}")
             for k, v in r["stages"].items():
                 print(f"{k:<24}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")

@@ -94,5 +94,28 @@ def test_sgbmp_searches_the_cases_range(scene):
     # a guide whose bands (30..90 px) cross the range's end: answers stay inside [0, 48)
     y = np.full(scene.disparity.shape, 60, np.float32)
     run = reg.build("sgbmp", guide=FixedGuide(y, np.full_like(y, 10)))["sgbmp"][1]
-    d = run(scene.left, scene.right, 41)
+    p = run(scene.left, scene.right, 41)
+    assert isinstance(p, reg.Prediction)
+    d = p.dense
     assert np.isfinite(d).any() and np.nanmax(d) < reg.search_range(41) == 48
+
+
+def test_sgbmp_methods_threshold_and_dense(scene):
+    # sgbmp-fused is scored at the default threshold, sgbmp-dense on every matched pixel of the
+    # same run: same dense map and confidence, and the thresholded map is the dense one less the
+    # pixels below the default
+    from hrstereo.guidance import FixedGuide
+    from hrstereo.pipeline.confidence import DEFAULT_MIN_CONFIDENCE
+    from hrstereo.synthetic import make_scene
+    s = make_scene(96, 160, seed=7, max_disparity=40.0, style="flying")
+    y = np.nan_to_num(s.disparity_visible) + 0.3
+    guide = FixedGuide(y, np.full_like(y, 2.0))
+    built = reg.build("sgbmp-fused,sgbmp-dense", guide=guide)
+    a = built["sgbmp-fused"][1](s.left, s.right, 41)
+    b = built["sgbmp-dense"][1](s.left, s.right, 41)
+    np.testing.assert_array_equal(a.dense, b.dense)
+    np.testing.assert_array_equal(a.confidence, b.confidence)
+    assert b.disparity is b.dense
+    keep = np.isfinite(a.dense) & (a.confidence >= DEFAULT_MIN_CONFIDENCE)
+    np.testing.assert_array_equal(np.isfinite(a.disparity), keep)
+    assert 0 < keep.sum() < np.isfinite(a.dense).sum()

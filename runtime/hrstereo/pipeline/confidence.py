@@ -27,15 +27,22 @@ import numpy as np
 from ._params import StageParams, check_number
 
 #: Feature names, in the order of :data:`WEIGHTS` (the last weight is the intercept).
-FEATURES = ("log_curvature", "log_margin", "log_cost", "lr_0", "lr_1", "lr_none", "at_edge",
-            "y_cut", "log_sigma", "z", "z_over_2", "occluded", "moved", "log_texture",
+_BASE = ("log_curvature", "log_margin", "log_cost", "lr_0", "lr_1", "lr_none", "at_edge", "y_cut",
+         "log_sigma", "z", "z_over_2", "occluded", "moved", "log_texture", "log_local_std",
+         "valid_around", "log_slope")
+#: The continuous features also enter squared: it lowered the held-out log-loss on the fitting
+#: data both ways (fitted on ETH3D, tested on the generated scenes, and the other way round).
+_SQUARED = ("log_curvature", "log_margin", "log_cost", "log_sigma", "z", "log_texture",
             "log_local_std", "valid_around", "log_slope")
+FEATURES = _BASE + tuple(f"{n}^2" for n in _SQUARED)
+_SQ_INDEX = [_BASE.index(n) for n in _SQUARED]
 
 #: Logistic weights from ``bench/fit_confidence.py`` (features of :data:`FEATURES`, then the
 #: intercept).
-WEIGHTS = np.array([0.6615, 0.7553, 1.0074, -0.0516, -0.0367, 0.0000, 2.5451, -3.4597, -0.5685,
-                    -0.7100, 1.1485, -0.0250, 0.4454, -0.2708, -0.0542, 2.4267, -0.2089,
-                    -8.2932], np.float32)
+WEIGHTS = np.array([0.5787, 1.1615, 5.5630, 0.1268, 0.2017, 0.0000, -2.3602, -3.6784, -0.9245,
+                    -0.5034, 2.3472, -0.0462, 0.2996, 0.4576, -0.1579, -7.5962, -0.2285, 0.0882,
+                    0.1434, -0.2170, 0.1506, -0.1584, -0.1548, 0.1060, 6.4831, -0.0357, -29.3362],
+                   np.float32)
 #: The default threshold, by the rule of ``bench/fit_confidence.py``: the lowest confidence at
 #: which the fitting pixels are observed within 1 px at least half the time.
 DEFAULT_MIN_CONFIDENCE = 0.45
@@ -145,17 +152,19 @@ def features(d, evidence, y, sigma, occlusion, around):
     X[:, 14] = np.log(around["local_std"][keep] + 0.1)
     X[:, 15] = around["valid_around"][keep]
     X[:, 16] = np.log(np.minimum(around["slope"][keep], 4.0) + 0.01)
+    np.square(X[:, _SQ_INDEX], out=X[:, len(_BASE):])
     np.nan_to_num(X, copy=False, nan=0.0)  # a pixel the median filter made valid has no band
     return X, keep
 
 
-def logistic(X, weights=WEIGHTS):
-    """``P = 1 / (1 + exp(-(X @ w + b)))`` as float32."""
+def logistic(X, weights=None):
+    """``P = 1 / (1 + exp(-(X @ w + b)))`` as float32 (``weights`` None: :data:`WEIGHTS`)."""
+    weights = WEIGHTS if weights is None else weights
     t = X @ weights[:-1] + weights[-1]
     return (1.0 / (1.0 + np.exp(-np.clip(t, -30, 30)))).astype(np.float32)
 
 
-def confidence(left, d, evidence, y, sigma, occlusion, weights=WEIGHTS):
+def confidence(left, d, evidence, y, sigma, occlusion, weights=None):
     """(H, W) float32 P(|err| <= 1 px) of each matched pixel, NaN where ``d`` is NaN.
 
     Arguments as :func:`neighbourhood` and :func:`features` (whole images); computed in blocks
