@@ -79,7 +79,7 @@ def _ext(name):
     )
 
 
-KERNELS = ["_sgbmp"] + (["_filters"] if os.path.exists("cython_ext/_filters.pyx") else [])
+KERNELS = ["_sgbmp", "_filters", "_confidence"]
 
 setup(
     ext_modules=cythonize(

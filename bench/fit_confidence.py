@@ -4,8 +4,12 @@ The fitting pairs, never MiddEval3 (the evaluation):
 - the 27 ETH3D two-view training pairs (``../shared/data/eth3d``), searched over 96 disparities
   (their ``calib.txt`` gives the image width; the ground truth stays below 61 px);
 - generated scenes (:func:`hrstereo.synthetic.make_scene`), seeds 1000 onwards, apart from the
-  tests' (2001-2003) and the evaluations' (0-99): alternately the inspection and the flying style,
-  each with its own disparity range (a maximum of 60-200 px).
+  tests' (2001-2003) and the evaluations' (0-99): at 640x480 alternately the inspection and the
+  flying style, each with its own disparity range (a maximum of 60-200 px); and inspection scenes
+  at the appliance's own scales, 1028x752 and 2056x1504 with the demo's disparity span (a tenth
+  to a quarter of the width), because the features' typical values change with the resolution
+  (texture per pixel, slopes, cost levels): fitted at 640x480 alone, a confidence of 0.45 on the
+  4K demo scene kept pixels of which 0.41% were off by more than 2 px.
 
 Every pair goes through the whole pipeline with the default guide and ``min_confidence`` 0. Each
 matched pixel with ground truth is a sample: the features of :func:`confidence.features`, labelled
@@ -20,7 +24,7 @@ confidence in ``[t, t + 0.05)`` are observed within 1 px at least half the time.
 Prints WEIGHTS to paste into runtime/hrstereo/pipeline/confidence.py, the reliability table and the
 rule's grid; writes bench/results/confidence_fit.json.
 
-    python bench/fit_confidence.py                  # about 5 minutes
+    python bench/fit_confidence.py                  # about 8 minutes
     python bench/fit_confidence.py --scenes 4 --no-eth3d   # quick
 """
 from __future__ import annotations
@@ -38,7 +42,7 @@ from hrstereo.eval.methods import search_range
 from hrstereo.eval.metrics import evaluation_mask
 from hrstereo.pipeline import Pipeline
 from hrstereo.pipeline import confidence as stage
-from hrstereo.pipeline.confidence import FEATURES, features, logistic, neighbourhood
+from hrstereo.pipeline.confidence import FEATURES, features, logistic
 from hrstereo.synthetic import make_scene
 from _record import write_json
 
@@ -64,14 +68,25 @@ def generated(count, first_seed=1000, size=(640, 480)):
                    int(math.ceil(top)) + 1)
 
 
+def large(sizes=((1028, 752, 4), (2056, 1504, 2)), first_seed=1100):
+    """Inspection scenes at the appliance's scales, the demo's disparity span."""
+    seed = first_seed
+    for w, h, count in sizes:
+        for _ in range(count):
+            s = make_scene(h, w, seed=seed)
+            mask = np.where(s.occlusion, OCCLUDED, NONOCC).astype(np.uint8)
+            yield Case(f"gen{seed}_{w}x{h}", s.left, s.right, s.disparity_visible, mask,
+                       int(math.ceil(s.params["max_disparity"])) + 1)
+            seed += 1
+
+
 def collect(case, num_disparities):
     """Features and |err| of one pair's matched pixels with ground truth, and its pixel count."""
     num = search_range(num_disparities)
     r = Pipeline(num_disparities=num, min_confidence=0).process(case.left, case.right,
                                                                 keep_evidence=True)
     d = r.disparity_dense
-    X, keep = features(d, r.evidence, r.y, r.sigma, r.occlusion,
-                       neighbourhood(case.left, d, r.y))
+    X, keep = features(case.left, d, r.evidence, r.y, r.sigma, r.occlusion)
     ev = evaluation_mask(case.gt, case.mask, "all")
     err = np.abs(np.clip(d, 0, num_disparities) - case.gt)[keep]
     inside = ev[keep]
@@ -107,6 +122,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", type=int, default=24, help="generated scenes (default 24)")
     ap.add_argument("--no-eth3d", action="store_true", help="generated scenes only")
+    ap.add_argument("--no-large", action="store_true",
+                    help="leave out the 1028x752 and 2056x1504 scenes")
     ap.add_argument("--eth3d", default=str(ETH3D))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -119,6 +136,8 @@ def main(argv=None):
             sys.exit(f"no ETH3D at {a.eth3d} (give --eth3d PATH or --no-eth3d)")
         pairs += [(c, min(c.num_disparities, ETH3D_NUM_DISPARITIES)) for c in open_cases(a.eth3d)]
     pairs = list(pairs) + [(c, c.num_disparities) for c in generated(a.scenes)]
+    if not a.no_large:
+        pairs += [(c, c.num_disparities) for c in large()]
     data, rng = [], np.random.default_rng(0)
     for case, num in pairs:
         X, err, n = collect(case, num)

@@ -10,7 +10,7 @@ from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
 from hrstereo.pipeline import Pipeline, write_outputs
 from hrstereo.pipeline.confidence import (FEATURES, WEIGHTS, ConfidenceParams, apply_threshold,
-                                          confidence, features, neighbourhood)
+                                          confidence, features, logistic)
 from hrstereo.sgbmp import SGBMP
 from hrstereo.synthetic import make_scene
 
@@ -104,8 +104,7 @@ def test_features_mark_a_guide_outside_the_band(scene, guided):
     _, r = guided
     d = r.disparity_dense
     ev = dict(r.evidence)
-    around = neighbourhood(scene.left, d, r.y)
-    X, keep = features(d, ev, r.y, r.sigma, r.occlusion, around)
+    X, keep = features(scene.left, d, ev, r.y, r.sigma, r.occlusion)
     cut = FEATURES.index("y_cut")
     assert X.shape == (int(np.isfinite(d).sum()), len(FEATURES))
     # where the left image edge cut the band (x < y) y lies outside it; elsewhere y is rarely
@@ -115,7 +114,7 @@ def test_features_mark_a_guide_outside_the_band(scene, guided):
     assert edge.sum() > 100 and X[edge, cut].all()
     assert np.mean(X[~edge, cut]) < 0.01
     ev["lo"] = np.ceil(np.nan_to_num(r.y)).astype(np.int32) + 2  # every band above y
-    X2, _ = features(d, ev, r.y, r.sigma, r.occlusion, around)
+    X2, _ = features(scene.left, d, ev, r.y, r.sigma, r.occlusion)
     assert X2[:, cut].all()
 
 
@@ -164,10 +163,10 @@ def test_bad_min_confidence_is_one_clear_error(bad):
         ConfidenceParams(min_confidence=bad)
 
 
-def test_confidence_rejects_mismatched_maps(guided):
+def test_confidence_rejects_mismatched_maps(scene, guided):
     _, r = guided
     with pytest.raises(ValueError, match="must be"):
-        confidence(r.y, r.disparity_dense, r.evidence, r.y[:-1], r.sigma, r.occlusion)
+        confidence(scene.left, r.disparity_dense, r.evidence, r.y[:-1], r.sigma, r.occlusion)
 
 
 def test_apply_threshold():
@@ -177,3 +176,23 @@ def test_apply_threshold():
     out = apply_threshold(d, c, 0.5)
     np.testing.assert_array_equal(out, [[np.nan, 2.0, np.nan]])
     assert np.isfinite(d[0, 0])  # the input is not changed
+
+
+def test_kernel_features_match_the_numpy_reference(scene, guided):
+    from confidence_reference import reference_features
+    _, r = guided
+    d = r.disparity_dense
+    X, keep = features(scene.left, d, r.evidence, r.y, r.sigma, r.occlusion)
+    ref = reference_features(scene.left, d, r.evidence, r.y, r.sigma, r.occlusion)
+    assert X.shape == ref.shape == (keep.sum(), len(FEATURES))
+    for i, name in enumerate(FEATURES):
+        np.testing.assert_allclose(X[:, i], ref[:, i], rtol=2e-5, atol=2e-5, err_msg=name)
+
+
+def test_kernel_model_is_logistic_of_the_features(scene, guided):
+    _, r = guided
+    X, keep = features(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion)
+    np.testing.assert_allclose(r.confidence[keep], logistic(X), rtol=1e-5, atol=1e-6)
+    w = np.random.default_rng(0).normal(0, 0.3, len(FEATURES) + 1).astype(np.float32)
+    mine = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion, w)
+    np.testing.assert_allclose(mine[keep], logistic(X, w), rtol=1e-5, atol=1e-6)

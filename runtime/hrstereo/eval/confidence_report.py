@@ -25,6 +25,7 @@ class ConfidenceSummary:
         self.curves = {}    # case -> {method: curve}
         self.markers = {}   # case -> {method: (density, avgErr, bad2 of kept)}
         self.pixels = {}    # method -> ([confidence], [ok])
+        self.at_sgbm = {}   # case -> {method: avgErr of the most confident at SGBM's density}
 
     def add(self, case, predictions, rows):
         mine = {}
@@ -47,6 +48,16 @@ class ConfidenceSummary:
             r["method"]: (100.0 - r["invalid"], r["avgErr"],
                           100.0 * r["bad2"] / max(100.0 - r["invalid"], 1e-9))
             for r in rows if r["mask"] == "all" and r["method"] in MARKERS}
+        sgbm = self.markers[case.name].get("sgbm")
+        if sgbm is not None:
+            at = {}
+            for name, p in predictions.items():
+                if p.confidence is not None:
+                    dense = p.dense if p.dense is not None else p.disparity
+                    c = curve(dense, p.confidence, case.gt, case.mask, case.num_disparities,
+                              densities=[sgbm[0]])
+                    at[name] = c["avgErr"][0] if c["avgErr"] else None
+            self.at_sgbm[case.name] = {"sgbm_density": sgbm[0], "sgbm_avgErr": sgbm[1], **at}
 
     def write(self, out):
         """Write the figures into ``out``; returns results.json's entries (empty without a
@@ -78,5 +89,14 @@ class ConfidenceSummary:
                               "cases": {case: {**areas(c[m]), "curve": c[m]}
                                         for case, c in self.curves.items()}}
                           for m in methods}
+        at = {}
+        if self.at_sgbm:
+            for m in methods:
+                vals = [(c[m], c["sgbm_avgErr"]) for c in self.at_sgbm.values()
+                        if c.get(m) is not None]
+                at[m] = {"cases": {k: c[m] for k, c in self.at_sgbm.items()},
+                         "lower_than_sgbm": sum(a < b for a, b in vals), "of": len(vals),
+                         "mean": float(np.mean([a for a, _ in vals])),
+                         "sgbm_mean": float(np.mean([b for _, b in vals]))}
         return {"sparsification": sparsification, "reliability": bins,
-                "confidence_figures": dict(FIGURES)}
+                "at_sgbm_density": at, "confidence_figures": dict(FIGURES)}

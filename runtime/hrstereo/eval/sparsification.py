@@ -34,8 +34,8 @@ def _stats(err_sorted, counts):
     return csum[counts] / k, 100.0 * cbad[counts] / k
 
 
-def curve(disparity, confidence, gt, mask=None, max_disparity=None):
-    """The sparsification curve of one case, and the oracle's, at :data:`DENSITIES`.
+def curve(disparity, confidence, gt, mask=None, max_disparity=None, densities=DENSITIES):
+    """The sparsification curve of one case, and the oracle's, at ``densities``.
 
     Parameters
     ----------
@@ -46,6 +46,9 @@ def curve(disparity, confidence, gt, mask=None, max_disparity=None):
     gt, mask : as :func:`hrstereo.eval.metrics.disparity_metrics` (the ``all`` pixels).
     max_disparity : float, optional
         Clip the predictions to ``[0, max_disparity]`` first, as the scores do.
+    densities : sequence of float
+        % of the pixels with ground truth (:data:`DENSITIES`); those above the method's own
+        density are left out.
 
     Returns
     -------
@@ -63,7 +66,8 @@ def curve(disparity, confidence, gt, mask=None, max_disparity=None):
         d = np.clip(d, 0.0, float(max_disparity))
     err = np.abs(d[ok] - g[ok])
     dense = 100.0 * err.size / max(n, 1)
-    dens = DENSITIES[DENSITIES <= dense + 1e-9]
+    densities = np.asarray(densities, np.float64)
+    dens = densities[densities <= dense + 1e-9]
     counts = np.round(dens / 100.0 * n).astype(np.int64)
     counts = np.minimum(counts, err.size)
     by_conf = err[np.argsort(-c[ok], kind="stable")]

@@ -8,7 +8,12 @@ each one can be trusted, from what the matcher and the guide already know about 
   the left-right disagreement; whether the winner sits at its band's edge;
 - the guide: sigma as SGBMP got it (after PPSR and the occlusion proposal), ``|d - y| / sigma``,
   the occlusion proposal, and whether y itself lay outside the band searched (the image edge
-  cut the band, so the true match may not have been searched at all).
+  cut the band, so the true match may not have been searched at all), and the guide's slope;
+- the neighbourhood (7x7): the left view's texture (mean |x-gradient|: matching is ambiguous
+  where it is low), the spread of the valid disparities and their share of the window.
+
+A Cython kernel (``cython_ext/_confidence.pyx``) computes the features and the model in one pass
+over the pixels; :func:`features` gives the same features as a matrix for the fit.
 
 A logistic model combines them. Its weights are fitted offline on generated scenes and ETH3D (never
 on MiddEval3, the evaluation) by ``bench/fit_confidence.py``, which prints :data:`WEIGHTS`. They
@@ -24,6 +29,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .. import _confidence
+from ..sgbmp import get_num_threads
 from ._params import StageParams, check_number
 
 #: Feature names, in the order of :data:`WEIGHTS` (the last weight is the intercept).
@@ -35,20 +42,20 @@ _BASE = ("log_curvature", "log_margin", "log_cost", "lr_0", "lr_1", "lr_none", "
 _SQUARED = ("log_curvature", "log_margin", "log_cost", "log_sigma", "z", "log_texture",
             "log_local_std", "valid_around", "log_slope")
 FEATURES = _BASE + tuple(f"{n}^2" for n in _SQUARED)
-_SQ_INDEX = [_BASE.index(n) for n in _SQUARED]
 
 #: Logistic weights from ``bench/fit_confidence.py`` (features of :data:`FEATURES`, then the
 #: intercept).
-WEIGHTS = np.array([0.5787, 1.1615, 5.5630, 0.1268, 0.2017, 0.0000, -2.3602, -3.6784, -0.9245,
-                    -0.5034, 2.3472, -0.0462, 0.2996, 0.4576, -0.1579, -7.5962, -0.2285, 0.0882,
-                    0.1434, -0.2170, 0.1506, -0.1584, -0.1548, 0.1060, 6.4831, -0.0357, -29.3362],
+WEIGHTS = np.array([0.5418, 1.2514, 5.0133, 0.1219, 0.1959, 0.0000, -1.6980, -3.7406, -0.8594,
+                    -0.4884, 2.3065, -0.1178, 0.2901, 0.5299, -0.1549, -7.3993, -0.2418, 0.0677,
+                    0.1583, -0.1806, 0.1263, -0.1565, -0.1690, 0.0979, 6.3906, -0.0366, -27.4319],
                    np.float32)
 #: The default threshold, by the rule of ``bench/fit_confidence.py``: the lowest confidence at
 #: which the fitting pixels are observed within 1 px at least half the time.
 DEFAULT_MIN_CONFIDENCE = 0.45
 
-#: Rows per block: the features of one block (~14 float32 per pixel) stay a few tens of MB at 4K.
-_BLOCK_ROWS = 256
+if len(FEATURES) != _confidence.NUM_FEATURES:  # the kernel writes them in this order
+    raise ImportError(f"the confidence kernel computes {_confidence.NUM_FEATURES} features, the "
+                      f"module names {len(FEATURES)}: rebuild the kernels")
 
 
 @dataclass(frozen=True)
@@ -62,98 +69,65 @@ class ConfidenceParams(StageParams):
         check_number("ConfidenceParams", "min_confidence", self.min_confidence, 0, 1)
 
 
-#: Side of the square window of the neighbourhood features (texture, local spread, validity).
-_WINDOW = 7
+_EVIDENCE = ("best", "best_cost", "second_cost", "curvature", "lr_diff", "lo", "hi")
 
 
-def neighbourhood(left, d, y):
-    """Image-level maps the features read: ``texture`` (mean |x-gradient| of the grey left view
-    in a window: matching is ambiguous where it is low), ``local_std`` (spread of the valid
-    disparities around each pixel), ``valid_around`` (their share of the window) and ``slope``
-    (the guide's disparity gradient: a square window is biased on a slanted surface).
+def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start):
+    if y.shape != d.shape or sigma.shape != d.shape or occlusion.shape != d.shape:
+        raise ValueError(f"y, sigma and occlusion must be {d.shape} as the disparity, got "
+                         f"{y.shape}, {sigma.shape}, {occlusion.shape}")
+    if left.shape[:2] != d.shape:
+        raise ValueError(f"the left view must be {d.shape} as the disparity, got {left.shape[:2]}")
+    missing = [k for k in _EVIDENCE if k not in evidence]
+    if missing:
+        raise ValueError(f"evidence lacks {', '.join(missing)} (SGBMP.compute_evidence gives it)")
+    w = np.ascontiguousarray(WEIGHTS if weights is None else weights, np.float32)
+    if w.shape != (len(FEATURES) + 1,):
+        raise ValueError(f"weights must have {len(FEATURES) + 1} entries, got {w.shape}")
+    grey = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    if grey.dtype == np.uint16:
+        grey = cv2.convertScaleAbs(grey, alpha=255.0 / 65535.0)
+    gx = np.abs(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE))
+    out = np.empty(d.shape if X.shape[0] == 0 else (1, 1), np.float32)
+    f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    i32 = lambda a: np.ascontiguousarray(a, np.int32)  # noqa: E731
+    ev = evidence
+    _confidence.confidence(f32(d), i32(ev["best"]), f32(ev["best_cost"]),
+                           f32(ev["second_cost"]), f32(ev["curvature"]), f32(ev["lr_diff"]),
+                           i32(ev["lo"]), i32(ev["hi"]), f32(y), f32(sigma),
+                           np.ascontiguousarray(occlusion).view(np.uint8), gx, w, out, X,
+                           row_start, get_num_threads())
+    return out
+
+
+def features(left, d, evidence, y, sigma, occlusion):
+    """The confidence features of the pixels with a finite disparity (for fitting the weights).
 
     Parameters
     ----------
     left : (H, W[, 3]) uint8 or uint16 ndarray
-    d : (H, W) float32 ndarray, NaN = invalid
-    y : (H, W) float32 ndarray
-        The guide's disparity.
-
-    Returns
-    -------
-    dict of str to (H, W) float32 ndarray
-    """
-    grey = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
-    grey = grey.astype(np.float32) * (255.0 / 65535.0 if grey.dtype == np.uint16 else 1.0)
-    box = dict(ksize=(_WINDOW, _WINDOW), borderType=cv2.BORDER_REFLECT)
-    texture = cv2.boxFilter(np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)), -1, **box)
-    valid = np.isfinite(d)
-    dz = np.where(valid, d, np.float32(0))
-    n = cv2.boxFilter(valid.astype(np.float32), -1, normalize=False, **box)
-    s1 = cv2.boxFilter(dz, -1, normalize=False, **box)
-    s2 = cv2.boxFilter(dz * dz, -1, normalize=False, **box)
-    safe = np.maximum(n, 1)
-    var = np.maximum(s2 / safe - (s1 / safe) ** 2, 0)
-    yz = np.nan_to_num(y, nan=0.0)
-    slope = (np.abs(cv2.Sobel(yz, cv2.CV_32F, 1, 0, ksize=3))
-             + np.abs(cv2.Sobel(yz, cv2.CV_32F, 0, 1, ksize=3))) * np.float32(1 / 8)
-    return {"texture": texture, "local_std": np.sqrt(var), "valid_around": n / _WINDOW ** 2,
-            "slope": slope}
-
-
-def features(d, evidence, y, sigma, occlusion, around):
-    """The confidence features of the pixels with a finite disparity.
-
-    Parameters
-    ----------
-    d : (h, W) float32 ndarray
+        The left view (its texture is a feature).
+    d : (H, W) float32 ndarray
         SGBMP's disparity (NaN = invalid).
-    evidence : dict of str to (h, W) ndarray
-        :meth:`SGBMP.compute_evidence`'s evidence for the same rows (``best``, ``best_cost``,
-        ``second_cost``, ``curvature``, ``lr_diff``, ``lo``, ``hi``).
-    y, sigma : (h, W) float32 ndarray
+    evidence : dict of str to (H, W) ndarray
+        :meth:`SGBMP.compute_evidence`'s evidence (``best``, ``best_cost``, ``second_cost``,
+        ``curvature``, ``lr_diff``, ``lo``, ``hi``).
+    y, sigma : (H, W) float32 ndarray
         The guide as SGBMP got it (sigma after PPSR).
-    occlusion : (h, W) bool ndarray
-    around : dict of str to (h, W) float32 ndarray
-        :func:`neighbourhood`'s maps for the same rows.
+    occlusion : (H, W) bool ndarray
 
     Returns
     -------
     X : (n, len(FEATURES)) float32 ndarray
-    keep : (h, W) bool ndarray
+    keep : (H, W) bool ndarray
         The pixels of X's rows, in C order.
     """
     keep = np.isfinite(d)
-    best = evidence["best"][keep].astype(np.float32)
-    lo = evidence["lo"][keep]
-    hi = evidence["hi"][keep]
-    cost = evidence["best_cost"][keep]
-    rel = 1.0 / (cost + 1.0)
-    lr = evidence["lr_diff"][keep]
-    dk, yk = d[keep], y[keep]
-    s = np.maximum(sigma[keep], np.float32(0.05))
-    z = np.abs(dk - yk) / s
-    cut = (yk < lo - 0.5) | (yk > hi - 0.5)
-    X = np.empty((dk.size, len(FEATURES)), np.float32)
-    X[:, 0] = np.log(evidence["curvature"][keep] * rel + 1e-3)
-    X[:, 1] = np.log((evidence["second_cost"][keep] - cost) * rel + 1e-3)
-    X[:, 2] = np.log(cost + 1.0)
-    X[:, 3] = lr == 0
-    X[:, 4] = lr == 1
-    X[:, 5] = lr < 0
-    X[:, 6] = (best == lo) | (best == hi - 1)
-    X[:, 7] = np.where(np.isfinite(yk), cut, True)
-    X[:, 8] = np.log(s)
-    X[:, 9] = np.minimum(np.nan_to_num(z, nan=10.0), 10.0)
-    X[:, 10] = np.maximum(X[:, 9] - 2.0, 0.0)
-    X[:, 11] = occlusion[keep]
-    X[:, 12] = np.minimum(np.abs(dk - best), 4.0)
-    X[:, 13] = np.log(around["texture"][keep] + 1.0)
-    X[:, 14] = np.log(around["local_std"][keep] + 0.1)
-    X[:, 15] = around["valid_around"][keep]
-    X[:, 16] = np.log(np.minimum(around["slope"][keep], 4.0) + 0.01)
-    np.square(X[:, _SQ_INDEX], out=X[:, len(_BASE):])
-    np.nan_to_num(X, copy=False, nan=0.0)  # a pixel the median filter made valid has no band
+    counts = keep.sum(axis=1)
+    row_start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    X = np.empty((int(counts.sum()), len(FEATURES)), np.float32)
+    if X.shape[0]:
+        _run(left, d, evidence, y, sigma, occlusion, None, X, row_start)
     return X, keep
 
 
@@ -167,21 +141,11 @@ def logistic(X, weights=None):
 def confidence(left, d, evidence, y, sigma, occlusion, weights=None):
     """(H, W) float32 P(|err| <= 1 px) of each matched pixel, NaN where ``d`` is NaN.
 
-    Arguments as :func:`neighbourhood` and :func:`features` (whole images); computed in blocks
-    of rows to bound memory.
+    Arguments as :func:`features`; ``weights`` None: :data:`WEIGHTS`. One pass of the kernel:
+    ``logistic(features(...)[0], weights)`` without the feature matrix.
     """
-    h = d.shape[0]
-    if y.shape != d.shape or sigma.shape != d.shape or occlusion.shape != d.shape:
-        raise ValueError(f"y, sigma and occlusion must be {d.shape} as the disparity")
-    around = neighbourhood(left, d, y)
-    out = np.full(d.shape, np.nan, np.float32)
-    for r0 in range(0, h, _BLOCK_ROWS):
-        rows = slice(r0, min(h, r0 + _BLOCK_ROWS))
-        X, keep = features(d[rows], {k: v[rows] for k, v in evidence.items()}, y[rows],
-                           sigma[rows], occlusion[rows], {k: v[rows] for k, v in around.items()})
-        block = out[rows]
-        block[keep] = logistic(X, weights)
-    return out
+    return _run(left, d, evidence, y, sigma, occlusion, weights,
+                np.empty((0, len(FEATURES)), np.float32), np.zeros(d.shape[0], np.int64))
 
 
 def apply_threshold(d, conf, min_confidence):
