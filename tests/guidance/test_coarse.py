@@ -79,7 +79,8 @@ def test_evidence_is_consistent_with_compute(scene):
     m = SGBMP(num_disparities=96, block_size=3, P1=216, P2=864, cost_scale=1.0)
     d, ev = m.compute_evidence(scene.left, scene.right)
     np.testing.assert_array_equal(d, m.compute(scene.left, scene.right))
-    assert set(ev) == {"best", "best_cost", "second_cost", "curvature", "lr_diff"}
+    assert set(ev) == {"best", "best_cost", "second_cost", "curvature", "lr_diff", "lo", "hi"}
+    np.testing.assert_array_equal(np.stack([ev["lo"], ev["hi"]]), np.stack(m.ranges(*d.shape)))
     assert (ev["second_cost"] >= ev["best_cost"]).all()
     assert (ev["curvature"] >= 0).all() and (ev["lr_diff"] >= -1).all()
     ok = np.isfinite(d)

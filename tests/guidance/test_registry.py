@@ -80,7 +80,7 @@ def test_eval_methods_run():
     from hrstereo.eval.methods import build
     s = make_scene(128, 192, seed=9)
     for name, (method, run) in build("sgbmp-coarse,sgbmp-fused").items():
-        d = run(s.left, s.right, 64)
+        d = run(s.left, s.right, 64).disparity
         ok = np.isfinite(d) & np.isfinite(s.disparity)
         assert d.shape == s.disparity.shape and ok.mean() > 0.7, name
         assert np.median(np.abs(d - s.disparity)[ok]) < 0.5, name

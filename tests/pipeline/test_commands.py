@@ -97,3 +97,30 @@ def test_batch_left_right_folders_and_list(tmp_path, pair_dir, model):
 def test_batch_empty_input(tmp_path, model, capsys):
     assert main(["batch", str(tmp_path), "--out", str(tmp_path / "o"), "--model", str(model)]) == 2
     assert "no stereo pairs" in capsys.readouterr().err
+
+
+def test_min_confidence_reaches_the_pipeline(tmp_path, pair_dir, model):
+    scene = pair_dir / "a_scene"
+    args = ["run", str(scene / "im0.png"), str(scene / "im1.png"), "--calib",
+            str(scene / "calib.txt"), "--model", str(model), "--threads", "1"]
+    assert main(args + ["--out", str(tmp_path / "strict"), "--min-confidence", "0.9"]) == 0
+    assert main(args + ["--out", str(tmp_path / "all"), "--min-confidence", "0"]) == 0
+    strict = json.loads((tmp_path / "strict" / "result.json").read_text())
+    dense = json.loads((tmp_path / "all" / "result.json").read_text())
+    assert strict["confidence"]["min_confidence"] == 0.9 == strict["params"]["confidence"][
+        "min_confidence"]
+    assert dense["confidence"] == {"min_confidence": 0, "kept_pct": 100.0,
+                                   "dense_valid_pct": dense["valid_pct"]}
+    assert strict["valid_pct"] < dense["valid_pct"] == strict["confidence"]["dense_valid_pct"]
+    assert "dense" in strict["files"] and "dense" not in dense["files"]
+
+
+@pytest.mark.parametrize("value", ["1.5", "-0.2"])
+def test_bad_min_confidence_is_one_clear_error(tmp_path, pair_dir, capsys, value):
+    scene = pair_dir / "a_scene"
+    rc = main(["run", str(scene / "im0.png"), str(scene / "im1.png"), "--out", str(tmp_path),
+               "--guide", "coarse", "--min-confidence", value])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "min_confidence must be in [0, 1]" in err[0]
+    assert not list(tmp_path.iterdir())

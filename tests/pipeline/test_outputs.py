@@ -43,8 +43,8 @@ def test_files_round_trip(tmp_path, result):
     assert on_disk["valid_pct"] == pytest.approx(100 * np.isfinite(r.disparity).mean(), abs=1e-3)
     assert set(on_disk["timings_s"]) >= {"guidance", "sgbmp", "depth"}
     assert on_disk["calibration"]["f"] == 300.0 and on_disk["software"]["hrstereo"]
-    assert {"disparity", "depth_png", "depth", "sigma", "valid", "occlusion", "preview", "cloud"} \
-        == set(on_disk["files"])
+    assert {"disparity", "depth_png", "depth", "sigma", "valid", "occlusion", "preview", "cloud",
+            "confidence", "confidence_preview", "dense"} == set(on_disk["files"])
     assert not list(tmp_path.glob(".*.tmp"))
 
 

@@ -33,7 +33,7 @@ class TestEndToEnd:
         assert r.disparity.dtype == r.y.dtype == r.sigma.dtype == np.float32
         assert r.occlusion.dtype == bool and r.disparity.shape == (192, 256)
         assert set(r.timings) == {"check", "guidance", "upsample", "occlusion", "guided_filter",
-                                  "ppsr", "sgbmp", "total"}
+                                  "ppsr", "sgbmp", "confidence", "total"}
         # the proposal finds most of the true occlusion
         assert (r.occlusion & s.occlusion).sum() > 0.7 * s.occlusion.sum()
 

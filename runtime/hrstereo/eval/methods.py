@@ -209,8 +209,8 @@ def _sgbmp_coarse(**_):
     from ..pipeline import Pipeline
 
     def run(left, right, num_disparities):
-        pipe = Pipeline(guide="coarse", num_disparities=int(num_disparities))
-        return pipe.process(left, right).disparity
+        pipe = Pipeline(guide="coarse", num_disparities=search_range(num_disparities))
+        return _prediction(pipe.process(left, right))
     return run
 
 
