@@ -12,7 +12,8 @@ On the same pair, in the same run, each method in its own process (so peak memor
 Reports time and peak RSS per stage of the pipeline (RSS sampled every 5 ms), the methods' times
 as ratios to MODE_SGBM, and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
 among the pixels visible in both views), for the pipeline both at the default ``min_confidence``
-and with every matched pixel (the ``dense`` rows: the same run, before the threshold). The training process in ``runs/train.pid`` (if any) is
+and with every matched pixel (the ``dense`` rows: the same run, before the threshold), and the
+figures at other thresholds read off the same run's confidence map. The training process in ``runs/train.pid`` (if any) is
 paused with SIGSTOP while timing and always resumed. Writes ``bench/results/pipeline.json``.
 
     python bench/pipeline.py
@@ -36,6 +37,8 @@ import numpy as np
 from _record import commit, machine, peak_rss_mb, training_paused, write_json
 
 OPENCV_MODES = ("MODE_SGBM", "MODE_SGBM_3WAY")
+#: min_confidence values read off the pipeline's confidence map of the same run.
+THRESHOLDS = (0.3, 0.45, 0.6, 0.7, 0.8, 0.9, 0.95)
 
 
 def make_case(size, seed, cache):
@@ -104,6 +107,7 @@ def child(case_path, method, model, out_path):
     wall = time.perf_counter() - t0
     d = r.disparity
     np.save(str(out_path) + ".dense.npy", r.disparity_dense)
+    np.save(str(out_path) + ".conf.npy", r.confidence)
     edges, acc = {}, t0
     for stage, sec in r.timings.items():
         if stage != "total":
@@ -142,7 +146,7 @@ def main(argv=None):
     case = make_case(size, args.seed, cache)
     gt = np.load(case)["gt"]
     methods = args.methods.split(",")
-    rows = {}
+    rows, sweeps = {}, {}
     with training_paused() as paused:
         load = os.getloadavg()
         with tempfile.TemporaryDirectory() as tmp:
@@ -158,6 +162,9 @@ def main(argv=None):
                 dense = Path(str(out) + ".dense.npy")
                 if dense.exists():
                     rows[m + " dense"] = {**row, **errors_against(np.load(dense), gt)}
+                    conf, d = np.load(str(out) + ".conf.npy"), np.load(dense)
+                    sweeps[m] = {t: errors_against(np.where(conf >= t, d, np.nan), gt)
+                                 for t in THRESHOLDS}
     ref = rows.get("MODE_SGBM")
     for r in rows.values():
         r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
@@ -170,6 +177,11 @@ def main(argv=None):
         ratio = f"{r['x_MODE_SGBM']:.3f}" if r["x_MODE_SGBM"] is not None else "-"
         print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
+    for name, sweep in sweeps.items():
+        print(f"\n{name}: other min_confidence values on the same run (valid %, bad2 % of "
+              "valid, avgErr px)")
+        for t, e in sweep.items():
+            print(f"  {t:4.2f}  {e['valid_pct']:6.2f}  {e['bad2_pct']:6.3f}  {e['avg_err_px']:6.3f}")
     for name, r in rows.items():
         if "stages" in r and not name.endswith(" dense"):
             print(f"\n{name + ' stage':<24}{'time s':>8}{'peak MB':>9}")
@@ -178,7 +190,7 @@ def main(argv=None):
     write_json(args.json, {"size": list(size), "seed": args.seed, "commit": commit(),
                            "training_paused": paused,
                            "machine": machine(load, opencv=cv2.__version__, numpy=np.__version__),
-                           "methods": rows})
+                           "methods": rows, "min_confidence_sweep": sweeps})
     return 0
 
 

@@ -76,7 +76,7 @@ class ConfidenceSummary:
         write_png(out / FIGURES["sparsification"], plot_curves(rows))
         bins = {m: reliability(np.concatenate(c), np.concatenate(o))
                 for m, (c, o) in self.pixels.items()}
-        panels = [plot_reliability(b) for b in bins.values()]
+        panels = [plot_reliability(b, m) for m, b in bins.items()]
         write_png(out / FIGURES["reliability"], np.concatenate(panels, axis=1))
 
         def areas(c):

@@ -200,17 +200,22 @@ def plot_curves(rows, *, panel=(360, 220)):
                 ax.line(c["density"], c[key], _COLOURS[i % len(_COLOURS)])
             for label_m, m in markers.items():
                 ax.marker(m[0], m[1 + k], (0, 0, 0), label_m)
-    legend = "   ".join(curves) if rows else ""
-    cv2.putText(img, f"curves: {legend}   grey dashed: oracle   x: OpenCV operating points",
-                (10, 20), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    x = 10
+    names = list(rows[0][1]) if rows else []
+    for i, name in enumerate(names):
+        cv2.putText(img, name, (x, 20), _FONT, 0.45, _COLOURS[i % len(_COLOURS)], 1, cv2.LINE_AA)
+        x += cv2.getTextSize(name, _FONT, 0.45, 1)[0][0] + 16
+    cv2.putText(img, "grey dashed: oracle   x: OpenCV operating points", (x, 20), _FONT, 0.45,
+                (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 
-def plot_reliability(bins, *, size=320):
-    """RGB image of a reliability diagram: observed against predicted per bin (bar width ~ the
-    bin's share of pixels), with the diagonal."""
+def plot_reliability(bins, title="", *, size=320):
+    """RGB image of a reliability diagram: observed against predicted per bin (the bin's share
+    of the pixels above its bar), with the diagonal."""
     m = 50
     img = np.full((size + 2 * m, size + 2 * m, 3), 255, np.uint8)
+    cv2.putText(img, title, (m, 30), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     ax = _Axes(img, m, m, size, size, (0, 1), (0, 1))
     ax.ticks("predicted P(|err| <= 1 px)", "observed")
     ax.line([0, 1], [0, 1], _ORACLE, dashed=True)
