@@ -44,3 +44,66 @@ def test_failed_pair_is_logged_backlogged_and_the_next_goes_on(tmp_path, caplog)
     assert backlog.names() == ["bad"]
     assert (tmp_path / "depth" / "good" / "depth.png").exists()
     assert not (tmp_path / "depth" / "bad" / "result.json").exists()
+
+
+class _FailingBacklog(Backlog):
+    """A backlog whose links cannot be made (a read-only or full data disk)."""
+
+    def add(self, name):
+        raise OSError(30, "Read-only file system", str(self.folder / name))
+
+
+def test_a_pair_that_fails_twice_does_not_stop_processing(tmp_path, caplog):
+    # writing the depth failed and so did its backlog link: before, the exception ended the
+    # processing thread, and no depth was made until a restart
+    calib = tmp_path / "calib.txt"
+    calib.write_text(CALIB)
+    store = RawStore(tmp_path / "raw", calibration=calib)
+    scene = make_scene(240, 320, seed=1, max_disparity=40)
+    like = make_frame(0)
+    frames = [Frame(v, like.camera, 1, None, time.time()) for v in (scene.left, scene.right)]
+    store.save("bad", *frames)
+    store.save("good", *frames)
+    (tmp_path / "raw" / "bad" / "im1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    backlog = _FailingBacklog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
+    counters, work = Counters(), WorkQueue(4, "oldest-first")
+    proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
+                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0)
+    caplog.set_level(logging.INFO, logger="hrstereo")
+    proc.start()
+    proc.wait_ready()
+    work.put("bad"), work.put("good")
+    end = time.monotonic() + 30
+    while counters["processed"] < 1 and time.monotonic() < end:
+        time.sleep(0.05)
+    assert proc.alive()
+    assert proc.stop(10)
+    assert counters["processed"] == 1 and counters["errors"] == 2  # the pair, then its link
+    assert "pair bad: cannot add it to the backlog (OSError: [Errno 30] Read-only" in caplog.text
+    assert (tmp_path / "depth" / "good" / "result.json").exists()
+    # the next start finds what could not be backlogged
+    again = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
+    assert again.reconcile(store.names()) == (1, 0) and again.names() == ["bad"]
+
+
+def test_whatever_one_pair_raises_the_loop_goes_on(tmp_path, monkeypatch, caplog):
+    store = RawStore(tmp_path / "raw")
+    counters, work = Counters(), WorkQueue(4, "oldest-first")
+    backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
+    proc = Processor(Pipeline(guide="coarse"), work, store, backlog,
+                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0)
+    seen = []
+
+    def one(name):  # a bug outside the guarded part, e.g. in the disk check
+        seen.append(name)
+        raise RuntimeError(f"bug on {name}")
+    monkeypatch.setattr(proc, "_one", one)
+    caplog.set_level(logging.INFO, logger="hrstereo")
+    proc.start()
+    work.put("a"), work.put("b")
+    end = time.monotonic() + 10
+    while len(seen) < 2 and time.monotonic() < end:
+        time.sleep(0.02)
+    assert proc.alive() and seen == ["a", "b"]
+    assert proc.stop(5)
+    assert counters["errors"] == 2 and "pair a: RuntimeError: bug on a" in caplog.text

@@ -142,3 +142,42 @@ def test_watchdog_fed_only_while_capture_goes_round(rig, tmp_path, monkeypatch, 
         sim.stop()
         listener.close()
     assert not t.is_alive()
+
+
+class _Fatal(BaseException):
+    """Stands for what no handler in the processing thread catches (a bug in the loop)."""
+
+
+def test_a_dead_processing_thread_stops_the_service(rig, tmp_path, monkeypatch, caplog):
+    # before: STATUS went on, the watchdog was fed and SIGTERM exited 0, but no depth was made
+    from conftest_service import NotifyListener
+    from hrstereo.pipeline import Pipeline
+    from hrstereo.service.notify import Notifier
+    from hrstereo.service.process import Processor
+
+    def die(self, name):
+        raise _Fatal(name)
+    monkeypatch.setattr(Processor, "_one", die)
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    listener = NotifyListener(tmp_path)
+    sim = BoardSimulator(rate_hz=4.0)
+    sim.start()
+    cfg = load_config(rig.write_config(sim.port, camera={"grab_timeout": 0.3}))
+    cams = {"left": PylonCamera(rig.serials[0], nodes=emulator_nodes(rig.left_png)),
+            "right": PylonCamera(rig.serials[1], nodes=emulator_nodes(rig.right_png))}
+    svc = Service(cfg, cameras=cams, pipeline=Pipeline(guide="coarse"),
+                  notifier=Notifier(listener.address))
+    caplog.set_level(logging.INFO, logger="hrstereo")
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("rc", svc.run(install_signals=False)))
+    t.start()
+    try:
+        t.join(30)
+    finally:
+        svc.request_stop()
+        t.join(20)
+        sim.stop()
+        listener.close()
+    assert result.get("rc") == 1  # systemd restarts a service that exits non-zero
+    assert "the processing thread has died" in caplog.text
+    assert svc.counters["captured"] >= 1 and svc.processing_failed

@@ -77,7 +77,18 @@ class Processor:
         self._thread.start()
 
     def to_backlog(self, name, why):
-        backlog_pair(self.backlog, self.counters, name, why)
+        try:
+            backlog_pair(self.backlog, self.counters, name, why)
+        except OSError as e:
+            # the raw pair is acknowledged and has no result.json: Backlog.reconcile adds it at
+            # the next start, so it is late, not lost
+            self.counters.add("errors")
+            _log.error("pair %s: cannot add it to the backlog (%s: %s); the next start finds it",
+                       name, type(e).__name__, e)
+
+    def alive(self):
+        """Whether the processing thread runs (False before start, after stop, or if it died)."""
+        return self._thread.is_alive()
 
     def _lower_priority(self):
         # Linux nice values are per thread, and threads this one starts (onnxruntime's,
@@ -107,16 +118,23 @@ class Processor:
             return
         finally:
             self._ready.set()
-        while not self._stop.is_set():
-            name = self.work.get(0.2)
-            self.counters.set("queued", len(self.work))
-            if name is None:
-                continue
-            self.current = name
-            try:
-                self._one(name)
-            finally:
-                self.current = None
+        try:
+            while not self._stop.is_set():
+                name = self.work.get(0.2)
+                self.counters.set("queued", len(self.work))
+                if name is None:
+                    continue
+                self.current = name
+                try:
+                    self._one(name)
+                except Exception as e:  # whatever one pair raises, the next one is processed
+                    self.counters.add("errors")
+                    _log.error("pair %s: %s: %s", name, type(e).__name__, e,
+                               exc_info=_log.isEnabledFor(logging.DEBUG))
+                finally:
+                    self.current = None
+        except BaseException as e:  # the service sees the thread gone and stops (alive())
+            _log.critical("processing thread ended by %s: %s", type(e).__name__, e, exc_info=True)
 
     def _one(self, name):
         if not self.disk.derived_allowed():

@@ -68,6 +68,7 @@ class Service:
         self.progress = Progress()
         self.stop_requested = threading.Event()
         self.capture = self.processor = None
+        self.processing_failed = False
         svc = config.service
         self.raw_root = config.data_dir / "raw"
         self.out_root = config.data_dir / "depth"
@@ -180,6 +181,12 @@ class Service:
             if self.capture.failure is not None:
                 break
             stuck = self.progress.stuck(max_age)
+            if self.processor is not None and not self.processor.alive():
+                # nothing else would notice: capture and STATUS go on, but no depth is made
+                _log.error("the processing thread has died: stopping so that systemd restarts "
+                           "the service")
+                self.processing_failed = True
+                break
             if not stuck and wd:
                 self.notifier.watchdog()
             if stuck != was_stuck:  # log changes, not every tick
@@ -194,7 +201,7 @@ class Service:
                 next_status += self.config.service.status_interval
                 self._status()
         self.stop()
-        return 0 if self.capture.failure is None else 1
+        return 0 if self.capture.failure is None and not self.processing_failed else 1
 
     def _status(self):
         line = self.counters.line()
