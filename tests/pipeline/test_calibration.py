@@ -183,3 +183,57 @@ class TestErrors:
         mats["P2"][0, 3] *= -1
         with pytest.raises(ValueError, match="right camera on the right"):
             read_calibration(write_yaml(tmp_path / "b.yaml", image_width=W, image_height=H, **mats))
+
+
+class TestYamlFaults:
+    """What a field engineer's broken calibration file does: one ValueError naming the file,
+    before anything large is allocated (before: cv2.error, SystemError, or 40 GB of maps)."""
+
+    def test_zero_baseline(self, tmp_path):
+        rig = raw_rig()
+        rig["T"] = np.zeros((3, 1))
+        p = write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **rig)
+        with pytest.raises(ValueError, match=r"a\.yaml: field T is zero"):
+            read_calibration(p)
+
+    @pytest.mark.parametrize("text", [
+        b"%YAML:1.0\n---\n",                                   # header only
+        b"%YAML:1.0\n---\nK1: [1, 2\n  : : ]]\n",              # malformed
+        b"%YAML:1.0\n" + bytes(range(256)) * 4,                # binary after the header
+        b"%YAML:1.0\n---\n- 1\n- 2\n",                         # a list, not named fields
+    ], ids=["header-only", "malformed", "binary", "list"])
+    def test_unreadable_file(self, tmp_path, text):
+        p = tmp_path / "bad.yaml"
+        p.write_bytes(text)
+        with pytest.raises(ValueError, match=r"bad\.yaml"):
+            read_calibration(p)
+
+    def test_huge_size_is_refused(self, tmp_path):
+        p = write_yaml(tmp_path / "a.yaml", image_width=100000, image_height=100000, **raw_rig())
+        with pytest.raises(ValueError, match="100000x100000 is beyond 32767 px"):
+            read_calibration(p)
+
+    def test_maps_wait_for_a_pair_of_the_right_size(self, tmp_path):
+        # a plausible but wrong size: nothing is built until a pair of that size comes
+        p = write_yaml(tmp_path / "a.yaml", image_width=20000, image_height=15000, **raw_rig())
+        _, rect = read_calibration(p)
+        img = np.zeros((H, W, 3), np.uint8)
+        with pytest.raises(ValueError, match="calibration is for 20000x15000"):
+            rect.apply(img, img)
+        assert "maps" not in rect.__dict__
+
+    @pytest.mark.parametrize("key", ["R", "R1"])
+    def test_not_a_rotation(self, tmp_path, key):
+        if key == "R":
+            rig = raw_rig()
+            rig["R"] = np.ones((3, 3))
+            p = write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **rig)
+        else:
+            fs = cv2.FileStorage(str(yaml_p(tmp_path / "s.yaml")), cv2.FILE_STORAGE_READ)
+            mats = {k: fs.getNode(k).mat() for k in ("K1", "D1", "K2", "D2", "R1", "R2", "P1",
+                                                      "P2")}
+            fs.release()
+            mats["R1"] = mats["R1"] * 2
+            p = write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **mats)
+        with pytest.raises(ValueError, match=f"field {key} is not a rotation"):
+            read_calibration(p)

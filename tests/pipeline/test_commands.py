@@ -124,3 +124,30 @@ def test_bad_min_confidence_is_one_clear_error(tmp_path, pair_dir, capsys, value
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "min_confidence must be in [0, 1]" in err[0]
     assert not list(tmp_path.iterdir())
+
+
+def test_batch_goes_on_whatever_a_pair_raises(tmp_path, pair_dir, caplog):
+    # before: only ValueError, TypeError, OSError and HRStereoError were caught, so a cv2.error
+    # from a bad calibration (or any bug on one pair) ended the batch before the good pairs
+    from hrstereo.pipeline import Pipeline
+    from hrstereo.pipeline.files import find_pairs, run_batch
+
+    class Boom(Exception):
+        pass
+
+    pipe = Pipeline(guide="coarse")
+    real = pipe.process
+
+    def process(left, right, calib=None, **kw):
+        if process.calls == 0:
+            process.calls += 1
+            raise Boom("cv2.error in stereoRectify")
+        return real(left, right, calib, **kw)
+    process.calls = 0
+    pipe.process = process
+    pairs = [p for p in find_pairs(pair_dir) if p.name != "c_broken"]
+    summary = run_batch(pipe, pairs, tmp_path)
+    assert summary.done == ["b_scene"]
+    assert summary.failed == [("a_scene", "Boom: cv2.error in stereoRectify")]
+    assert "pair a_scene failed: Boom: cv2.error in stereoRectify" in caplog.text
+    assert (tmp_path / "b_scene" / "result.json").is_file()

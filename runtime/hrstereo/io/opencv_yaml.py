@@ -7,7 +7,9 @@ Two layouts are read, both as written by ``cv2.FileStorage``:
 - ``K1, D1, K2, D2, R1, R2, P1, P2`` (``cv2.stereoRectify`` already run): used as given.
 
 ``T`` (and ``P2[0, 3] / f``) are in metres. ``image_width``/``image_height`` are required, so a
-calibration cannot silently be applied to images of another size.
+calibration cannot silently be applied to images of another size; the maps are built only when a
+pair of that size is rectified, so a wrong size is refused before anything large is allocated.
+Every failure, OpenCV's own included, is a ValueError that names the file.
 """
 from __future__ import annotations
 
@@ -26,16 +28,31 @@ _log = logging.getLogger(__name__)
 _REQUIRED = ("K1", "D1", "K2", "D2", "image_width", "image_height")
 _RT = ("R", "T")
 _RP = ("R1", "R2", "P1", "P2")
+#: Largest image side a calibration may claim (OpenCV's remap maps are limited to SHRT_MAX).
+MAX_SIDE = 32767
+#: How far R, R1, R2 may be from a rotation (max |R^T R - I|, |det R - 1|).
+_ROTATION_TOL = 1e-3
 _SHAPES = {"K1": (3, 3), "K2": (3, 3), "R": (3, 3), "T": (3, 1), "R1": (3, 3), "R2": (3, 3),
            "P1": (3, 4), "P2": (3, 4)}
 
 
 @dataclass(frozen=True)
 class Rectification:
-    """Undistort-and-rectify maps of both cameras and the rectified pair's calibration."""
+    """Undistort-and-rectify maps of both cameras and the rectified pair's calibration.
+
+    ``cameras``: ``((K1, D1, R1, P1), (K2, D2, R2, P2))``; the maps are built from them on first
+    use (:attr:`maps`), after :meth:`apply` has checked the images' size.
+    """
 
     calibration: Calibration
-    maps: tuple  # ((map1x, map1y), (map2x, map2y)) float32, as cv2.initUndistortRectifyMap gives
+    cameras: tuple
+
+    @functools.cached_property
+    def maps(self):
+        """((map1x, map1y), (map2x, map2y)) float32, as cv2.initUndistortRectifyMap gives."""
+        size = (self.calibration.width, self.calibration.height)
+        return tuple(cv2.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_32FC1)
+                     for K, D, R, P in self.cameras)
 
     def apply(self, left, right, interpolation=cv2.INTER_LINEAR):
         """Rectify a raw pair of the calibrated size; returns (left, right) of the same dtype."""
@@ -50,18 +67,42 @@ class Rectification:
 
 
 def _read_nodes(path):
-    fs = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_YAML)
+    # OpenCV's parser raises cv2.error (and, on some malformed files, SystemError) rather than
+    # returning an empty storage: a malformed, header-only or binary file
+    try:
+        fs = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_YAML)
+    except (cv2.error, SystemError) as e:
+        raise ValueError(f"{path}: not a readable OpenCV YAML calibration ({_first_line(e)})") \
+            from None
     if not fs.isOpened():
         raise ValueError(f"cannot read OpenCV YAML calibration {path}")
     try:
-        names = set(fs.root().keys())
+        root = fs.root()
+        if not root.isMap():
+            raise ValueError(f"{path}: an OpenCV YAML calibration holds named fields "
+                             "(K1, D1, ...); this file holds none")
         out = {}
-        for key in names:
+        for key in root.keys():
             node = fs.getNode(key)
             out[key] = node.real() if node.isReal() or node.isInt() else node.mat()
+    except (cv2.error, SystemError) as e:
+        raise ValueError(f"{path}: not a readable OpenCV YAML calibration ({_first_line(e)})") \
+            from None
     finally:
         fs.release()
     return out
+
+
+def _first_line(e):
+    text = str(e).strip().splitlines()
+    return (text[-1] if text else type(e).__name__)[:120]
+
+
+def _check_rotation(path, key, R):
+    err = max(np.abs(R.T @ R - np.eye(3)).max(), abs(np.linalg.det(R) - 1))
+    if err > _ROTATION_TOL:
+        raise ValueError(f"{path}: field {key} is not a rotation matrix (|R^T R - I| or "
+                         f"|det R - 1| is {err:.3g})")
 
 
 def _matrix(path, nodes, key):
@@ -121,9 +162,14 @@ def _cached(path, _mtime_ns):
     if not (isinstance(w, float) and isinstance(h, float) and w == int(w) > 0 and h == int(h) > 0):
         raise ValueError(f"{path}: image_width and image_height must be positive integers")
     size = (int(w), int(h))
+    if max(size) > MAX_SIDE:
+        raise ValueError(f"{path}: image_width x image_height of {size[0]}x{size[1]} is beyond "
+                         f"{MAX_SIDE} px a side")
     K1, D1, K2, D2 = (_matrix(path, nodes, k) for k in ("K1", "D1", "K2", "D2"))
     if all(k in nodes for k in _RP):
         R1, R2, P1, P2 = (_matrix(path, nodes, k) for k in _RP)
+        _check_rotation(path, "R1", R1)
+        _check_rotation(path, "R2", R2)
         f, tx = P2[0, 0], P2[0, 3] / P2[0, 0]
         if not tx < 0:
             raise ValueError(f"{path}: P2[0,3] must be -f * baseline < 0 (right camera on the "
@@ -134,8 +180,15 @@ def _cached(path, _mtime_ns):
                       [0, 0, -1 / tx, (P1[0, 2] - P2[0, 2]) / tx]])
     elif all(k in nodes for k in _RT):
         R, T = _matrix(path, nodes, "R"), _matrix(path, nodes, "T")
-        R1, R2, P1, P2, q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, size, R, T,
-                                                    flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        _check_rotation(path, "R", R)
+        if not np.linalg.norm(T) > 0:
+            raise ValueError(f"{path}: field T is zero (the cameras are at one place)")
+        try:
+            R1, R2, P1, P2, q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, size, R, T,
+                                                        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        except cv2.error as e:
+            raise ValueError(f"{path}: OpenCV cannot rectify this rig ({_first_line(e)})") \
+                from None
     else:
         raise ValueError(f"{path}: needs either R and T, or R1, R2, P1 and P2")
     if abs(P2[1, 3]) > 1e-9 * max(1.0, abs(P2[0, 3])):
@@ -145,7 +198,5 @@ def _cached(path, _mtime_ns):
         calib = Calibration.from_q(q, width=size[0], height=size[1])
     except ValueError as e:
         raise ValueError(f"{path}: inconsistent calibration: {e}") from e
-    maps = tuple(cv2.initUndistortRectifyMap(K, D, Rr, P, size, cv2.CV_32FC1)
-                 for K, D, Rr, P in ((K1, D1, R1, P1), (K2, D2, R2, P2)))
-    _log.debug("built rectification maps for %s (%dx%d)", path, *size)
-    return Rectification(calib, maps)
+    _log.debug("rectification of %s (%dx%d)", path, *size)
+    return Rectification(calib, ((K1, D1, R1, P1), (K2, D2, R2, P2)))

@@ -133,9 +133,12 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
             continue
         try:
             process_pair(pipeline, spec, folder, ply=ply)
-        except (ValueError, TypeError, OSError, HRStereoError) as e:
-            _log.error("pair %s failed: %s", spec.name, e)
-            summary.failed.append((spec.name, str(e)))
+        except Exception as e:  # a bad pair never stops a batch, whatever it raises
+            known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
+            text = str(e) if known else f"{type(e).__name__}: {e}"
+            _log.error("pair %s failed: %s", spec.name, text,
+                       exc_info=not known and _log.isEnabledFor(logging.DEBUG))
+            summary.failed.append((spec.name, text))
         else:
             summary.done.append(spec.name)
     return summary
