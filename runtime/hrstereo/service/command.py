@@ -17,16 +17,25 @@ def add_parser(sub):
     p.add_argument("--config", required=True,
                    help="TOML configuration (see systemd/config.example.toml)")
     p.add_argument("--check", action="store_true",
-                   help="check the configuration and exit (0 if it is valid)")
+                   help="check the configuration and exit (0 if it is valid): every key, the "
+                        "data folder, the calibration, the model and the pipeline parameters")
+    p.add_argument("--probe", action="store_true",
+                   help="with --check: also open the cameras and the trigger board's port")
     p.set_defaults(func=cmd_serve)
     return p
 
 
 def cmd_serve(args):
     from .service import Service, make_cameras
+    from .preflight import preflight, probe_hardware
     config = load_config(args.config)
+    if args.probe and not args.check:
+        raise ValueError("--probe goes with --check")
     if args.check:
         make_cameras(config)  # the camera tables' keys, checked by their backends
+        preflight(config)
+        if args.probe:
+            probe_hardware(config)
         _log.info("%s: configuration valid; data in %s", args.config, config.data_dir)
         return 0
     service = Service(config)

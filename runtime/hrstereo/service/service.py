@@ -20,6 +20,7 @@ from .backlog import Backlog, backlog_pair
 from .capture import Capture, Progress
 from .disk import DiskGuard
 from .notify import Notifier, watchdog_interval
+from .preflight import check_calibration, check_data_dir
 from .process import Processor, clean_outputs
 from .raw_store import RawStore
 from .work_queue import Counters, WorkQueue
@@ -79,6 +80,9 @@ class Service:
     def open(self):
         """Recover the data folder, load the model, open cameras and board (in that order)."""
         cfg = self.config
+        # what would fail on every pair stops here, before READY (the model: wait_ready below)
+        check_data_dir(cfg)
+        check_calibration(cfg)
         self.notifier.status("starting: recovering data")
         self.store = RawStore(self.raw_root, cfg.pipeline.calibration, cfg.service.raw_format,
                               cfg.service.png_compression)

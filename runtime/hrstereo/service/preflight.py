@@ -1,0 +1,95 @@
+"""What can be known to fail on every pair, checked before READY and by ``serve --check``.
+
+Each check raises one :class:`ConfigError` that names the table and key (or the device) and the
+file; none needs the cameras or the board, except :func:`probe_hardware` (``--check --probe``).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+from ..errors import ConfigError, HRStereoError
+
+__all__ = ["check_calibration", "check_data_dir", "check_pipeline", "preflight", "probe_hardware"]
+
+_log = logging.getLogger(__name__)
+
+
+def check_data_dir(config):
+    """``[service] data_dir``: absolute, a folder (created if missing) that this user can write."""
+    where = "[service] data_dir"
+    raw = Path(config.service.data_dir)
+    if not raw.is_absolute():
+        raise ConfigError(f"{where} {raw} is relative; give an absolute path (under systemd the "
+                          "working directory is /)")
+    if raw.exists() and not raw.is_dir():
+        raise ConfigError(f"{where} {raw} is a file, not a folder")
+    try:
+        raw.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=raw, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{where} {raw} is not writable: {e.strerror or e}") from None
+
+
+def check_calibration(config):
+    """``[pipeline] calibration`` parses (and, for a raw YAML rig, can be rectified)."""
+    path = config.pipeline.calibration
+    if path is None:
+        return None
+    from ..pipeline import read_calibration
+    try:
+        calib, _ = read_calibration(path)
+    except ValueError as e:
+        raise ConfigError(f"[pipeline] calibration: {e}") from None
+    return calib
+
+
+def check_pipeline(config):
+    """The guide, the model and every ``[pipeline.params]`` key: the pipeline builds."""
+    from ..pipeline import Pipeline
+    p = config.pipeline
+    try:
+        return Pipeline(model=p.model, guide=p.guide, **p.params)
+    except ConfigError as e:
+        raise ConfigError(f"{config.path}: [pipeline.params]: {e}") from None
+
+
+def preflight(config, *, pipeline=True):
+    """Every check that needs no hardware; returns the pipeline it built (or None)."""
+    check_data_dir(config)
+    check_calibration(config)
+    if pipeline and config.service.process:
+        return check_pipeline(config)
+    return None
+
+
+def probe_hardware(config):
+    """Open both cameras and the trigger board's port, then close them (``--check --probe``)."""
+    from ..trigger.board import TriggerBoard
+    from .service import make_cameras
+    opened = []
+    try:
+        for side, cam in make_cameras(config).items():
+            try:
+                cam.open()
+            except HRStereoError as e:
+                raise ConfigError(f"[camera.{side}]: {e}") from None
+            opened.append(cam)
+        trig = config.trigger
+        board = TriggerBoard(trig.port, baudrate=trig.baudrate, read_timeout=trig.read_timeout)
+        try:
+            board.open()
+        except (HRStereoError, OSError) as e:
+            raise ConfigError(f"[trigger] port {trig.port}: {e}") from None
+        opened.append(board)
+    finally:
+        for dev in reversed(opened):
+            try:
+                dev.close()
+            except HRStereoError as e:
+                _log.warning("closing %r: %s", dev, e)
+    _log.info("cameras and trigger board %s opened and closed", config.trigger.port)
+    return os.EX_OK
