@@ -40,9 +40,11 @@ import numpy as np
 from hrstereo.eval.datasets import NONOCC, OCCLUDED, Case, open_cases
 from hrstereo.eval.methods import search_range
 from hrstereo.eval.metrics import evaluation_mask
+from hrstereo.eval.sparsification import reliability
 from hrstereo.pipeline import Pipeline
 from hrstereo.pipeline import confidence as stage
 from hrstereo.pipeline.confidence import FEATURES, features, logistic
+from hrstereo.sgbmp import as_8bit
 from hrstereo.synthetic import make_scene
 from _record import write_json
 
@@ -86,7 +88,8 @@ def collect(case, num_disparities):
     r = Pipeline(num_disparities=num, min_confidence=0).process(case.left, case.right,
                                                                 keep_evidence=True)
     d = r.disparity_dense
-    X, keep = features(case.left, d, r.evidence, r.y, r.sigma, r.occlusion)
+    X, keep = features(as_8bit(case.left, case.right)[0], d, r.evidence, r.y, r.sigma,
+                       r.occlusion)
     ev = evaluation_mask(case.gt, case.mask, "all")
     err = np.abs(np.clip(d, 0, num_disparities) - case.gt)[keep]
     inside = ev[keep]
@@ -107,15 +110,6 @@ def fit_logistic(X, y, w, l2=L2, iters=50):
         if np.abs(step).max() < 1e-7:
             break
     return b.astype(np.float32)
-
-
-def reliability(p, ok, bins=10):
-    """Rows (lo, hi, share of pixels, mean predicted, observed) of the non-empty bins."""
-    edges = np.linspace(0, 1, bins + 1)
-    idx = np.clip(np.digitize(p, edges) - 1, 0, bins - 1)
-    return [(float(edges[i]), float(edges[i + 1]), float(np.mean(idx == i)),
-             float(p[idx == i].mean()), float(ok[idx == i].mean()))
-            for i in range(bins) if np.any(idx == i)]
 
 
 def main(argv=None):
@@ -162,8 +156,9 @@ def main(argv=None):
     print("WEIGHTS = np.array([" + ", ".join(f"{v:.4f}" for v in weights) + "], np.float32)")
     print("#", ", ".join(FEATURES), ", intercept")
     print("reliability on the fitting pixels (bin, share, predicted, observed):")
-    for lo, hi, share, pr, ob in rel:
-        print(f"  {lo:.1f}-{hi:.1f} {100 * share:5.1f}% {pr:.3f} {ob:.3f}")
+    for b in rel:
+        print(f"  {b['lo']:.1f}-{b['hi']:.1f} {100 * b['share']:5.1f}% {b['predicted']:.3f} "
+              f"{b['observed']:.3f}")
     print("observed P(|err| <= 1) of the pixels in [t, t + 0.05):",
           " ".join(f"{t:.2f}:{v:.3f}" for t, v in grid))
     print(f"rule (lowest t observed right at least half the time): min_confidence = {best:.2f}")

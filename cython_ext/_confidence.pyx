@@ -19,11 +19,14 @@ cnp.import_array()
 
 #: Features per pixel (hrstereo.pipeline.confidence.FEATURES has the names, in this order).
 NUM_FEATURES = 26
+#: Base features that also enter squared, in order (checked against FEATURES at import).
+SQUARED_INDEX = (0, 1, 2, 8, 9, 13, 14, 15, 16)
 DEF NF = 26
 DEF NBASE = 17
 DEF R = 3  # window radius: 7x7
-# the continuous features that also enter squared, in FEATURES' order after the 17 base ones
-cdef int[9] SQUARED = [0, 1, 2, 8, 9, 13, 14, 15, 16]
+cdef int[9] SQUARED  # SQUARED_INDEX, for the nogil loops
+for _i, _k in enumerate(SQUARED_INDEX):
+    SQUARED[_i] = _k
 
 
 cdef union _bits:
@@ -131,6 +134,8 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
     """For every pixel with a finite ``d``: its features into ``X`` (rows from ``row_start[r]``
     on, in column order) when ``X`` has rows, else ``P = 1 / (1 + exp(-(f . w[:-1] + w[-1])))``
     into ``out`` (NaN elsewhere). ``gx``: |x-gradient| of the grey left view."""
+    # allocation failures are not checked: W floats a thread (26 W for the features) are far
+    # below what the pipeline has already allocated for SGBMP
     cdef int H = d.shape[0], W = d.shape[1]
     cdef bint want_x = X.shape[0] > 0
     cdef int r, x, k, k0, k1, a, b, i, xm, xp, rm, rp
@@ -171,7 +176,7 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
             for k in range(k0, k1):
                 for x in range(W):  # branch-free, so that the compiler vectorises it
                     dv = d[k, x]
-                    ok = dv == dv
+                    ok = dv - dv == 0  # finite: NaN and inf are no disparity
                     ct[x] += gx[k, x]
                     cv[x] += ok
                     dd = dv if ok else 0.0
@@ -231,7 +236,7 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
             if want_x:
                 n = row_start[r]
                 for x in range(W):
-                    if d[r, x] == d[r, x]:
+                    if d[r, x] - d[r, x] == 0:
                         for i in range(NF):
                             X[n, i] = F[i * W + x]
                         n = n + 1
@@ -246,7 +251,7 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
                     t = acc[x]
                     t = t if t < 30 else 30
                     t = t if t > -30 else -30
-                    out[r, x] = 1.0 / (1.0 + expf(-t)) if d[r, x] == d[r, x] else NAN
+                    out[r, x] = 1.0 / (1.0 + expf(-t)) if d[r, x] - d[r, x] == 0 else NAN
         free(cv)
         free(cs)
         free(cq)

@@ -86,9 +86,10 @@ def _add_pipeline_options(p, guide=True):
     g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
                    help="any stage parameter, e.g. occlusion_sigma=12 (repeatable)")
+    from .pipeline.confidence import DEFAULT_MIN_CONFIDENCE
     g.add_argument("--min-confidence", type=float, default=None, metavar="P",
-                   help="pixels whose confidence P(|err| <= 1 px) is below P are invalid (default "
-                   "0.45; 0 keeps every matched pixel)")
+                   help="pixels whose confidence P(|err| <= 1 px) is below P are invalid "
+                   f"(default {DEFAULT_MIN_CONFIDENCE:g}; 0 keeps every matched pixel)")
     g.add_argument("--ply", action="store_true", help="also write a coloured point cloud")
     _add_matcher_options(p)
 

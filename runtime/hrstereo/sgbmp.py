@@ -289,6 +289,15 @@ def _check_int(name, value, lo, hi):
         raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
 
 
+def as_8bit(left, right):
+    """The pair as SGBMP matches it: validated, single-channel squeezed, 16-bit scaled to 8 bits
+    by the pair's common maximum; uint8 input is returned as it is (contiguous).
+
+    Raises TypeError or ValueError as :meth:`SGBMP.compute`.
+    """
+    return _check_pair(left, right)
+
+
 def _check_pair(left, right):
     for name, a in (("left", left), ("right", right)):
         if not isinstance(a, np.ndarray):

@@ -7,7 +7,10 @@ OpenCV box filters where the kernel keeps running sums.
 import cv2
 import numpy as np
 
-_SQUARED = (0, 1, 2, 8, 9, 13, 14, 15, 16)
+from hrstereo.pipeline.confidence import FEATURES
+
+_BASE = [n for n in FEATURES if not n.endswith("^2")]
+_SQUARED = [_BASE.index(n[:-2]) for n in FEATURES if n.endswith("^2")]  # by name, not by index
 
 
 def _box(a):

@@ -9,7 +9,7 @@ from hrstereo.errors import ConfigError
 from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
 from hrstereo.pipeline import Pipeline, write_outputs
-from hrstereo.pipeline.confidence import (FEATURES, WEIGHTS, ConfidenceParams, apply_threshold,
+from hrstereo.pipeline.confidence import (FEATURES, ConfidenceParams, apply_threshold,
                                           confidence, features, logistic)
 from hrstereo.sgbmp import SGBMP
 from hrstereo.synthetic import make_scene
@@ -30,11 +30,6 @@ def guided(scene):
     return p, p.process(scene.left, scene.right, keep_evidence=True)
 
 
-def test_weights_are_fitted():
-    # zeros (the placeholder before a fit) give 0.5 everywhere: no ranking at all
-    assert WEIGHTS.shape == (len(FEATURES) + 1,) and np.abs(WEIGHTS[:-1]).max() > 0.05
-
-
 def test_range_and_nan_pattern(guided):
     _, r = guided
     c = r.confidence
@@ -42,8 +37,8 @@ def test_range_and_nan_pattern(guided):
     np.testing.assert_array_equal(np.isnan(c), np.isnan(r.disparity_dense))
     ok = c[np.isfinite(c)]
     assert ok.min() >= 0 and ok.max() <= 1
-    # it says something: not one value for every pixel
-    assert ok.std() > 0.1
+    # it spans the range: measured 0.0004 to 0.99996 on this scene
+    assert ok.min() < 0.05 and ok.max() > 0.95 and ok.std() > 0.1
 
 
 def test_kept_error_falls_as_the_threshold_rises(scene, guided):
@@ -88,10 +83,17 @@ def test_threshold_removes_exactly_the_pixels_below_it(scene, guided):
         dense.disparity_dense).sum())
 
 
-def test_confidence_is_computed_from_what_sgbmp_was_given(scene, guided):
+def test_confidence_is_computed_from_what_sgbmp_was_given(scene):
     # recomputing from the evidence and the guide the pipeline returns gives the same map, and
-    # changing the occlusion proposal changes it: the stage reads all three
-    _, r = guided
+    # the guide before PPSR (which widens sigma inside the occlusion proposal here) or another
+    # occlusion proposal gives another: the stage reads what SGBMP was given
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    r = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64, min_confidence=0,
+                 occlusion_sigma=16).process(scene.left, scene.right, keep_evidence=True)
+    before = confidence(scene.left, r.disparity_dense, r.evidence, r.y, np.maximum(sigma, 0.5),
+                        r.occlusion)
+    matched = np.isfinite(r.disparity_dense)
+    assert np.mean(before[matched] != r.confidence[matched]) > 0.1
     again = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion)
     np.testing.assert_array_equal(again, r.confidence)
     other = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, ~r.occlusion)
@@ -170,12 +172,54 @@ def test_confidence_rejects_mismatched_maps(scene, guided):
 
 
 def test_apply_threshold():
-    d = np.array([[1.0, 2.0, np.nan]], np.float32)
-    c = np.array([[0.2, 0.8, np.nan]], np.float32)
+    d = np.array([[1.0, 2.0, 3.0, np.nan]], np.float32)
+    c = np.array([[0.2, 0.8, 0.5, np.nan]], np.float32)
     assert apply_threshold(d, c, 0) is d
     out = apply_threshold(d, c, 0.5)
-    np.testing.assert_array_equal(out, [[np.nan, 2.0, np.nan]])
+    np.testing.assert_array_equal(out, [[np.nan, 2.0, 3.0, np.nan]])  # 0.5 itself is kept
     assert np.isfinite(d[0, 0])  # the input is not changed
+
+
+def test_sixteen_bit_input_gets_the_same_confidence(scene):
+    # a 12-bit camera stored as uint16: SGBMP scales the pair by its common maximum, and the
+    # confidence's texture must come from that same 8-bit view (not from value / 65535)
+    from hrstereo.sgbmp import as_8bit
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    p = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64, min_confidence=0)
+    l16, r16 = (v.astype(np.uint16) * 16 for v in (scene.left, scene.right))
+    a = p.process(*as_8bit(l16, r16))  # what SGBMP matches
+    b = p.process(l16, r16)
+    assert np.isfinite(b.disparity_dense).mean() > 0.8
+    np.testing.assert_array_equal(b.disparity_dense, a.disparity_dense)
+    np.testing.assert_array_equal(b.confidence, a.confidence)
+
+
+def test_inf_is_no_disparity(scene, guided):
+    # PFM files store invalid pixels as inf: they get no row of features and no confidence
+    _, r = guided
+    d = r.disparity_dense.copy()
+    d[-1, np.isfinite(d[-1])] = np.inf
+    X, keep = features(scene.left, d, r.evidence, r.y, r.sigma, r.occlusion)
+    assert X.shape[0] == np.isfinite(d).sum() == keep.sum()
+    c = confidence(scene.left, d, r.evidence, r.y, r.sigma, r.occlusion)
+    assert np.isnan(c[-1]).all() and np.isfinite(c[keep]).all()
+
+
+def test_occlusion_of_any_dtype_is_read_as_a_mask(scene, guided):
+    _, r = guided
+    args = (scene.left, r.disparity_dense, r.evidence, r.y, r.sigma)
+    np.testing.assert_array_equal(confidence(*args, r.occlusion.astype(np.int64) * 7),
+                                  confidence(*args, r.occlusion))
+
+
+def test_evidence_of_another_shape_is_refused(scene, guided):
+    _, r = guided
+    ev = dict(r.evidence, best_cost=r.evidence["best_cost"][: r.y.shape[0] // 2])
+    with pytest.raises(ValueError, match="evidence best_cost must be"):
+        confidence(scene.left, r.disparity_dense, ev, r.y, r.sigma, r.occlusion)
+    with pytest.raises(TypeError, match="8-bit"):
+        confidence(scene.left.astype(np.uint16), r.disparity_dense, r.evidence, r.y, r.sigma,
+                   r.occlusion)
 
 
 def test_kernel_features_match_the_numpy_reference(scene, guided):

@@ -1,7 +1,9 @@
 """The paper's stages in order, each a small step with a frozen parameter dataclass.
 
-guidance -> up-sampling -> occlusion proposal -> guided filter -> PPSR -> SGBMP -> depth
+guidance -> up-sampling -> occlusion proposal -> guided filter -> PPSR -> SGBMP -> confidence
+-> depth
 """
+from .confidence import ConfidenceParams, apply_threshold
 from .depth import DepthParams, depth, point_cloud
 from .guidance import GuidanceParams, make_guide
 from .guided_filter import GuidedFilterParams, guided_filter
@@ -12,7 +14,8 @@ from .pipeline import STAGES, Pipeline, Result
 from .ppsr import PPSRParams, ppsr_sigma
 from .upsample import UpsampleParams, upsample
 
-__all__ = ["DepthParams", "GuidanceParams", "GuidedFilterParams", "LoadParams", "OcclusionParams",
-           "PPSRParams", "Pipeline", "Result", "STAGES", "UpsampleParams", "depth", "guided_filter",
-           "load_pair", "make_guide", "occlusion_proposal", "point_cloud", "ppsr_sigma",
-           "read_calibration", "upsample", "write_outputs"]
+__all__ = ["ConfidenceParams", "DepthParams", "GuidanceParams", "GuidedFilterParams", "LoadParams",
+           "OcclusionParams", "PPSRParams", "Pipeline", "Result", "STAGES", "UpsampleParams",
+           "apply_threshold", "depth", "guided_filter", "load_pair", "make_guide",
+           "occlusion_proposal", "point_cloud", "ppsr_sigma", "read_calibration", "upsample",
+           "write_outputs"]

@@ -5,7 +5,8 @@ each one can be trusted, from what the matcher and the guide already know about 
 
 - the aggregated cost S around the winner (:meth:`hrstereo.sgbmp.SGBMP.compute_evidence`): its
   curvature and the margin to the runner-up, both relative to the winning cost; the winning cost;
-  the left-right disagreement; whether the winner sits at its band's edge;
+  the left-right disagreement; whether the winner sits at its band's edge; how far sub-pixel
+  fitting and the median filter moved it from the winning disparity;
 - the guide: sigma as SGBMP got it (after PPSR and the occlusion proposal), ``|d - y| / sigma``,
   the occlusion proposal, and whether y itself lay outside the band searched (the image edge
   cut the band, so the true match may not have been searched at all), and the guide's slope;
@@ -20,7 +21,8 @@ on MiddEval3, the evaluation) by ``bench/fit_confidence.py``, which prints :data
 belong to the default matcher parameters: costs scale with ``P1``, ``P2``, ``paths`` and
 ``cost_scale``, so other settings give a ranking that is still useful but less well calibrated.
 
-``min_confidence`` is the validity policy: pixels below it become invalid in every output.
+``min_confidence`` is the validity policy: pixels below it become invalid in the disparity, depth
+and cloud; ``confidence.pfm`` and ``disparity_dense.pfm`` keep every matched pixel.
 """
 from __future__ import annotations
 
@@ -53,9 +55,10 @@ WEIGHTS = np.array([0.5418, 1.2514, 5.0133, 0.1219, 0.1959, 0.0000, -1.6980, -3.
 #: which the fitting pixels are observed within 1 px at least half the time.
 DEFAULT_MIN_CONFIDENCE = 0.45
 
-if len(FEATURES) != _confidence.NUM_FEATURES:  # the kernel writes them in this order
-    raise ImportError(f"the confidence kernel computes {_confidence.NUM_FEATURES} features, the "
-                      f"module names {len(FEATURES)}: rebuild the kernels")
+if (len(FEATURES) != _confidence.NUM_FEATURES
+        or [_BASE.index(n) for n in _SQUARED] != list(_confidence.SQUARED_INDEX)):
+    raise ImportError("the confidence kernel's features differ from FEATURES: rebuild the kernels "
+                      "(cython_ext/_confidence.pyx writes them in FEATURES' order)")
 
 
 @dataclass(frozen=True)
@@ -81,12 +84,16 @@ def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start):
     missing = [k for k in _EVIDENCE if k not in evidence]
     if missing:
         raise ValueError(f"evidence lacks {', '.join(missing)} (SGBMP.compute_evidence gives it)")
+    wrong = [k for k in _EVIDENCE if np.shape(evidence[k]) != d.shape]
+    if wrong:
+        raise ValueError(f"evidence {', '.join(wrong)} must be {d.shape} as the disparity")
     w = np.ascontiguousarray(WEIGHTS if weights is None else weights, np.float32)
     if w.shape != (len(FEATURES) + 1,):
         raise ValueError(f"weights must have {len(FEATURES) + 1} entries, got {w.shape}")
+    if left.dtype != np.uint8:
+        raise TypeError(f"the left view must be the 8-bit one SGBMP matched (hrstereo.sgbmp."
+                        f"as_8bit), got {left.dtype}")
     grey = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
-    if grey.dtype == np.uint16:
-        grey = cv2.convertScaleAbs(grey, alpha=255.0 / 65535.0)
     gx = np.abs(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE))
     out = np.empty(d.shape if X.shape[0] == 0 else (1, 1), np.float32)
     f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
@@ -95,7 +102,7 @@ def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start):
     _confidence.confidence(f32(d), i32(ev["best"]), f32(ev["best_cost"]),
                            f32(ev["second_cost"]), f32(ev["curvature"]), f32(ev["lr_diff"]),
                            i32(ev["lo"]), i32(ev["hi"]), f32(y), f32(sigma),
-                           np.ascontiguousarray(occlusion).view(np.uint8), gx, w, out, X,
+                           np.ascontiguousarray(occlusion, bool).view(np.uint8), gx, w, out, X,
                            row_start, get_num_threads())
     return out
 
@@ -105,10 +112,11 @@ def features(left, d, evidence, y, sigma, occlusion):
 
     Parameters
     ----------
-    left : (H, W[, 3]) uint8 or uint16 ndarray
-        The left view (its texture is a feature).
+    left : (H, W[, 3]) uint8 ndarray
+        The left view as SGBMP matched it (:func:`hrstereo.sgbmp.as_8bit`); its texture is a
+        feature.
     d : (H, W) float32 ndarray
-        SGBMP's disparity (NaN = invalid).
+        SGBMP's disparity (NaN or inf = invalid).
     evidence : dict of str to (H, W) ndarray
         :meth:`SGBMP.compute_evidence`'s evidence (``best``, ``best_cost``, ``second_cost``,
         ``curvature``, ``lr_diff``, ``lo``, ``hi``).

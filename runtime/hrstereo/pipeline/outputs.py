@@ -88,9 +88,11 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         write_disparity_preview(out / FILES["confidence_preview"], result.confidence, 1.0)
         written += ["confidence", "confidence_preview"]
     dense = result.disparity_dense
-    if dense is not None and dense is not d:
+    if dense is not None and np.count_nonzero(np.isfinite(dense)) > np.count_nonzero(valid):
         write_pfm(out / FILES["dense"], dense)
         written.append("dense")
+    else:  # a folder reused with a lower threshold must not keep an older run's dense map
+        (out / FILES["dense"]).unlink(missing_ok=True)
     calib = result.calibration
     if result.depth is not None:
         write_depth_png(out / FILES["depth_png"], result.depth)

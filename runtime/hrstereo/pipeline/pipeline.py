@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
-from ..sgbmp import SGBMP
+from ..sgbmp import SGBMP, as_8bit
 from .confidence import ConfidenceParams, apply_threshold, confidence
 from .depth import DepthParams, depth
 from .guidance import GuidanceParams, guidance, make_guide
@@ -197,8 +197,10 @@ class Pipeline:
                       self.params["ppsr"].max_mean_band, cap, m.max_band)
             m = dataclasses.replace(m, max_band=cap)
         lap("ppsr")
-        dense, ev = m.compute_evidence(left, right, y=y, sigma=sigma); lap("sgbmp")
-        conf = confidence(left, dense, ev, y, sigma, occ)
+        left8, right8 = as_8bit(left, right)  # once, for SGBMP and the confidence's texture
+        dense, ev = m.compute_evidence(left8, right8, y=y, sigma=sigma); lap("sgbmp")
+        conf = confidence(left8, dense, ev, y, sigma, occ)
+        del left8, right8
         d = apply_threshold(dense, conf, self.params["confidence"].min_confidence)
         if not keep_evidence:
             ev = None
