@@ -244,6 +244,11 @@ def main(argv=None):
     except (ValueError, TypeError, OSError, HRStereoError) as e:
         _log.error("%s", e)
         return 2
+    except MemoryError as e:  # an input too large for this machine: one line, not a traceback
+        detail = f" ({e})" if str(e) else ""
+        _log.error("out of memory in hrstereo %s%s: the input is too large for this machine's "
+                   "memory (or its ulimit)", args.command, detail)
+        return 2
     except KeyboardInterrupt:
         _log.warning("interrupted")
         return 130

@@ -92,7 +92,8 @@ class TestReadPly:
     def test_error_truncated_binary(self, tmp_path):
         head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
                 "property float y\nproperty float z\nend_header\n")
-        with pytest.raises(ConfigError, match="truncated PLY file: 3 vertices in the header, 2"):
+        with pytest.raises(ConfigError, match="truncated PLY file: 3 vertices in the header, room "
+                                              "for 2 in its 24 bytes"):
             read_ply(_write(tmp_path / "t.ply", head, struct.pack("<6f", *PTS[:2].ravel())))
 
     @pytest.mark.parametrize("count, body, message", [
@@ -150,3 +151,28 @@ class TestReadPoints:
         (tmp_path / "p.xyz").write_text("1 2 3\n4 5\n")
         with pytest.raises(ConfigError, match="malformed .xyz"):
             read_points(tmp_path / "p.xyz")
+
+
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "ascii"])
+def test_header_claiming_more_vertices_than_the_file_holds(tmp_path, fmt):
+    # before: 10^12 vertices made numpy try to allocate 10.9 TiB
+    p = tmp_path / "huge.ply"
+    p.write_bytes(f"ply\nformat {fmt} 1.0\nelement vertex 1000000000000\nproperty float x\n"
+                  "property float y\nproperty float z\nend_header\n".encode() + b"\0" * 120)
+    with pytest.raises(ConfigError, match="truncated PLY file: 1000000000000 vertices in the "
+                                          "header, room for 1?[0-9]+ in its 120 bytes"):
+        read_ply(p)
+
+
+def test_out_of_memory_is_one_line(tmp_path, monkeypatch, capsys):
+    from hrstereo import cli
+    from hrstereo.pipeline import files
+
+    def oom(*a, **kw):
+        raise MemoryError("Unable to allocate 2.7 GiB")
+    monkeypatch.setattr(files, "load_pair", oom)
+    rc = cli.main(["run", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--out",
+                   str(tmp_path / "o"), "--guide", "coarse"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "out of memory in hrstereo run (Unable to allocate 2.7 GiB)" in err[0]

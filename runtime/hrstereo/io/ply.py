@@ -7,6 +7,8 @@ one sentence that names it.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ..errors import ConfigError
@@ -131,6 +133,20 @@ def _vertex_layout(elements, path):
     return i, props, elements[:i]
 
 
+def _check_count(f, path, fmt, props, before, n):
+    """Refuse a header whose vertex count the file's bytes cannot hold, before allocating."""
+    left = os.fstat(f.fileno()).st_size - f.tell()
+    if fmt == "ascii":  # a line a vertex at the very least
+        fits = left
+    else:
+        skip = sum(c * sum(np.dtype(code).itemsize for _, code in p if code is not None)
+                   for _, c, p in before)
+        fits = max(0, left - skip) // sum(np.dtype(code).itemsize for _, code in props)
+    if n > fits:
+        raise ConfigError(f"{path}: truncated PLY file: {n} vertices in the header, room for "
+                          f"{fits} in its {left} bytes of data")
+
+
 def _read_binary(f, path, order, props, before, n):
     for name, count, eprops in before:
         if any(code is None for _, code in eprops):
@@ -209,6 +225,7 @@ def read_ply(path):
         fmt, elements = _parse_header(f, path)
         i, props, before = _vertex_layout(elements, path)
         n = elements[i][1]
+        _check_count(f, path, fmt, props, before, n)
         if fmt == "ascii":
             v = _read_ascii(f, path, props, before, n)
         else:
