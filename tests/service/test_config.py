@@ -90,3 +90,25 @@ def test_error_file(tmp_path):
                    '[service]\nqueue_size = -1\n')
     with pytest.raises(ConfigError, match=r"bad.toml: \[service\] queue_size"):
         load_config(bad)
+
+
+@pytest.mark.parametrize("left, right, match", [
+    # before: both opened the first camera found, and "pairs" were one camera twice
+    ({"backend": "pylon"}, {"backend": "pylon"}, r"\[camera.left\] needs serial \(or index\)"),
+    ({"backend": "pylon", "serial": "40000001"}, {"backend": "harvesters"},
+     r"\[camera.right\] needs serial"),
+    ({"backend": "pylon", "serial": "40000001"}, {"backend": "pylon", "serial": 40000001},
+     r"name the same camera \(serial = '40000001'\)"),
+    ({"backend": "pylon", "index": 0}, {"backend": "pylon", "index": 0},
+     r"name the same camera \(index = 0\)"),
+    ({"backend": "opencv", "device": 0}, {"backend": "opencv"}, r"name the same camera"),
+])
+def test_each_side_names_its_own_camera(left, right, match):
+    with pytest.raises(ConfigError, match=match):
+        config_from_dict({"camera": {"left": left, "right": right}})
+
+
+def test_replays_of_one_folder_are_two_sides():
+    cfg = config_from_dict({"camera": {"left": {"backend": "replay", "path": "/data/a"},
+                                       "right": {"backend": "replay", "path": "/data/a"}}})
+    assert cfg.camera.left == cfg.camera.right

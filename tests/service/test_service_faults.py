@@ -181,3 +181,21 @@ def test_a_dead_processing_thread_stops_the_service(rig, tmp_path, monkeypatch, 
     assert result.get("rc") == 1  # systemd restarts a service that exits non-zero
     assert "the processing thread has died" in caplog.text
     assert svc.counters["captured"] >= 1 and svc.processing_failed
+
+
+def test_one_camera_opened_for_both_sides_is_refused_before_ready(rig, tmp_path):
+    # index 0 and index 1 can name one camera when the bus enumerates differently: the serials
+    # the cameras report on open are compared
+    from hrstereo.errors import ConfigError
+    sim = BoardSimulator(rate_hz=4.0)
+    sim.start()
+    try:
+        cfg = load_config(rig.write_config(sim.port, service={"process": False}))
+        same = {side: PylonCamera(rig.serials[0], nodes=emulator_nodes(rig.left_png))
+                for side in ("left", "right")}
+        svc = Service(cfg, cameras=same)
+        with pytest.raises(ConfigError, match=f"both sides opened camera {rig.serials[0]}"):
+            svc.run(install_signals=False)
+        assert svc.capture is None  # never started, so never READY
+    finally:
+        sim.stop()

@@ -143,6 +143,21 @@ class TriggerSection:
         _number(f"{t} read_timeout", self.read_timeout, 0, 10, lo_open=True)
 
 
+def _camera_identity(side, spec):
+    """Which device a side's table names, or None where the backend has no such notion."""
+    backend = spec["backend"]
+    if backend in ("pylon", "harvesters"):
+        if "serial" in spec:
+            return (backend, "serial", str(spec["serial"]))
+        if "index" in spec:
+            return (backend, "index", spec["index"])
+        raise ConfigError(f"[camera.{side}] needs serial (or index): without either, both sides "
+                          "would open the first camera found")
+    if backend == "opencv":
+        return (backend, "device", spec.get("device", 0))
+    return None
+
+
 @dataclass(frozen=True)
 class CameraSection:
     """``[camera]`` (trigger settings and pairing) with ``[camera.left]``/``[camera.right]``."""
@@ -161,11 +176,17 @@ class CameraSection:
 
     def __post_init__(self):
         t = "[camera]"
+        ident = {}
         for side in ("left", "right"):
             spec = getattr(self, side)
             if not isinstance(spec, dict) or not spec:
                 raise ConfigError(f"[camera.{side}] is missing: give at least its backend")
             _choice(f"[camera.{side}] backend", spec.get("backend"), BACKENDS)
+            ident[side] = _camera_identity(side, spec)
+        if ident["left"] is not None and ident["left"] == ident["right"]:
+            raise ConfigError(f"[camera.left] and [camera.right] name the same camera "
+                              f"({ident['left'][1]} = {ident['left'][2]!r}); give each side its "
+                              "own")
         _choice(f"{t} mode", self.mode, TRIGGER_MODES)
         _choice(f"{t} source", self.source, ("Line1", "Line2", "Line3", "Line4", "Software"))
         _choice(f"{t} activation", self.activation, TRIGGER_ACTIVATIONS)

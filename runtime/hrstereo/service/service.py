@@ -14,7 +14,7 @@ import threading
 import time
 
 from ..camera import TriggerConfig
-from ..errors import HRStereoError, TriggerError
+from ..errors import ConfigError, HRStereoError, TriggerError
 from ..trigger.board import TriggerBoard
 from .backlog import Backlog, backlog_pair
 from .capture import Capture, Progress
@@ -117,6 +117,12 @@ class Service:
             self._opened.append(c)
             c.configure(self.camera_trigger)
             _log.info("camera %s: %s open, trigger %s from %s", side, c.name, cam.mode, cam.source)
+        hardware = all(getattr(cfg.camera, s).get("backend") in ("pylon", "harvesters")
+                       for s in ("left", "right"))
+        names = [c.name for c in self.cameras.values()]
+        if hardware and len(names) == 2 and names[0] and names[0] == names[1]:
+            raise ConfigError(f"both sides opened camera {names[0]}: [camera.left] and "
+                              "[camera.right] must name two cameras")
         self.notifier.status("starting: opening the trigger board")
         trig = cfg.trigger
         if self.board is None:
