@@ -56,3 +56,13 @@ class TestMakeCamera:
     def test_error_open_failure_is_camera_error(self, pylon_serials):
         with pytest.raises(CameraError, match="no pylon camera with serial 'absent'"):
             open_camera({"backend": "pylon", "serial": "absent"})
+
+
+@pytest.mark.parametrize("backend", ["pylon", "harvesters"])
+def test_nodes_must_be_a_table(backend):
+    # before: a string for nodes gave a Python error from deep in the backend
+    from hrstereo.camera.factory import make_camera
+    from hrstereo.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"\[camera.left\] \(" + backend + r"\): nodes must be "
+                                          r"a table of GenICam node names"):
+        make_camera({"backend": backend, "serial": "1", "nodes": "Width=100"}, side="left")

@@ -151,3 +151,21 @@ def test_batch_goes_on_whatever_a_pair_raises(tmp_path, pair_dir, caplog):
     assert summary.failed == [("a_scene", "Boom: cv2.error in stereoRectify")]
     assert "pair a_scene failed: Boom: cv2.error in stereoRectify" in caplog.text
     assert (tmp_path / "b_scene" / "result.json").is_file()
+
+
+def test_list_file_paths_may_hold_spaces(tmp_path, pair_dir):
+    from hrstereo.errors import ConfigError
+    from hrstereo.pipeline.files import find_pairs
+    folder = tmp_path / "survey 2026"
+    folder.mkdir()
+    for n in ("im0.png", "im1.png", "calib.txt"):
+        shutil.copy(pair_dir / "a_scene" / n, folder / n.replace("im", "view "))
+    lst = tmp_path / "pairs.txt"
+    lst.write_text('"survey 2026/view 0.png" \'survey 2026/view 1.png\' '
+                   '"survey 2026/calib.txt"  # one pair\n')
+    (spec,) = find_pairs(lst)
+    assert spec.left == folder / "view 0.png" and spec.right == folder / "view 1.png"
+    assert spec.calib == folder / "calib.txt" and spec.left.is_file()
+    lst.write_text('"survey 2026/view 0.png survey\n')
+    with pytest.raises(ConfigError, match=r"pairs.txt:1: No closing quotation"):
+        find_pairs(lst)

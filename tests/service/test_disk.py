@@ -40,3 +40,15 @@ def test_admit_looks_one_pair_ahead(small_fs):
 def test_error_watermarks_in_wrong_order(tmp_path):
     with pytest.raises(ValueError, match="must be above capture_min_free"):
         DiskGuard(tmp_path, 100, 200)
+
+
+def test_capture_stop_message_says_why_when_free_is_above_the_mark(small_fs, caplog):
+    # before: "3.0 MiB free, below 2.0 MiB": the next pair's size was left out of the message
+    fs = small_fs(1024 * 1024)
+    g = DiskGuard(fs, 0.5, 0.25, check_interval=0)
+    free = free_of(fs)
+    with caplog.at_level(logging.INFO, "hrstereo.service.disk"):
+        assert not g.admit(free - g.capture_min + 64 * 1024)
+    msg = [r.getMessage() for r in caplog.records if r.levelno == logging.CRITICAL][-1]
+    assert "free, and the next raw pair (" in msg and "would leave less than capture_min_free" \
+        in msg

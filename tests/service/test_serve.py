@@ -167,3 +167,59 @@ def test_check_and_clear_start_failure(rig, board, tmp_path, capsys):
     assert rc != 0
     assert "no pylon camera with serial 'no-such-camera'" in serve.log()
     assert not listener.has("READY=1")
+
+
+def test_sighup_stops_cleanly(rig, board, tmp_path):
+    # before: an abrupt exit, the board left pulsing, a pair neither processed nor backlogged
+    serve = Serve(rig.write_config(board.port), tmp_path / "serve.log")
+    try:
+        serve.wait_for(lambda: len(acked(rig.data)) >= 2, 30, "two acknowledged pairs")
+        rc = serve.stop(signal.SIGHUP)
+    finally:
+        if serve.proc.poll() is None:
+            serve.kill()
+    log = serve.log()
+    assert rc == 0, log
+    stopped = [ln for ln in log.splitlines() if "stopped: triggered=" in ln][-1]
+    assert not re.search(r"queued=[1-9]", stopped)  # the queue went to the backlog
+    assert set(acked(rig.data)) == set(done(rig.data)) | set(backlog(rig.data))
+
+
+@pytest.mark.parametrize("sections, message", [
+    ({"pipeline.params": {"lamda_b": 3}}, r"config\.toml: \[pipeline\.params\]: Invalid field "
+                                          r"'lamda_b'"),
+    ({"pipeline.params": {"min_confidence": "high"}}, r"min_confidence must be a finite number"),
+    ({"pipeline": {"calibration": "GARBAGE"}}, r"\[pipeline\] calibration: .*garbage\.txt"),
+    ({"pipeline": {"guide": "psmnu", "model": "RANDOM"}}, r"PSMNU model .*random\.onnx"),
+    ({"service": {"data_dir": "relative/data"}}, r"data_dir relative/data is relative"),
+    ({"service": {"data_dir": "A_FILE"}}, r"data_dir .*a_file is a file, not a folder"),
+], ids=["param-typo", "param-type", "calibration", "model", "relative", "file"])
+def test_check_refuses_what_would_fail_on_every_pair(rig, board, tmp_path, capsys, sections,
+                                                     message):
+    # before: --check said "configuration valid" and the service said READY, then every pair
+    # failed (or the start did)
+    garbage = tmp_path / "garbage.txt"
+    garbage.write_bytes(b"\x00\x01 not a calibration \xff" * 20)
+    model = tmp_path / "random.onnx"
+    model.write_bytes(np.random.default_rng(0).bytes(4096))
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    subst = {"GARBAGE": str(garbage), "RANDOM": str(model), "A_FILE": str(afile)}
+    sections = {k: {kk: subst.get(vv, vv) if isinstance(vv, str) else vv
+                    for kk, vv in v.items()} for k, v in sections.items()}
+    config = rig.write_config(board.port, **{k.replace(".", "__"): v for k, v in sections.items()})
+    capsys.readouterr()
+    assert cli_main(["serve", "--config", str(config), "--check"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(message, err[0]), err
+
+
+def test_check_probe_opens_the_hardware(rig, board, capsys):
+    assert cli_main(["serve", "--config", str(rig.write_config(board.port)), "--check",
+                     "--probe"]) == 0
+    wrong = rig.write_config(board.port, camera__right={"serial": "no-such-camera"})
+    assert cli_main(["serve", "--config", str(wrong), "--check"]) == 0  # no hardware opened
+    capsys.readouterr()
+    assert cli_main(["serve", "--config", str(wrong), "--check", "--probe"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if " ERROR " in ln]
+    assert len(err) == 1 and "[camera.right]" in err[0] and "no-such-camera" in err[0]

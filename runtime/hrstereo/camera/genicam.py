@@ -165,3 +165,13 @@ def apply_nodes(nm: NodeMap, camera: str, nodes: dict) -> None:
         if not nm.available(name):
             raise CameraError(f"{camera}: camera has no node {name!r} (from `nodes`)")
         _set(nm, camera, name, value)
+
+
+def check_nodes(nodes):
+    """``nodes`` as a dict of GenICam node names and values (None: none); ValueError otherwise."""
+    if nodes is None:
+        return {}
+    if not isinstance(nodes, dict):
+        raise ValueError(f"nodes must be a table of GenICam node names and values, got "
+                         f"{type(nodes).__name__} {str(nodes)[:40]!r}")
+    return dict(nodes)

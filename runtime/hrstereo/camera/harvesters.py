@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import CameraError, CameraTimeout
 from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
-from .genicam import apply_nodes, apply_trigger
+from .genicam import apply_nodes, apply_trigger, check_nodes
 
 __all__ = ["HarvestersCamera", "find_producers"]
 
@@ -121,7 +121,7 @@ class HarvestersCamera(Camera):
         if not isinstance(num_buffers, int) or num_buffers < 1:
             raise ValueError(f"num_buffers must be an integer >= 1, got {num_buffers!r}")
         self.serial, self.index, self.cti = serial, index, cti
-        self.nodes, self.num_buffers = dict(nodes or {}), num_buffers
+        self.nodes, self.num_buffers = check_nodes(nodes), num_buffers
         self.name = serial if serial is not None else f"gentl#{index or 0}"
         self._h = self._ia = self._nm = None
         self._exposure = self._gain = None

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import CameraError, CameraTimeout
 from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
-from .genicam import apply_nodes, apply_trigger
+from .genicam import apply_nodes, apply_trigger, check_nodes
 
 __all__ = ["PylonCamera", "list_pylon_cameras"]
 
@@ -109,7 +109,7 @@ class PylonCamera(Camera):
         if not isinstance(max_buffers, int) or max_buffers < 1:
             raise ValueError(f"max_buffers must be an integer >= 1, got {max_buffers!r}")
         self.serial, self.index = serial, index
-        self.nodes = dict(nodes or {})
+        self.nodes = check_nodes(nodes)
         self.feature_file = feature_file
         self.max_buffers = max_buffers
         self.name = serial if serial is not None else f"pylon#{index or 0}"

@@ -6,6 +6,7 @@ that is stopped and started again skips finished pairs and redoes at most the in
 from __future__ import annotations
 
 import logging
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,8 @@ def find_pairs(source, calib=None):
     Layouts: a Middlebury folder of scene folders (``im0.*``, ``im1.*``, optional ``calib.txt``
     or ``Q.dat``); ``left/`` and ``right/`` folders with the same file names (a calibration file
     beside them applies to all); or a text file with one ``LEFT RIGHT [CALIB]`` per line (paths
-    relative to the file; ``#`` starts a comment). ``calib`` overrides every pair's calibration.
+    relative to the file, quoted as in a shell where they hold spaces; ``#`` starts a comment).
+    ``calib`` overrides every pair's calibration.
 
     Raises
     ------
@@ -55,7 +57,10 @@ def find_pairs(source, calib=None):
     pairs = []
     if src.is_file():
         for no, line in enumerate(src.read_text().splitlines(), 1):
-            parts = line.split("#", 1)[0].split()
+            try:  # shell quoting, so that paths may hold spaces: "left 1.png" 'right 1.png'
+                parts = shlex.split(line, comments=True)
+            except ValueError as e:
+                raise ConfigError(f"{src}:{no}: {e}: {line.strip()!r}") from None
             if not parts:
                 continue
             if len(parts) not in (2, 3):

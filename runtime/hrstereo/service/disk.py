@@ -86,8 +86,9 @@ class DiskGuard:
     def _log_change(self, old, new):
         free = _fmt(self.free)
         if new == CAPTURE_STOPPED:
-            _log.critical("disk %s: %s free, below capture_min_free %s: raw capture stopped "
-                          "until space is freed", self.path, free, _fmt(self.capture_min))
+            _log.critical("disk %s: %s free, and the next raw pair (%s) would leave less than "
+                          "capture_min_free %s: raw capture stopped until space is freed",
+                          self.path, free, _fmt(self.pair_bytes), _fmt(self.capture_min))
         elif new == DERIVED_STOPPED:
             _log.error("disk %s: %s free, below derived_min_free %s: depth maps stopped, pairs "
                        "go to the backlog; raw capture goes on", self.path, free,

@@ -184,6 +184,7 @@ class Processor:
         self._stop.set()
         self._thread.join(timeout)
         left = self.work.drain()
+        self.counters.set("queued", 0)  # they are in the backlog now, not queued
         current = self.current if self._thread.is_alive() else None
         for name in left + ([current] if current else []):
             self.to_backlog(name, "service stopping")

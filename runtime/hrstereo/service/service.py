@@ -136,9 +136,8 @@ class Service:
             _log.info("trigger board %s: pulsing at %g Hz", trig.port, trig.rate_hz)
 
     def _make_pipeline(self):
-        from ..pipeline import Pipeline
-        p = self.config.pipeline
-        return Pipeline(model=p.model, guide=p.guide, **p.params)
+        from .preflight import check_pipeline
+        return check_pipeline(self.config)  # its errors name the file and [pipeline.params]
 
     def _on_pair(self, raw):
         # capture hands every saved pair here: to processing, or straight to the backlog
@@ -173,7 +172,9 @@ class Service:
         Returns 0, or 1 when capture failed for good (systemd then restarts the service).
         """
         if install_signals:
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            # SIGHUP (the terminal or ssh session gone) stops cleanly too: board off, pairs
+            # in flight saved, the queue backlogged
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
                 signal.signal(sig, lambda *_: self.request_stop())
         try:
             self.start()
