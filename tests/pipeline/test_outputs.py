@@ -81,3 +81,53 @@ def test_killed_mid_write_leaves_no_partial_file(tmp_path, existing):
     # only a hidden temporary sibling can remain, never the target name
     assert all(p.name.startswith(".disparity.pfm.") and p.name.endswith(".tmp")
                for p in tmp_path.iterdir() if p != target)
+
+
+def test_reused_folder_keeps_no_stale_products(tmp_path, result):
+    # before: a run without calibration into a folder of a run with one kept the old depth and
+    # cloud beside the new disparity, and result.json did not list them
+    import dataclasses
+    p, r, s = result
+    write_outputs(tmp_path, r, s.left, params=p.describe(), ply=True)
+    assert (tmp_path / "cloud.ply").exists() and (tmp_path / "depth.png").exists()
+    bare = dataclasses.replace(r, depth=None, calibration=None)
+    side = write_outputs(tmp_path, bare, s.left, params=p.describe())
+    on_disk = {f.name for f in tmp_path.iterdir()}
+    assert on_disk == set(side["files"].values()) | {"result.json"}
+    assert not {"depth.png", "depth.pfm", "cloud.ply"} & on_disk
+
+
+def test_a_failed_write_leaves_nothing_and_names_the_file(tmp_path, result, monkeypatch):
+    import errno
+    from hrstereo.pipeline import outputs
+    p, r, s = result
+    real = outputs.write_pfm
+
+    def full(path, array):
+        if path.name == "depth.pfm":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, array)
+    monkeypatch.setattr(outputs, "write_pfm", full)
+    with pytest.raises(OSError, match=r"cannot write .*depth\.pfm: No space left on device; "
+                                      r"nothing of this pair was kept"):
+        write_outputs(tmp_path, r, s.left, ply=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_output_is_found_before_the_computation(tmp_path, result):
+    from hrstereo.pipeline.files import PairSpec, process_pair
+    p, r, s = result
+    calls = []
+
+    class Spy:
+        def process(self, *a, **kw):
+            calls.append(1)
+            return r
+
+        def describe(self):
+            return {}
+    (tmp_path / "blocker").write_text("a file where the output folder should go")
+    spec = PairSpec("x", tmp_path / "l.png", tmp_path / "r.png")
+    with pytest.raises(OSError, match=r"cannot write in .*blocker/out"):
+        process_pair(Spy(), spec, tmp_path / "blocker" / "out")
+    assert calls == []

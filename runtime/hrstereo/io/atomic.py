@@ -92,3 +92,20 @@ def atomic_write(path, mode="wb"):
             os.unlink(tmp)
         raise
     _fsync_dir(directory)
+
+
+def ensure_writable_dir(path):
+    """Create ``path`` (and its parents) if missing and check that a file can be created in it.
+
+    Raises
+    ------
+    OSError
+        Naming the folder: it is a file, cannot be created, or is not writable (read-only disk,
+        permissions).
+    """
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write in {os.fspath(path)}: {e.strerror or e}") from None

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ConfigError, HRStereoError
+from ..io.atomic import ensure_writable_dir
 from .load import LoadParams, load_pair
 from .outputs import SIDECAR, write_outputs
 
@@ -94,6 +95,7 @@ def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pa
     ``pair``: the pair already loaded from ``spec`` (it is not read again). ``before_write``:
     called between processing and writing (the service checks the disk there: capture may have
     taken the room meanwhile); what it raises stops the pair before anything is written."""
+    ensure_writable_dir(out)  # before the computation, not after it
     pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib, load_params)
     result = pipeline.process(pair.left, pair.right, pair.calibration)
     if before_write is not None:

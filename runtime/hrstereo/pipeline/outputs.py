@@ -47,6 +47,49 @@ def _jsonable(v):
     return v
 
 
+def clear_outputs(folder):
+    """Remove the products of an earlier run in ``folder``, its ``result.json`` first (so the
+    folder never claims to be complete meanwhile); other files are left alone."""
+    out = Path(folder)
+    (out / SIDECAR).unlink(missing_ok=True)
+    for name in FILES.values():
+        (out / name).unlink(missing_ok=True)
+
+
+def _write_products(out, result, left, ply, written):
+    """Every product file; appends each one's key to ``written`` as soon as it exists."""
+    d = result.disparity
+    valid = np.isfinite(d)
+
+    def put(key, write, *args):
+        try:
+            write(out / FILES[key], *args)
+        except OSError as e:
+            e.filename = e.filename or str(out / FILES[key])
+            raise
+        written.append(key)
+
+    put("disparity", write_pfm, d)
+    put("preview", write_disparity_preview, d, result.num_disparities)
+    put("sigma", write_pfm, result.sigma)
+    put("valid", _write_mask, valid)
+    put("occlusion", _write_mask, result.occlusion)
+    if result.confidence is not None:
+        put("confidence", write_pfm, result.confidence)
+        put("confidence_preview", write_disparity_preview, result.confidence, 1.0)
+    dense = result.disparity_dense
+    if dense is not None and np.count_nonzero(np.isfinite(dense)) > np.count_nonzero(valid):
+        put("dense", write_pfm, dense)
+    if result.depth is not None:
+        put("depth_png", write_depth_png, result.depth)
+        put("depth", write_pfm, result.depth)
+        if ply:
+            pts, cols = point_cloud(result.depth, result.calibration, left)
+            put("cloud", write_ply, pts, cols)
+    elif ply:
+        _log.warning("no calibration: no depth and no point cloud for %s", out)
+
+
 def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=False, extra=None):
     """Write a :class:`Result` as files in ``folder`` (created); returns the sidecar dict.
 
@@ -75,35 +118,16 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    clear_outputs(out)
+    written = []
+    try:
+        _write_products(out, result, left, ply, written)
+    except OSError as e:  # a full or read-only disk: leave nothing of this run behind
+        _undo(out, written, e)
     d = result.disparity
     valid = np.isfinite(d)
-    write_pfm(out / FILES["disparity"], d)
-    write_disparity_preview(out / FILES["preview"], d, result.num_disparities)
-    write_pfm(out / FILES["sigma"], result.sigma)
-    _write_mask(out / FILES["valid"], valid)
-    _write_mask(out / FILES["occlusion"], result.occlusion)
-    written = ["disparity", "preview", "sigma", "valid", "occlusion"]
-    if result.confidence is not None:
-        write_pfm(out / FILES["confidence"], result.confidence)
-        write_disparity_preview(out / FILES["confidence_preview"], result.confidence, 1.0)
-        written += ["confidence", "confidence_preview"]
     dense = result.disparity_dense
-    if dense is not None and np.count_nonzero(np.isfinite(dense)) > np.count_nonzero(valid):
-        write_pfm(out / FILES["dense"], dense)
-        written.append("dense")
-    else:  # a folder reused with a lower threshold must not keep an older run's dense map
-        (out / FILES["dense"]).unlink(missing_ok=True)
     calib = result.calibration
-    if result.depth is not None:
-        write_depth_png(out / FILES["depth_png"], result.depth)
-        write_pfm(out / FILES["depth"], result.depth)
-        written += ["depth_png", "depth"]
-        if ply:
-            pts, cols = point_cloud(result.depth, calib, left)
-            write_ply(out / FILES["cloud"], pts, cols)
-            written.append("cloud")
-    elif ply:
-        _log.warning("no calibration: no depth and no point cloud for %s", out)
     sidecar = {
         "software": {"hrstereo": __version__, "python": platform.python_version(),
                      "numpy": np.__version__, "opencv": cv2.__version__},
@@ -127,6 +151,17 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     }
     sidecar["write_s"] = round(time.perf_counter() - t0, 4)
     sidecar = _jsonable(sidecar)
-    with atomic_write(out / SIDECAR, "w") as f:
-        json.dump(sidecar, f, indent=2)
+    try:
+        with atomic_write(out / SIDECAR, "w") as f:
+            json.dump(sidecar, f, indent=2)
+    except OSError as e:
+        e.filename = e.filename or str(out / SIDECAR)
+        _undo(out, written, e)
     return sidecar
+
+
+def _undo(out, written, e):
+    for key in written:
+        (out / FILES[key]).unlink(missing_ok=True)
+    raise OSError(e.errno, f"cannot write {e.filename or out}: {e.strerror or e}; nothing of "
+                           "this pair was kept") from e

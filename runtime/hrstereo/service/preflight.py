@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 from pathlib import Path
 
 from ..errors import ConfigError, HRStereoError
+from ..io.atomic import ensure_writable_dir
 
 __all__ = ["check_calibration", "check_data_dir", "check_pipeline", "preflight", "probe_hardware"]
 
@@ -27,11 +27,9 @@ def check_data_dir(config):
     if raw.exists() and not raw.is_dir():
         raise ConfigError(f"{where} {raw} is a file, not a folder")
     try:
-        raw.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=raw, prefix=".write-test-"):
-            pass
+        ensure_writable_dir(raw)
     except OSError as e:
-        raise ConfigError(f"{where} {raw} is not writable: {e.strerror or e}") from None
+        raise ConfigError(f"{where}: {e.strerror}") from None
 
 
 def check_calibration(config):
