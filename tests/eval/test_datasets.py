@@ -126,3 +126,57 @@ def test_trainingq(middlebury_q):
     case = src.load("Adirondack")
     assert case.num_disparities == 73 and case.left.shape[:2] == case.gt.shape == (496, 718)
     assert 0 < np.isnan(case.gt).mean() < 0.2 and (case.mask == 128).any()
+
+
+def _scene(root, name, gt, calib=True):
+    import cv2
+    from hrstereo.io import write_pfm
+    d = root / name
+    d.mkdir(parents=True)
+    img = np.random.default_rng(0).integers(0, 255, (*gt.shape, 3), np.uint8)
+    cv2.imwrite(str(d / "im0.png"), img)
+    cv2.imwrite(str(d / "im1.png"), img)
+    write_pfm(d / "disp0GT.pfm", gt)
+    if calib:
+        (d / "calib.txt").write_text("cam0=[100 0 20; 0 100 15; 0 0 1]\ncam1=[100 0 20; 0 100 15; "
+                                     "0 0 1]\ndoffs=0\nbaseline=100\nwidth=40\nheight=30\n"
+                                     "ndisp=16\n")
+    return d
+
+
+@pytest.mark.parametrize("gt, match", [
+    (np.full((30, 40), np.nan, np.float32), "case bad: the ground truth holds no known"),
+    (np.full((30, 40), 1e30, np.float32), r"case bad: ground-truth disparities 1e\+30\.\.1e\+30 "
+                                          r"are outside \[0, 40\)"),
+    (np.full((30, 40), -3, np.float32), r"case bad: ground-truth disparities -3\.\.-3"),
+], ids=["all-nan-no-calib", "1e30", "negative"])
+def test_bad_ground_truth_is_one_error_naming_the_case(tmp_path, gt, match):
+    # before: all-NaN without calib.txt gave "cannot convert float NaN to integer", and 1e30 or
+    # negative ground truth was scored (avgErr 1e30 in the table)
+    _scene(tmp_path, "bad", gt, calib=False)
+    src = open_cases(tmp_path)
+    with pytest.raises(ConfigError, match=match):
+        src.load("bad")
+
+
+def test_folders_without_ground_truth_are_named(tmp_path, caplog):
+    _scene(tmp_path, "good", np.full((30, 40), 5, np.float32))
+    (tmp_path / "stray").mkdir()
+    src = open_cases(tmp_path)
+    assert src.names == ("good",)
+    assert "1 folders without disp0GT.pfm are not evaluated: stray" in caplog.text
+
+
+def test_one_bad_case_is_reported_and_the_rest_evaluated(tmp_path, capsys):
+    import json
+    from hrstereo.cli import main
+    _scene(tmp_path / "data", "a_bad", np.full((30, 40), 1e30, np.float32))
+    _scene(tmp_path / "data", "b_good", np.full((30, 40), 5, np.float32))
+    rc = main(["-q", "eval", str(tmp_path / "data"), "--methods", "gt,sgbm", "--report",
+               str(tmp_path / "out"), "--tile-width", "32"])
+    assert rc == 1
+    r = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert r["cases"] == ["b_good"] and [f["case"] for f in r["failed"]] == ["a_bad"]
+    assert "case a_bad: ground-truth disparities" in r["failed"][0]["error"]
+    err = capsys.readouterr().err
+    assert "1 of 2 cases failed and are not in the report: a_bad" in err

@@ -76,7 +76,7 @@ def main(args):
 
     out = Path(args.report)
     options = {"model": args.model, "threads": args.threads}
-    rows, built, grid, curves = [], {}, None, {}
+    rows, built, grid, curves, failures = [], {}, None, {}, []
     if args.data is not None:
         source = _select(open_cases(args.data), args.cases)
         built = registry.build(args.methods, **options)
@@ -97,8 +97,14 @@ def main(args):
                   ", ".join(built))
         bar = lambda cases: tqdm(cases, desc="cases", unit="case", total=len(source),  # noqa: E731
                                  file=sys.stderr, disable=args.quiet or None)
-        rows = evaluate(source, built, progress=bar, warmup=not args.no_warmup, on_case=draw)
-        write_png(out / FILES["grid"], grid.image())
+        def failed(name, message):
+            _log.error("%s", message)
+            failures.append({"case": name, "error": message})
+
+        rows = evaluate(source, built, progress=bar, warmup=not args.no_warmup, on_case=draw,
+                        on_error=failed)
+        if rows:
+            write_png(out / FILES["grid"], grid.image())
         curves = confidence.write(out)
     realworld = []
     if args.realworld:
@@ -109,8 +115,13 @@ def main(args):
             realworld.append(run_realworld(folder, out / "realworld", pipe,
                                            warmup=not args.no_warmup))
     meta = {"data": args.data, "model": _model_info(args.model), "methods_run": list(built),
-            "cases": list(dict.fromkeys(r["scene"] for r in rows)), **curves}
+            "cases": list(dict.fromkeys(r["scene"] for r in rows)), "failed": failures,
+            **curves}
     write_report(out, rows, methods={n: m for n, (m, _) in built.items()}, meta=meta,
-                 grid_written=grid is not None, realworld=realworld)
+                 grid_written=grid is not None and bool(rows), realworld=realworld)
     _log.info("report in %s (open %s)", out, out / FILES["html"])
+    if failures:
+        _log.error("%d of %d cases failed and are not in the report: %s", len(failures),
+                   len(failures) + len(meta["cases"]), ", ".join(f["case"] for f in failures))
+        return 1
     return 0

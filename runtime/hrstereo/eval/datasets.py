@@ -10,6 +10,7 @@ same form: RGB views, float32 ground truth with NaN = unknown, and a Middlebury-
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,8 @@ from ..errors import ConfigError
 from ..io import read_image, read_kitti_disparity, read_middlebury_calib, read_pfm
 
 __all__ = ["Case", "CaseSource", "KITTI_NUM_DISPARITIES", "open_cases"]
+
+_log = logging.getLogger(__name__)
 
 #: KITTI gives no range; its 2015 ground truth stays below ~230 px at 1242 px wide.
 KITTI_NUM_DISPARITIES = 256
@@ -81,11 +84,22 @@ def _check_case(name, left, right, gt, mask):
                           f"{gt.shape} disagree in size")
     if mask is not None and mask.shape != gt.shape:
         raise ConfigError(f"case {name}: mask {mask.shape} and ground truth {gt.shape} differ")
+    known = gt[np.isfinite(gt)]
+    if known.size == 0:
+        raise ConfigError(f"case {name}: the ground truth holds no known disparity")
+    lo, hi = float(known.min()), float(known.max())
+    if lo < 0 or hi >= gt.shape[1]:  # a left disparity lies in [0, width)
+        raise ConfigError(f"case {name}: ground-truth disparities {lo:g}..{hi:g} are outside "
+                          f"[0, {gt.shape[1]}) px (a corrupt or foreign disp0GT.pfm)")
 
 
 def _middlebury(root):
-    scenes = tuple(sorted(p.name for p in root.iterdir()
-                          if p.is_dir() and (p / "disp0GT.pfm").is_file()))
+    folders = sorted(p for p in root.iterdir() if p.is_dir())
+    scenes = tuple(p.name for p in folders if (p / "disp0GT.pfm").is_file())
+    skipped = [p.name for p in folders if not (p / "disp0GT.pfm").is_file()]
+    if skipped and scenes:
+        _log.warning("%s: %d folders without disp0GT.pfm are not evaluated: %s", root,
+                     len(skipped), ", ".join(skipped[:8]) + (" ..." if len(skipped) > 8 else ""))
 
     def load(name):
         d = root / name
@@ -93,11 +107,11 @@ def _middlebury(root):
         gt = _finite_gt(read_pfm(d / "disp0GT.pfm"))
         mask = read_image(d / "mask0nocc.png") if (d / "mask0nocc.png").is_file() else None
         calib = read_middlebury_calib(d / "calib.txt") if (d / "calib.txt").is_file() else None
+        _check_case(name, left, right, gt, mask)
         if calib is not None and calib.ndisp:
             ndisp = int(calib.ndisp)
         else:  # no calib.txt: cover the ground truth
             ndisp = int(math.ceil(np.nanmax(gt))) + 1
-        _check_case(name, left, right, gt, mask)
         return Case(name, left, right, gt, mask, ndisp)
     return CaseSource("middlebury", str(root), scenes, load)
 

@@ -62,12 +62,12 @@ def score(case, method_name, disparity, seconds):
     return rows
 
 
-def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
+def evaluate(source, methods, *, progress=None, warmup=True, on_case=None, on_error=None):
     """Score ``methods`` on every case of ``source``.
 
     Parameters
     ----------
-    source : iterable of Case, with ``len``
+    source : CaseSource, or an iterable of Case with ``len``
     methods : dict of name to (Method, run)
         As :func:`hrstereo.eval.methods.build` returns.
     progress : callable, optional
@@ -78,6 +78,9 @@ def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
     on_case : callable, optional
         ``on_case(case, {name: Prediction}, rows)`` after each case, with that case's rows
         (figures are drawn from it, so the disparities of earlier cases need not be kept).
+    on_error : callable, optional
+        ``on_error(name, message)`` for a case that cannot be loaded or scored (the message names
+        the case); the case is left out and the others go on. Without it the error is raised.
 
     Returns
     -------
@@ -85,16 +88,29 @@ def evaluate(source, methods, *, progress=None, warmup=True, on_case=None):
         Keys :data:`ROW_KEYS` plus ``n`` (evaluated pixels).
     """
     rows = []
-    cases = progress(source) if progress is not None else source
-    for i, case in enumerate(cases):
-        out, mine = {}, []
-        for name, (method, run) in methods.items():
-            if warmup and i == 0:
-                run_method(method, run, case)
-            pred, seconds = run_method(method, run, case)
-            out[name] = pred
-            mine.extend(score(case, name, pred.disparity, seconds))
-            _log.debug("%s %s: %.2f s", case.name, name, seconds)
+    if hasattr(source, "names") and hasattr(source, "load"):
+        items = [(n, lambda n=n: source.load(n)) for n in source.names]
+    else:
+        items = [(getattr(c, "name", str(i)), lambda c=c: c) for i, c in enumerate(source)]
+    warm = warmup
+    for name, load in (progress(items) if progress is not None else items):
+        try:
+            case = load()
+            out, mine = {}, []
+            for mname, (method, run) in methods.items():
+                if warm:
+                    run_method(method, run, case)
+                pred, seconds = run_method(method, run, case)
+                out[mname] = pred
+                mine.extend(score(case, mname, pred.disparity, seconds))
+                _log.debug("%s %s: %.2f s", case.name, mname, seconds)
+        except Exception as e:  # one bad case is reported; the others are still scored
+            if on_error is None:
+                raise
+            text = str(e) if name in str(e) else f"case {name}: {e}"
+            on_error(name, f"{text} ({type(e).__name__})")
+            continue
+        warm = False
         rows.extend(mine)
         if on_case is not None:
             on_case(case, out, mine)
