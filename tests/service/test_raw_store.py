@@ -77,3 +77,25 @@ def test_error_full_disk_leaves_no_partial_pair(small_fs):
     with pytest.raises(OSError):
         store.save("big", big, make_frame(2, shape=(200, 200, 3)))
     assert list((root / "raw").iterdir()) == []
+
+
+def test_recover_adds_a_complete_pair_missing_from_acks(tmp_path, monkeypatch, caplog):
+    # a kill -9 between the durable meta.json and the acks.log line: before, recovery left the
+    # pair out of acks.log, which promises every acknowledged pair (2 of 8 random kills)
+    store = RawStore(tmp_path / "raw")
+    store.save("first", make_frame(1), make_frame(2), make_event(1))
+
+    def killed(record):
+        raise SystemExit("killed after meta.json")
+    monkeypatch.setattr(store, "_journal", killed)
+    with pytest.raises(SystemExit):
+        store.save("second", make_frame(3), make_frame(4), make_event(2))
+    monkeypatch.undo()
+    assert [a["name"] for a in store.acks()] == ["first"] and store.names() == ["first", "second"]
+    again = RawStore(tmp_path / "raw")
+    assert again.recover() == (0, 0)
+    acks = again.acks()
+    assert [a["name"] for a in acks] == ["first", "second"]
+    assert acks[1]["seq"] == 2 and acks[1]["recovered"] is True and acks[1]["acked"] > 0
+    assert "1 complete pairs (meta.json written, then a crash) were missing" in caplog.text
+    assert again.recover() == (0, 0) and len(again.acks()) == 2  # once only

@@ -232,6 +232,9 @@ class RawStore:
     def recover(self):
         """Clean up after a crash: delete temporary files, set unacknowledged folders aside.
 
+        Complete pairs missing from ``acks.log`` (a crash between their ``meta.json`` and their
+        line) are appended to it, flagged ``"recovered": true``.
+
         Returns the number of (temporary files removed, folders moved to ``incomplete/``).
         """
         temps = moved = 0
@@ -247,9 +250,32 @@ class RawStore:
                 os.replace(folder, target)
                 moved += 1
         self._end_journal()
+        journaled = self._journal_missing()
         if temps or moved:
             _fsync_dir(self.root)
             _log.warning("recovered %s after an unclean stop: %d temporary files removed, %d "
                          "unacknowledged pair folders moved to %s", self.root, temps, moved,
                          self.incomplete)
+        if journaled:
+            _log.warning("%s: %d complete pairs (meta.json written, then a crash) were missing "
+                         "and are added", ACKS, journaled)
         return temps, moved
+
+    def _journal_missing(self):
+        # a crash between the durable meta.json and the acks.log line leaves a complete pair
+        # unrecorded: acks.log promises every acknowledged pair, so add it (flagged recovered)
+        listed = {r.get("name") for r in self.acks()}
+        added = 0
+        for name in self.names():
+            if name in listed:
+                continue
+            try:
+                meta = json.loads((self.root / name / META).read_text())
+            except (OSError, ValueError):
+                continue
+            trig = meta.get("trigger") or {}
+            self._journal({"name": name, "seq": trig.get("seq"),
+                           "trigger_time": trig.get("host_time"), "acked": meta.get("written"),
+                           "recovered": True})
+            added += 1
+        return added
