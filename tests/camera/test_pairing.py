@@ -241,3 +241,26 @@ class TestMatchTrigger:
             match_trigger(1.0, self.events, -1)
         with pytest.raises(ValueError, match="latency"):
             match_trigger(1.0, self.events, 0.1, latency=-0.1)
+
+
+def test_finish_saves_a_run_that_ended_at_its_first_pulse(caplog):
+    # before: SIGTERM 0.5 s after the first pulse gave captured=0 unmatched=0 and no log line:
+    # the first frames wait for a second pair to fix the counter offset, and stop dropped them
+    p = FramePairer(tolerance=0.05)
+    assert feed(p, [("left", frame("L", 0)), ("right", frame("R", 0, jitter=0.01))]) == []
+    assert p.pending == 2
+    pairs = p.finish()
+    assert shots(pairs) == [(0, 0)] and p.pending == 0 and p.unmatched == 0
+
+
+def test_finish_counts_what_cannot_be_paired(caplog):
+    p = FramePairer(tolerance=0.05)
+    feed(p, [("left", frame("L", 0)), ("right", frame("R", 0, jitter=0.01)),
+             ("left", frame("L", 1)), ("right", frame("R", 1)), ("left", frame("L", 2))])
+    with caplog.at_level(logging.WARNING):
+        assert p.finish() == []
+    assert p.unmatched == 1 and "the run ended before its partner arrived" in caplog.text
+    # a lone first frame on one side, with the other side's far away: not paired, counted
+    q = FramePairer(tolerance=0.05)
+    feed(q, [("left", frame("L", 0)), ("right", frame("R", 3))])
+    assert q.finish() == [] and q.unmatched == 2

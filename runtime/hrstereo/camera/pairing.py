@@ -117,6 +117,24 @@ class FramePairer:
             self.pairs += len(out)
             return out
 
+    def finish(self) -> list[tuple[Frame, Frame]]:
+        """End of a run: the pairs the waiting frames still make, then give up on the rest.
+
+        Frames of a run that ends within its first pulses have no counter offset yet (it needs
+        two pairs); their heads are paired when taken within ``tolerance`` of each other.
+        """
+        with self._lock:
+            left, right = self._pending["left"], self._pending["right"]
+            if self.key == "frame_id" and self._offset is None:
+                out = []
+                while left and right and abs(self._time(left[0], right[0])) <= self.tolerance:
+                    out.append((left.popleft(), right.popleft()))
+            else:
+                out = self._drain()
+            self.pairs += len(out)
+        self.flush()
+        return out
+
     def flush(self) -> int:
         """Give up on every waiting frame (end of a run); returns how many."""
         with self._lock:

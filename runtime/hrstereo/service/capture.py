@@ -127,6 +127,17 @@ class Capture:
         for side in self.cameras:
             self._join(f"camera-{side}", deadline)
         self._stop_cameras.set()
+        # frames still waiting for a partner: the pairs they make are saved, the rest counted
+        with self._pair_lock:
+            final = self.pairer.finish()
+            self.counters.set("unmatched", self.pairer.unmatched)
+        for pair in final:
+            try:
+                self._pairs.put(pair, timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Full:
+                self.counters.add("raw_dropped")
+                _log.critical("stop timeout: the last pair (frame %s) could not be queued",
+                              pair[0].frame_id)
         self._stop_writer.set()
         self._join("writer", deadline)
         left = self._pairs.qsize()
