@@ -9,7 +9,8 @@ from trigger_util import messages
 
 
 def make_receiver(queue_size=100):
-    stats = dict.fromkeys(("events", "gaps", "missed", "malformed", "restarts", "dropped"), 0)
+    stats = dict.fromkeys(("events", "gaps", "missed", "malformed", "restarts", "dropped",
+                           "rejected"), 0)
     return Receiver("test://board", ClockModel(), stats, queue_size)
 
 
@@ -110,3 +111,35 @@ class TestReplies:
         assert rx.echo and rx.stats["malformed"] == 2   # neither parses as a board report
         rx.new_connection()
         assert not rx.echo
+
+
+class TestImplausibleReports:
+    """A line with a valid checksum can still be junk (a corrupted or injected report)."""
+
+    def test_seq_jump_the_clock_cannot_explain_is_rejected(self, trigger_log):
+        # before: "1000000 pulse report(s) missing", every later pair renumbered, and with
+        # software_trigger a phantom exposure
+        rx = synced(make_receiver())
+        assert [e.seq for e in pulses(rx, range(5))] == [0, 1, 2, 3, 4]
+        assert pulses(rx, [1_000_005], board0_us=5_050_000) == []
+        assert [e.seq for e in pulses(rx, [5, 6], board0_us=5_050_000)] == [5, 6]
+        assert rx.stats["rejected"] == 1 and rx.stats["gaps"] == 0 and rx.stats["missed"] == 0
+        assert any("seq 1000005 at 5050000 us rejected: seq jumps by 1000001" in m
+                   for m in messages(trigger_log))
+
+    def test_board_time_in_the_future_is_not_a_restart(self, trigger_log):
+        rx = synced(make_receiver())
+        pulses(rx, range(3))
+        assert pulses(rx, [3], board0_us=5_000_000 + 10**12) == []
+        assert [e.seq for e in pulses(rx, [3], board0_us=5_030_000)] == [3]
+        assert rx.stats["rejected"] == 1 and rx.stats["restarts"] == 0 and rx.clock.ready
+        assert any("lies" in m and "in the future" in m for m in messages(trigger_log))
+
+    def test_real_gaps_and_restarts_still_pass(self):
+        rx = synced(make_receiver())
+        pulses(rx, range(3))
+        # 5 reports lost on the wire: seq 8 comes 60 ms after seq 2 at 10 ms a pulse
+        assert [e.seq for e in pulses(rx, [8], board0_us=5_080_000)] == [8]
+        assert rx.stats["missed"] == 5 and rx.stats["rejected"] == 0
+        assert pulses(rx, [0, 1], board0_us=1_000) == []  # the board restarted
+        assert rx.stats["restarts"] == 1 and rx.stats["rejected"] == 0

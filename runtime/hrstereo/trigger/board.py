@@ -98,7 +98,7 @@ class TriggerBoard:
         self.sync_interval = sync_interval
         self.clock = clock if clock is not None else ClockModel()
         self.stats = dict.fromkeys(("events", "gaps", "missed", "malformed", "reconnects",
-                                    "restarts", "dropped"), 0)
+                                    "restarts", "dropped", "rejected"), 0)
         self.connected = False
         self.version = None
         self._rx = Receiver(url, self.clock, self.stats, queue_size)

@@ -6,8 +6,10 @@ each pulse a host time from the clock model. Used by the one thread that reads t
 """
 from __future__ import annotations
 
+import collections
 import logging
 import queue
+import statistics
 import threading
 
 from . import protocol as pr
@@ -22,6 +24,11 @@ _log = logging.getLogger(__name__)
 _COMMANDS = {"VER", "PING", "RATE", "START", "STOP"}
 #: Board time going back by more than this means the board restarted (lines may interleave).
 _RESTART_SLACK_US = 100_000
+#: A pulse whose board time maps to more than this after its receipt cannot have happened yet
+#: (generous: the clock model may be seconds off before it has converged).
+_FUTURE_SLACK_S = 60.0
+#: Pulse intervals (board us per seq step) kept to judge the next report's seq jump.
+_PERIODS_KEPT = 16
 
 
 class Waiter:
@@ -71,6 +78,8 @@ class Receiver:
         self._seq = SeqTracker()
         self._held = []                    # pulses waiting for the clock's first round trip
         self._last_board_us = None
+        self._last_pulse = None            # (raw seq, board us) of the last accepted report
+        self._periods = collections.deque(maxlen=_PERIODS_KEPT)
         self._warn_malformed = RateLimitedLog(_log, logging.WARNING)
         self._warn_gap = RateLimitedLog(_log, logging.WARNING)
 
@@ -164,7 +173,39 @@ class Receiver:
             last = None
         self._last_board_us = board_us if last is None else max(last, board_us)
 
+    def _implausible(self, msg, mono):
+        """Why a pulse report cannot be true (a valid checksum on a corrupted or injected line),
+        or None. Its seq may not jump further than its board time allows at the rate seen so
+        far, and its board time may not lie in the future."""
+        if self._last_pulse is not None and self._periods:
+            dseq, dus = msg.seq - self._last_pulse[0], msg.board_us - self._last_pulse[1]
+            period = statistics.median(self._periods)
+            if dus >= -_RESTART_SLACK_US and dseq > 2 * max(dus, 0) / period + 3:
+                return (f"seq jumps by {dseq} in {dus / 1e6:.3f} s of board time (one pulse "
+                        f"every {period / 1e6:.3f} s)")
+        if self.clock.ready and self.clock.to_host(msg.board_us) > mono + _FUTURE_SLACK_S:
+            return (f"its board time lies {self.clock.to_host(msg.board_us) - mono:.1f} s in the "
+                    "future")
+        return None
+
+    def _accept(self, msg):
+        last = self._last_pulse
+        if last is not None and msg.seq > last[0] and msg.board_us > last[1]:
+            self._periods.append((msg.board_us - last[1]) / (msg.seq - last[0]))
+        self._last_pulse = (msg.seq, msg.board_us)
+
     def _on_pulse(self, msg, mono, wall):
+        why = self._implausible(msg, mono)
+        if why is not None:
+            self.stats["rejected"] = self.stats.get("rejected", 0) + 1
+            self._warn_malformed("trigger board on %s: pulse report seq %d at %d us rejected: %s",
+                                 self.url, msg.seq, msg.board_us, why)
+            return
+        if self._last_board_us is not None and msg.board_us + _RESTART_SLACK_US < \
+                self._last_board_us:
+            self._last_pulse = None  # a restart: the next reports start a new sequence
+            self._periods.clear()
+        self._accept(msg)
         self._board_time(msg.board_us)
         seq, missed, back = self._seq.push(msg.seq)
         if seq is None:
