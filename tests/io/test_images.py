@@ -86,3 +86,18 @@ class TestDepthPng:
         cv2.imwrite(str(tmp_path / "z.png"), np.zeros((2, 2, 3), np.uint8))
         with pytest.raises(ValueError, match="uint16"):
             read_depth_png(tmp_path / "z.png")
+
+
+def test_a_huge_png_is_refused_before_decoding(tmp_path):
+    # before: a 425 KB PNG of 20000x20000 was decoded (1.2 GB) and then ran out of memory
+    import struct
+    import zlib
+    from hrstereo.io import read_image
+    w = h = 20000
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    chunk = lambda kind, data: (struct.pack(">I", len(data)) + kind + data  # noqa: E731
+                                + struct.pack(">I", zlib.crc32(kind + data)))
+    p = tmp_path / "huge.png"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+    with pytest.raises(ValueError, match=r"huge\.png is 20000x20000: more than 67108864 pixels"):
+        read_image(p)

@@ -19,12 +19,28 @@ DEPTH_PNG_SCALE = 1000.0
 DEPTH_PNG_INVALID = 0
 
 
+#: Largest image read, in pixels: 8192x8192, twice the width of the rig's 4112x3008 frames
+#: squared. A small file can claim a huge image (a 425 KB PNG of 20000x20000 decodes to 1.2 GB).
+MAX_IMAGE_PIXELS = 8192 * 8192
+
+
+def _header_size(buf):
+    """(width, height) from a PNG's IHDR, or None for other formats (checked after decoding)."""
+    if buf.size >= 24 and bytes(buf[:8]) == b"\x89PNG\r\n\x1a\n" and bytes(buf[12:16]) == b"IHDR":
+        return int.from_bytes(bytes(buf[16:20]), "big"), int.from_bytes(bytes(buf[20:24]), "big")
+    return None
+
+
 def _imread(path, flags):
     # cv2.imread returns None instead of raising; imdecode also copes with non-ASCII paths.
     try:
         buf = np.fromfile(os.fspath(path), dtype=np.uint8)
     except OSError:
         buf = None
+    size = None if buf is None else _header_size(buf)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ValueError(f"image {path} is {size[0]}x{size[1]}: more than {MAX_IMAGE_PIXELS} "
+                         "pixels, refused before decoding")
     img = None if buf is None or buf.size == 0 else cv2.imdecode(buf, flags)
     if img is None:
         raise ValueError(f"cannot read image {path}")
