@@ -169,3 +169,27 @@ def test_list_file_paths_may_hold_spaces(tmp_path, pair_dir):
     lst.write_text('"survey 2026/view 0.png survey\n')
     with pytest.raises(ConfigError, match=r"pairs.txt:1: No closing quotation"):
         find_pairs(lst)
+
+
+def test_a_pair_another_process_writes_is_skipped_not_redone(tmp_path, pair_dir, caplog):
+    # the service and `hrstereo batch` over its backlog must never write one pair's files at
+    # once: an OS lock in the output folder (flock: per open file, so this process can hold it)
+    import fcntl
+    import os
+    from hrstereo.pipeline import Pipeline
+    from hrstereo.pipeline.files import LOCK, find_pairs, run_batch
+    from hrstereo.service.process import clean_outputs
+    busy = tmp_path / "a_scene"
+    busy.mkdir()
+    fd = os.open(busy / LOCK, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        pairs = [p for p in find_pairs(pair_dir) if p.name != "c_broken"]
+        summary = run_batch(Pipeline(guide="coarse"), pairs, tmp_path)
+        assert summary.done == ["b_scene"] and summary.skipped == ["a_scene"]
+        assert "pair a_scene skipped:" in caplog.text and "being written by another process" \
+            in caplog.text
+        assert clean_outputs(tmp_path) == 0 and busy.is_dir()  # not a crash's leftover
+    finally:
+        os.close(fd)
+    assert clean_outputs(tmp_path) == 1 and not busy.exists()

@@ -5,7 +5,10 @@ that is stopped and started again skips finished pairs and redoes at most the in
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
+import os
 import shlex
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,22 +91,50 @@ def find_pairs(source, calib=None):
     return pairs
 
 
+class PairBusy(HRStereoError):
+    """Another process is writing this pair's outputs (the service and a batch over the same
+    backlog, or two batches)."""
+
+
+#: Lock file in each output folder while a process writes it (flock, so a crash releases it).
+LOCK = ".hrstereo.lock"
+
+
+@contextlib.contextmanager
+def pair_lock(out):
+    """Hold the OS lock of the output folder ``out`` for the block; PairBusy if another has it."""
+    fd = os.open(Path(out) / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PairBusy(f"{out} is being written by another process") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pair=None,
                  before_write=None):
     """Load, process and write one pair into ``out``; returns the sidecar dict.
 
     ``pair``: the pair already loaded from ``spec`` (it is not read again). ``before_write``:
     called between processing and writing (the service checks the disk there: capture may have
-    taken the room meanwhile); what it raises stops the pair before anything is written."""
+    taken the room meanwhile); what it raises stops the pair before anything is written.
+
+    Raises PairBusy if another process holds the pair's folder (an OS lock in it)."""
     ensure_writable_dir(out)  # before the computation, not after it
-    pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib, load_params)
-    result = pipeline.process(pair.left, pair.right, pair.calibration)
-    if before_write is not None:
-        before_write()
-    inputs = {"left": str(spec.left), "right": str(spec.right),
-              "calibration": str(spec.calib) if spec.calib else None,
-              "rectified_here": pair.rectified_here}
-    return write_outputs(out, result, pair.left, params=pipeline.describe(), inputs=inputs, ply=ply)
+    with pair_lock(out):
+        pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib,
+                                                       load_params)
+        result = pipeline.process(pair.left, pair.right, pair.calibration)
+        if before_write is not None:
+            before_write()
+        inputs = {"left": str(spec.left), "right": str(spec.right),
+                  "calibration": str(spec.calib) if spec.calib else None,
+                  "rectified_here": pair.rectified_here}
+        return write_outputs(out, result, pair.left, params=pipeline.describe(), inputs=inputs,
+                             ply=ply)
 
 
 @dataclass
@@ -140,6 +171,9 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
             continue
         try:
             process_pair(pipeline, spec, folder, ply=ply)
+        except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
+            _log.warning("pair %s skipped: %s", spec.name, e)
+            summary.skipped.append(spec.name)
         except Exception as e:  # a bad pair never stops a batch, whatever it raises
             known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
             text = str(e) if known else f"{type(e).__name__}: {e}"

@@ -13,7 +13,7 @@ import shutil
 import threading
 import time
 
-from ..pipeline.files import PairSpec, process_pair
+from ..pipeline.files import PairBusy, PairSpec, pair_lock, process_pair
 from ..pipeline.outputs import SIDECAR
 from .backlog import backlog_pair
 
@@ -34,8 +34,14 @@ def clean_outputs(out_root):
     """
     out_root.mkdir(parents=True, exist_ok=True)
     partial = [p for p in out_root.iterdir() if p.is_dir() and not (p / SIDECAR).exists()]
-    for folder in partial:
-        shutil.rmtree(folder, ignore_errors=True)
+    for folder in list(partial):
+        try:
+            with pair_lock(folder):  # a batch writing it now is not a crash's leftover
+                shutil.rmtree(folder, ignore_errors=True)
+        except PairBusy:
+            partial.remove(folder)
+        except FileNotFoundError:
+            pass
     if partial:
         _log.warning("removed %d incomplete output folders in %s (their pairs are redone from "
                      "the backlog)", len(partial), out_root)
