@@ -15,7 +15,9 @@ from hrstereo.service.work_queue import Counters, WorkQueue
 from hrstereo.synthetic import make_scene
 
 
-def test_failed_pair_is_logged_backlogged_and_the_next_goes_on(tmp_path, caplog):
+def _bad_and_good(tmp_path):
+    """A raw store with two acknowledged pairs: "bad" (its right image damaged on disk) and
+    "good"."""
     calib = tmp_path / "calib.txt"
     calib.write_text(CALIB)
     store = RawStore(tmp_path / "raw", calibration=calib)
@@ -25,6 +27,11 @@ def test_failed_pair_is_logged_backlogged_and_the_next_goes_on(tmp_path, caplog)
     store.save("bad", *frames)
     store.save("good", *frames)
     (tmp_path / "raw" / "bad" / "im1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    return store
+
+
+def test_failed_pair_is_logged_backlogged_and_the_next_goes_on(tmp_path, caplog):
+    store = _bad_and_good(tmp_path)
     backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
     counters, work = Counters(), WorkQueue(4, "oldest-first")
     disk = DiskGuard(tmp_path, 1024, 512)
@@ -56,15 +63,7 @@ class _FailingBacklog(Backlog):
 def test_a_pair_that_fails_twice_does_not_stop_processing(tmp_path, caplog):
     # writing the depth failed and so did its backlog link: before, the exception ended the
     # processing thread, and no depth was made until a restart
-    calib = tmp_path / "calib.txt"
-    calib.write_text(CALIB)
-    store = RawStore(tmp_path / "raw", calibration=calib)
-    scene = make_scene(240, 320, seed=1, max_disparity=40)
-    like = make_frame(0)
-    frames = [Frame(v, like.camera, 1, None, time.time()) for v in (scene.left, scene.right)]
-    store.save("bad", *frames)
-    store.save("good", *frames)
-    (tmp_path / "raw" / "bad" / "im1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    store = _bad_and_good(tmp_path)
     backlog = _FailingBacklog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
     counters, work = Counters(), WorkQueue(4, "oldest-first")
     proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,

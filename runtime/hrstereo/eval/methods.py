@@ -176,20 +176,28 @@ def _psmnu(model=None, threads=None, guide=None, **_):
     return run
 
 
-def _prediction(result):
-    return Prediction(result.disparity, result.confidence, result.disparity_dense)
+def _pipeline_run(guide_for, **params):
+    """A run of the whole pipeline over the case's range (the OpenCV methods get the same one);
+    ``guide_for(num)`` gives the guide for a range of ``num`` disparities (built once where it
+    can be: the model is loaded once and shared by the per-case pipelines)."""
+    from ..pipeline import Pipeline
+
+    def run(left, right, num_disparities):
+        num = search_range(num_disparities)
+        r = Pipeline(guide=guide_for(num), num_disparities=num, **params).process(left, right)
+        return Prediction(r.disparity, r.confidence, r.disparity_dense)
+    return run
 
 
 def _ranged(model, threads, guide, **params):
-    """The pipeline searching the case's range (the OpenCV methods get the same one); the model
-    is loaded once and shared by the per-case pipelines."""
-    from ..pipeline import Pipeline
     guide = guide if guide is not None else _psmnu_guide(model, threads)
+    return _pipeline_run(lambda num: guide, **params)
 
-    def run(left, right, num_disparities):
-        pipe = Pipeline(guide=guide, num_disparities=search_range(num_disparities), **params)
-        return _prediction(pipe.process(left, right))
-    return run
+
+def _fused(model, threads, guide, **params):
+    from ..guidance import CoarseGuide, FusedGuide
+    psmnu = guide if guide is not None else _psmnu_guide(model, threads)
+    return _pipeline_run(lambda num: FusedGuide(psmnu, CoarseGuide(num)), **params)
 
 
 @register("sgbmp", "the whole pipeline: PSMNU guidance, occlusion, guided filter, PPSR, SGBMP, "
@@ -206,24 +214,7 @@ def _sgbmp_noprior(model=None, threads=None, guide=None, **_):
 @register("sgbmp-coarse", "the whole pipeline with the coarse guide (full-range SGBMP on the "
           "down-sampled pair; no model)")
 def _sgbmp_coarse(**_):
-    from ..pipeline import Pipeline
-
-    def run(left, right, num_disparities):
-        pipe = Pipeline(guide="coarse", num_disparities=search_range(num_disparities))
-        return _prediction(pipe.process(left, right))
-    return run
-
-
-def _fused(model, threads, guide, **params):
-    from ..guidance import CoarseGuide, FusedGuide
-    from ..pipeline import Pipeline
-    psmnu = guide if guide is not None else _psmnu_guide(model, threads)
-
-    def run(left, right, num_disparities):
-        num = search_range(num_disparities)
-        pipe = Pipeline(guide=FusedGuide(psmnu, CoarseGuide(num)), num_disparities=num, **params)
-        return _prediction(pipe.process(left, right))
-    return run
+    return _pipeline_run(lambda num: "coarse")
 
 
 @register("sgbmp-fused", "the whole pipeline with the default guide (PSMNU and the coarse guide "
