@@ -21,6 +21,7 @@ import numpy as np
 
 from . import __version__
 from .io import read_image, read_pfm, write_disparity_preview, write_pfm
+from .io.atomic import ensure_writable_dir
 from .errors import HRStereoError
 from .log import setup_logging
 
@@ -159,13 +160,19 @@ def cmd_match(args):
                 raise ValueError(f"--{'guide' if k == 'y' else 'sigma'} must be a 1-channel PFM")
             v[~np.isfinite(v)] = np.nan
     m = _matcher(args)
+    for target in filter(None, (args.output, args.preview)):  # before the computation
+        ensure_writable_dir(Path(target).resolve().parent)
     t0 = time.perf_counter()
     d = m.compute(left, right, **guide)
     _log.info("matched %dx%d in %.2f s, %.1f%% valid", d.shape[1], d.shape[0],
               time.perf_counter() - t0, 100 * np.isfinite(d).mean())
     write_pfm(args.output, d)
     if args.preview:
-        write_disparity_preview(args.preview, d, m.max_disparity)
+        try:
+            write_disparity_preview(args.preview, d, m.max_disparity)
+        except OSError:
+            Path(args.output).unlink(missing_ok=True)  # all of this run's files, or none
+            raise
     return 0
 
 

@@ -64,11 +64,11 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
         raise ValueError(f"guide must be one of {', '.join(DEMO_GUIDES)}, got {guide!r}")
     name = {"auto": DEFAULT_GUIDE, "model": "psmnu"}.get(guide, guide)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     w, h = size
     t0 = time.perf_counter()
-    scene = make_scene(h, w, seed=seed)
+    scene = make_scene(h, w, seed=seed)  # a bad size fails here, before a folder is made
     t_scene = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
     _log.info("generated a %dx%d scene (seed %d) in %.1f s", w, h, seed, t_scene)
     pipe, kind = None, "simulated"
     if guide != "simulated":

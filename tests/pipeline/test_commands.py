@@ -193,3 +193,20 @@ def test_a_pair_another_process_writes_is_skipped_not_redone(tmp_path, pair_dir,
     finally:
         os.close(fd)
     assert clean_outputs(tmp_path) == 1 and not busy.exists()
+
+
+def test_match_to_an_unwritable_preview_writes_nothing(tmp_path, pair_dir, capsys):
+    scene = pair_dir / "a_scene"
+    (tmp_path / "blocker").write_text("a file where a folder should be")
+    out = tmp_path / "d.pfm"
+    rc = main(["match", str(scene / "im0.png"), str(scene / "im1.png"), "-o", str(out),
+               "--num-disparities", "32", "--preview", str(tmp_path / "blocker" / "p.png")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "blocker" in err[0]
+    assert not out.exists()
+
+
+def test_demo_with_a_bad_size_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--size", "8x8", "--guide", "coarse"]) == 2
+    assert not out.exists()
