@@ -144,7 +144,8 @@ def main(argv=None):
         idx = rng.choice(len(err), k, replace=False)
         Xs.append(X[idx]); ys.append(err[idx] <= 1); ws.append(np.full(k, 1.0 / k))
     w = np.concatenate(ws)
-    weights = fit_logistic(np.vstack(Xs), np.concatenate(ys).astype(np.float64), w * len(w) / w.sum())
+    weights = fit_logistic(np.vstack(Xs), np.concatenate(ys).astype(np.float64),
+                           w * len(w) / w.sum())
     p = np.concatenate([logistic(X, weights) for _, X, _, _ in data])
     ok = np.concatenate([err <= 1 for _, _, err, _ in data])
     rel = reliability(p, ok)

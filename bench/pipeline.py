@@ -13,7 +13,8 @@ Reports time and peak RSS per stage of the pipeline (RSS sampled every 5 ms), th
 as ratios to MODE_SGBM, and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
 among the pixels visible in both views), for the pipeline both at the default ``min_confidence``
 and with every matched pixel (the ``dense`` rows: the same run, before the threshold), and the
-figures at other thresholds read off the same run's confidence map. The training process in ``runs/train.pid`` (if any) is
+figures at other thresholds read off the same run's confidence map. The training process in
+``runs/train.pid`` (if any) is
 paused with SIGSTOP while timing and always resumed. Writes ``bench/results/pipeline.json``.
 
     python bench/pipeline.py
@@ -181,7 +182,8 @@ def main(argv=None):
         print(f"\n{name}: other min_confidence values on the same run (valid %, bad2 % of "
               "valid, avgErr px)")
         for t, e in sweep.items():
-            print(f"  {t:4.2f}  {e['valid_pct']:6.2f}  {e['bad2_pct']:6.3f}  {e['avg_err_px']:6.3f}")
+            print(f"  {t:4.2f}  {e['valid_pct']:6.2f}  {e['bad2_pct']:6.3f}  "
+                  f"{e['avg_err_px']:6.3f}")
     for name, r in rows.items():
         if "stages" in r and not name.endswith(" dense"):
             print(f"\n{name + ' stage':<24}{'time s':>8}{'peak MB':>9}")

@@ -217,9 +217,11 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
             for x in range(W):
                 xm = x - 1 if x > 0 else 0
                 xp = x + 1 if x < W - 1 else W - 1
-                g0 = ((_clean(y[rm, xp]) - _clean(y[rm, xm])) + 2 * (_clean(y[r, xp]) - _clean(y[r, xm]))
+                g0 = ((_clean(y[rm, xp]) - _clean(y[rm, xm]))
+                      + 2 * (_clean(y[r, xp]) - _clean(y[r, xm]))
                       + (_clean(y[rp, xp]) - _clean(y[rp, xm])))
-                g1 = ((_clean(y[rp, xm]) - _clean(y[rm, xm])) + 2 * (_clean(y[rp, x]) - _clean(y[rm, x]))
+                g1 = ((_clean(y[rp, xm]) - _clean(y[rm, xm]))
+                      + 2 * (_clean(y[rp, x]) - _clean(y[rm, x]))
                       + (_clean(y[rp, xp]) - _clean(y[rm, xp])))
                 slope_b[x] = (fabsf(g0) + fabsf(g1)) * 0.125
             # every feature of the row (names: hrstereo.pipeline.confidence.FEATURES)

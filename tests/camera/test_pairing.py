@@ -264,3 +264,12 @@ def test_finish_counts_what_cannot_be_paired(caplog):
     q = FramePairer(tolerance=0.05)
     feed(q, [("left", frame("L", 0)), ("right", frame("R", 3))])
     assert q.finish() == [] and q.unmatched == 2
+
+
+def test_finish_with_camera_clocks_that_do_not_agree():
+    # review: the two cameras' clocks have their own zero; with no reference pair yet, finish
+    # must judge by arrival time, not by comparing the two clocks
+    p = FramePairer(tolerance=0.05)
+    feed(p, [("left", frame("L", 0, camera_time_ns=5 * 10**9)),
+             ("right", frame("R", 0, jitter=0.01, camera_time_ns=987 * 10**9))])
+    assert shots(p.finish()) == [(0, 0)] and p.unmatched == 0

@@ -186,7 +186,8 @@ def test_a_pair_another_process_writes_is_skipped_not_redone(tmp_path, pair_dir,
     try:
         pairs = [p for p in find_pairs(pair_dir) if p.name != "c_broken"]
         summary = run_batch(Pipeline(guide="coarse"), pairs, tmp_path)
-        assert summary.done == ["b_scene"] and summary.skipped == ["a_scene"]
+        assert summary.done == ["b_scene"] and summary.busy == ["a_scene"] and not summary.skipped
+        assert summary.line().endswith("1 being written by another process (run again later)")
         assert "pair a_scene skipped:" in caplog.text and "being written by another process" \
             in caplog.text
         assert clean_outputs(tmp_path) == 0 and busy.is_dir()  # not a crash's leftover
@@ -210,3 +211,22 @@ def test_demo_with_a_bad_size_leaves_no_folder(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--size", "8x8", "--guide", "coarse"]) == 2
     assert not out.exists()
+
+
+def test_a_failed_pair_leaves_no_folder(tmp_path, pair_dir):
+    # review: the writability check and the lock made the output folder before loading, so a
+    # bad pair left a folder holding only the lock file
+    from hrstereo.pipeline import Pipeline
+    from hrstereo.pipeline.files import LOCK, find_pairs, run_batch
+    summary = run_batch(Pipeline(guide="coarse"), find_pairs(pair_dir), tmp_path)
+    assert [n for n, _ in summary.failed] == ["c_broken"]
+    assert not (tmp_path / "c_broken").exists()
+    assert not (tmp_path / "a_scene" / LOCK).exists()  # no lock left in finished folders
+
+
+def test_list_file_keeps_backslashes_of_unquoted_paths(tmp_path):
+    from hrstereo.pipeline.files import find_pairs
+    lst = tmp_path / "pairs.txt"
+    lst.write_text("a\\\\im0.png b\\\\im1.png\n")
+    (spec,) = find_pairs(lst)
+    assert spec.left.name == "a\\\\im0.png"

@@ -131,3 +131,22 @@ def test_unwritable_output_is_found_before_the_computation(tmp_path, result):
     with pytest.raises(OSError, match=r"cannot write in .*blocker/out"):
         process_pair(Spy(), spec, tmp_path / "blocker" / "out")
     assert calls == []
+
+
+def test_a_failed_rerun_keeps_the_earlier_products(tmp_path, result, monkeypatch):
+    # review: clearing the folder first lost a complete earlier run when the re-run hit ENOSPC
+    import errno
+    from hrstereo.pipeline import outputs
+    p, r, s = result
+    write_outputs(tmp_path, r, s.left, ply=True)
+    before = (tmp_path / "cloud.ply").read_bytes()
+    real = outputs.write_ply
+
+    def full(path, *a):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(outputs, "write_ply", full)
+    with pytest.raises(OSError, match="cloud.ply"):
+        write_outputs(tmp_path, r, s.left, ply=True)
+    assert not (tmp_path / "result.json").exists()  # the folder no longer claims completeness
+    assert (tmp_path / "cloud.ply").read_bytes() == before
+    monkeypatch.setattr(outputs, "write_ply", real)

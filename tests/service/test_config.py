@@ -112,3 +112,10 @@ def test_replays_of_one_folder_are_two_sides():
     cfg = config_from_dict({"camera": {"left": {"backend": "replay", "path": "/data/a"},
                                        "right": {"backend": "replay", "path": "/data/a"}}})
     assert cfg.camera.left == cfg.camera.right
+
+
+def test_two_harvesters_producers_may_each_have_index_0():
+    cfg = config_from_dict({"camera": {
+        "left": {"backend": "harvesters", "index": 0, "cti": "/opt/a.cti"},
+        "right": {"backend": "harvesters", "index": 0, "cti": "/opt/b.cti"}}})
+    assert cfg.camera.left["cti"] != cfg.camera.right["cti"]

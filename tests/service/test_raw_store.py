@@ -99,3 +99,16 @@ def test_recover_adds_a_complete_pair_missing_from_acks(tmp_path, monkeypatch, c
     assert acks[1]["seq"] == 2 and acks[1]["recovered"] is True and acks[1]["acked"] > 0
     assert "1 complete pairs (meta.json written, then a crash) were missing" in caplog.text
     assert again.recover() == (0, 0) and len(again.acks()) == 2  # once only
+
+
+def test_acks_repair_failing_does_not_stop_recovery(tmp_path, monkeypatch, caplog):
+    store = RawStore(tmp_path / "raw")
+    store.save("a", make_frame(1), make_frame(2))
+    (tmp_path / "raw" / ACKS).unlink()
+
+    def readonly(record):
+        raise OSError(30, "Read-only file system")
+    again = RawStore(tmp_path / "raw")
+    monkeypatch.setattr(again, "_journal", readonly)
+    assert again.recover() == (0, 0)
+    assert "cannot add the complete pairs missing from it" in caplog.text

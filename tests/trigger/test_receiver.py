@@ -143,3 +143,15 @@ class TestImplausibleReports:
         assert rx.stats["missed"] == 5 and rx.stats["rejected"] == 0
         assert pulses(rx, [0, 1], board0_us=1_000) == []  # the board restarted
         assert rx.stats["restarts"] == 1 and rx.stats["rejected"] == 0
+
+
+def test_a_faster_stream_is_taken_after_reports_that_agree(trigger_log):
+    # review: after the rate went up 10x and 4 lines were lost, every later report was
+    # rejected for good; now reports that agree with each other are taken as the stream
+    rx = synced(make_receiver())
+    assert len(pulses(rx, range(4), period_us=1_000_000, mono=110.0)) == 4   # 1 Hz learned
+    seqs = list(range(8, 40))                                                 # 10 Hz, 4 lost
+    got = pulses(rx, seqs, board0_us=8_500_000, period_us=100_000, mono=112.0)
+    assert [e.seq for e in got][-20:] == seqs[-20:]
+    assert 0 < rx.stats["rejected"] <= 4
+    assert any("agree with each other" in m for m in messages(trigger_log))

@@ -127,7 +127,8 @@ class FramePairer:
             left, right = self._pending["left"], self._pending["right"]
             if self.key == "frame_id" and self._offset is None:
                 out = []
-                while left and right and abs(self._time(left[0], right[0])) <= self.tolerance:
+                # _gap: host times unless a reference pair makes the two camera clocks comparable
+                while left and right and self._gap(left[0], right[0])[0] <= self.tolerance:
                     out.append((left.popleft(), right.popleft()))
             else:
                 out = self._drain()

@@ -25,7 +25,8 @@ MAX_IMAGE_PIXELS = 8192 * 8192
 
 
 def _header_size(buf):
-    """(width, height) from a PNG's IHDR, or None for other formats (checked after decoding)."""
+    """(width, height) from a PNG's IHDR, or None for other formats (not checked before
+    decoding: OpenCV's own pixel limit and a MemoryError as one line remain)."""
     if buf.size >= 24 and bytes(buf[:8]) == b"\x89PNG\r\n\x1a\n" and bytes(buf[12:16]) == b"IHDR":
         return int.from_bytes(bytes(buf[16:20]), "big"), int.from_bytes(bytes(buf[20:24]), "big")
     return None

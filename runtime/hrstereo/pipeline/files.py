@@ -48,7 +48,8 @@ def find_pairs(source, calib=None):
     Layouts: a Middlebury folder of scene folders (``im0.*``, ``im1.*``, optional ``calib.txt``
     or ``Q.dat``); ``left/`` and ``right/`` folders with the same file names (a calibration file
     beside them applies to all); or a text file with one ``LEFT RIGHT [CALIB]`` per line (paths
-    relative to the file, quoted as in a shell where they hold spaces; ``#`` starts a comment).
+    relative to the file; a line with a quote character is split as a shell would, so quoted
+    paths may hold spaces; ``#`` starts a comment).
     ``calib`` overrides every pair's calibration.
 
     Raises
@@ -61,10 +62,13 @@ def find_pairs(source, calib=None):
     pairs = []
     if src.is_file():
         for no, line in enumerate(src.read_text().splitlines(), 1):
-            try:  # shell quoting, so that paths may hold spaces: "left 1.png" 'right 1.png'
-                parts = shlex.split(line, comments=True)
-            except ValueError as e:
-                raise ConfigError(f"{src}:{no}: {e}: {line.strip()!r}") from None
+            if '"' in line or "'" in line:  # quoted paths may hold spaces: "left 1.png"
+                try:
+                    parts = shlex.split(line, comments=True)
+                except ValueError as e:
+                    raise ConfigError(f"{src}:{no}: {e}: {line.strip()!r}") from None
+            else:  # plain words, backslashes kept (C:\data\im0.png)
+                parts = line.split("#", 1)[0].split()
             if not parts:
                 continue
             if len(parts) not in (2, 3):
@@ -103,7 +107,8 @@ LOCK = ".hrstereo.lock"
 @contextlib.contextmanager
 def pair_lock(out):
     """Hold the OS lock of the output folder ``out`` for the block; PairBusy if another has it."""
-    fd = os.open(Path(out) / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    # read-only is enough for flock, and opens a lock another user created
+    fd = os.open(Path(out) / LOCK, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -122,19 +127,32 @@ def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pa
     called between processing and writing (the service checks the disk there: capture may have
     taken the room meanwhile); what it raises stops the pair before anything is written.
 
-    Raises PairBusy if another process holds the pair's folder (an OS lock in it)."""
+    Raises PairBusy if another process holds the pair's folder (an OS lock in it). A folder
+    this call created is removed again if the pair fails; the lock file goes when it is done."""
+    out = Path(out)
+    created = not out.exists()
     ensure_writable_dir(out)  # before the computation, not after it
-    with pair_lock(out):
-        pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib,
-                                                       load_params)
-        result = pipeline.process(pair.left, pair.right, pair.calibration)
-        if before_write is not None:
-            before_write()
-        inputs = {"left": str(spec.left), "right": str(spec.right),
-                  "calibration": str(spec.calib) if spec.calib else None,
-                  "rectified_here": pair.rectified_here}
-        return write_outputs(out, result, pair.left, params=pipeline.describe(), inputs=inputs,
-                             ply=ply)
+    try:
+        with pair_lock(out):
+            pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib,
+                                                           load_params)
+            result = pipeline.process(pair.left, pair.right, pair.calibration)
+            if before_write is not None:
+                before_write()
+            inputs = {"left": str(spec.left), "right": str(spec.right),
+                      "calibration": str(spec.calib) if spec.calib else None,
+                      "rectified_here": pair.rectified_here}
+            side = write_outputs(out, result, pair.left, params=pipeline.describe(),
+                                 inputs=inputs, ply=ply)
+            (out / LOCK).unlink(missing_ok=True)
+            return side
+    except BaseException as e:
+        if not isinstance(e, PairBusy):
+            (out / LOCK).unlink(missing_ok=True)
+            if created:
+                with contextlib.suppress(OSError):
+                    out.rmdir()  # only if nothing else is in it
+        raise
 
 
 @dataclass
@@ -142,11 +160,15 @@ class BatchSummary:
     done: list
     skipped: list
     failed: list  # (name, message)
+    busy: list = None  # being written by another process (the service, another batch)
 
     def line(self):
-        total = len(self.done) + len(self.skipped) + len(self.failed)
+        busy = self.busy or []
+        total = len(self.done) + len(self.skipped) + len(self.failed) + len(busy)
         text = (f"{total} pairs: {len(self.done)} processed, {len(self.skipped)} already done, "
                 f"{len(self.failed)} failed")
+        if busy:
+            text += f", {len(busy)} being written by another process (run again later)"
         return text + "".join(f"\n  {n}: {m}" for n, m in self.failed)
 
 
@@ -163,7 +185,7 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
     BatchSummary
     """
     out = Path(out)
-    summary = BatchSummary([], [], [])
+    summary = BatchSummary([], [], [], [])
     for spec in (progress(pairs) if progress else pairs):
         folder = out / spec.name
         if resume and (folder / SIDECAR).is_file():
@@ -173,7 +195,7 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
             process_pair(pipeline, spec, folder, ply=ply)
         except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
             _log.warning("pair %s skipped: %s", spec.name, e)
-            summary.skipped.append(spec.name)
+            summary.busy.append(spec.name)
         except Exception as e:  # a bad pair never stops a batch, whatever it raises
             known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
             text = str(e) if known else f"{type(e).__name__}: {e}"

@@ -47,13 +47,12 @@ def _jsonable(v):
     return v
 
 
-def clear_outputs(folder):
-    """Remove the products of an earlier run in ``folder``, its ``result.json`` first (so the
-    folder never claims to be complete meanwhile); other files are left alone."""
-    out = Path(folder)
-    (out / SIDECAR).unlink(missing_ok=True)
+def _remove_stale(out, written):
+    """Remove the products of an earlier run that this one did not write again."""
+    keep = {FILES[k] for k in written}
     for name in FILES.values():
-        (out / name).unlink(missing_ok=True)
+        if name not in keep:
+            (out / name).unlink(missing_ok=True)
 
 
 def _write_products(out, result, left, ply, written):
@@ -118,7 +117,9 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    clear_outputs(out)
+    # the folder stops claiming to be complete, but an earlier run's products stay until this
+    # run's are all written (a re-run that hits a full disk does not lose them)
+    (out / SIDECAR).unlink(missing_ok=True)
     written = []
     try:
         _write_products(out, result, left, ply, written)
@@ -157,6 +158,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     except OSError as e:
         e.filename = e.filename or str(out / SIDECAR)
         _undo(out, written, e)
+    _remove_stale(out, written)
     return sidecar
 
 

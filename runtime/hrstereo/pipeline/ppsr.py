@@ -6,7 +6,8 @@ also flattens SGBMP's prior (``1 - lambda_s * exp(-lambda_d * |d - y| / sigma)``
 per-pixel switch is needed in the matcher. The default, 0, leaves the range as the guide gave it
 and leaves the occluded pixels to the confidence stage, which knows the proposal: measured on
 ETH3D and on MiddEval3 trainingQ (``bench/occlusion.py``), widening made more wrong matches inside
-the occlusions than it found right ones, most clearly with a guide that is right (docs/confidence.md).
+the occlusions than it found right ones, most clearly with a guide that is right
+(docs/confidence.md).
 
 A memory and time budget. SGBMP stores two 16-bit costs per band entry, so its memory and time
 follow the total band width: a guide that is unsure everywhere (sigma of 20+ px, an early or

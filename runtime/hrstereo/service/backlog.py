@@ -100,7 +100,18 @@ class Backlog:
 
 
 def backlog_pair(backlog, counters, name, why):
-    """Put ``name`` in ``backlog`` and count it, once (the service and the processor both do)."""
-    if backlog.add(name):
+    """Put ``name`` in ``backlog`` and count it, once (the service and the processor both do).
+
+    A link that cannot be made (a read-only or full disk) is logged and counted as an error: the
+    raw pair is acknowledged and has no result.json, so :meth:`Backlog.reconcile` adds it at the
+    next start; it is late, not lost."""
+    try:
+        added = backlog.add(name)
+    except OSError as e:
+        counters.add("errors")
+        _log.error("pair %s: cannot add it to the backlog (%s: %s); the next start finds it",
+                   name, type(e).__name__, e)
+        return
+    if added:
         counters.add("backlog")
         _log.debug("pair %s to the backlog: %s", name, why)

@@ -147,10 +147,11 @@ def _camera_identity(side, spec):
     """Which device a side's table names, or None where the backend has no such notion."""
     backend = spec["backend"]
     if backend in ("pylon", "harvesters"):
+        producer = spec.get("cti")  # harvesters: index 0 of two producers are two cameras
         if "serial" in spec:
-            return (backend, "serial", str(spec["serial"]))
+            return (backend, "serial", str(spec["serial"]), producer)
         if "index" in spec:
-            return (backend, "index", spec["index"])
+            return (backend, "index", spec["index"], producer)
         raise ConfigError(f"[camera.{side}] needs serial (or index): without either, both sides "
                           "would open the first camera found")
     if backend == "opencv":

@@ -17,15 +17,23 @@ __all__ = ["check_calibration", "check_data_dir", "check_pipeline", "preflight",
 _log = logging.getLogger(__name__)
 
 
-def check_data_dir(config):
-    """``[service] data_dir``: absolute, a folder (created if missing) that this user can write."""
-    where = "[service] data_dir"
+def check_data_dir(config, *, create=True):
+    """``[service] data_dir``: absolute, a folder that this user can write. ``create``: make it
+    if missing (at start); otherwise (``--check``) its nearest existing parent must be writable
+    and nothing is created."""
+    where = f"{config.path}: [service] data_dir"
     raw = Path(config.service.data_dir)
     if not raw.is_absolute():
         raise ConfigError(f"{where} {raw} is relative; give an absolute path (under systemd the "
                           "working directory is /)")
     if raw.exists() and not raw.is_dir():
         raise ConfigError(f"{where} {raw} is a file, not a folder")
+    if not create:
+        probe = next(p for p in (raw, *raw.parents) if p.exists())
+        if not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"{where} {raw}: {probe} is not writable by this user (uid "
+                              f"{os.getuid()}; the service runs as its own user)")
+        return
     try:
         ensure_writable_dir(raw)
     except OSError as e:
@@ -41,7 +49,7 @@ def check_calibration(config):
     try:
         calib, _ = read_calibration(path)
     except ValueError as e:
-        raise ConfigError(f"[pipeline] calibration: {e}") from None
+        raise ConfigError(f"{config.path}: [pipeline] calibration: {e}") from None
     return calib
 
 
@@ -56,8 +64,8 @@ def check_pipeline(config):
 
 
 def preflight(config, *, pipeline=True):
-    """Every check that needs no hardware; returns the pipeline it built (or None)."""
-    check_data_dir(config)
+    """Every check that needs no hardware (creating nothing); returns the pipeline it built."""
+    check_data_dir(config, create=False)
     check_calibration(config)
     if pipeline and config.service.process:
         return check_pipeline(config)

@@ -40,8 +40,9 @@ def clean_outputs(out_root):
                 shutil.rmtree(folder, ignore_errors=True)
         except PairBusy:
             partial.remove(folder)
-        except FileNotFoundError:
-            pass
+        except OSError as e:  # e.g. a folder another user's batch left: keep it, start anyway
+            partial.remove(folder)
+            _log.warning("cannot check or remove the incomplete output folder %s: %s", folder, e)
     if partial:
         _log.warning("removed %d incomplete output folders in %s (their pairs are redone from "
                      "the backlog)", len(partial), out_root)
@@ -83,14 +84,7 @@ class Processor:
         self._thread.start()
 
     def to_backlog(self, name, why):
-        try:
-            backlog_pair(self.backlog, self.counters, name, why)
-        except OSError as e:
-            # the raw pair is acknowledged and has no result.json: Backlog.reconcile adds it at
-            # the next start, so it is late, not lost
-            self.counters.add("errors")
-            _log.error("pair %s: cannot add it to the backlog (%s: %s); the next start finds it",
-                       name, type(e).__name__, e)
+        backlog_pair(self.backlog, self.counters, name, why)
 
     def alive(self):
         """Whether the processing thread runs (False before start, after stop, or if it died)."""
@@ -164,6 +158,10 @@ class Processor:
         except _NoRoom:
             self.to_backlog(name, "no room for its depth products above derived_min_free")
             self.disk.state(force=True)
+            return
+        except PairBusy as e:  # `hrstereo batch` over the backlog is writing it right now
+            _log.info("pair %s: %s; left in the backlog", name, e)
+            self.to_backlog(name, "being written by another process")
             return
         except Exception as e:  # one bad pair (or a bug on it) must not stop the service
             self.counters.add("errors")

@@ -250,7 +250,11 @@ class RawStore:
                 os.replace(folder, target)
                 moved += 1
         self._end_journal()
-        journaled = self._journal_missing()
+        try:
+            journaled = self._journal_missing()
+        except OSError as e:  # the pairs are safe (meta.json); the log is a record, not the data
+            _log.error("%s: cannot add the complete pairs missing from it: %s", ACKS, e)
+            journaled = 0
         if temps or moved:
             _fsync_dir(self.root)
             _log.warning("recovered %s after an unclean stop: %d temporary files removed, %d "

@@ -167,14 +167,18 @@ class Service:
 
     # -- run ---------------------------------------------------------------------------------
     def run(self, install_signals=True):
-        """Start, serve until SIGTERM/SIGINT (or :meth:`request_stop`), stop.
+        """Start, serve until SIGTERM, SIGINT or SIGHUP (or :meth:`request_stop`), stop.
 
-        Returns 0, or 1 when capture failed for good (systemd then restarts the service).
+        Returns 0, or 1 when capture failed for good or the processing thread died (systemd
+        then restarts the service).
         """
         if install_signals:
             # SIGHUP (the terminal or ssh session gone) stops cleanly too: board off, pairs
-            # in flight saved, the queue backlogged
-            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            # in flight saved, the queue backlogged; unless it is ignored (nohup)
+            sigs = [signal.SIGTERM, signal.SIGINT]
+            if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+                sigs.append(signal.SIGHUP)
+            for sig in sigs:
                 signal.signal(sig, lambda *_: self.request_stop())
         try:
             self.start()

@@ -60,7 +60,8 @@ class TriggerBoard:
     stats : dict
         Counters: ``events``, ``gaps`` (runs of missing seqs), ``missed`` (seqs missing),
         ``malformed`` (lines dropped), ``reconnects``, ``restarts`` (board restarts seen),
-        ``dropped`` (events lost to a full queue).
+        ``dropped`` (events lost to a full queue), ``rejected`` (pulse reports that cannot be
+        true: a seq jump the board time does not allow, or a board time in the future).
     version : str or None
         Firmware name from the board's VER reply.
 
@@ -165,6 +166,7 @@ class TriggerBoard:
         hz = float(hz)
         if not 0 < hz < float("inf"):
             raise ValueError(f"rate must be a positive number of Hz, got {hz}")
+        self._rx.forget_rate()
         self._command(lambda _: ("RATE", f"{hz:.3f}"))
         self._rate = hz
 

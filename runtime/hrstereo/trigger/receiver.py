@@ -29,6 +29,8 @@ _RESTART_SLACK_US = 100_000
 _FUTURE_SLACK_S = 60.0
 #: Pulse intervals (board us per seq step) kept to judge the next report's seq jump.
 _PERIODS_KEPT = 16
+#: Rejected reports in a row that, agreeing with each other, are taken as the stream.
+_AGREEING = 4
 
 
 class Waiter:
@@ -80,6 +82,7 @@ class Receiver:
         self._last_board_us = None
         self._last_pulse = None            # (raw seq, board us) of the last accepted report
         self._periods = collections.deque(maxlen=_PERIODS_KEPT)
+        self._rejected = []                # consecutive rejected reports (raw seq, board us)
         self._warn_malformed = RateLimitedLog(_log, logging.WARNING)
         self._warn_gap = RateLimitedLog(_log, logging.WARNING)
 
@@ -188,6 +191,20 @@ class Receiver:
                     "future")
         return None
 
+    def forget_rate(self):
+        """The pulse rate is about to change (RATE sent): judge seq jumps afresh."""
+        self._periods.clear()
+
+    def _moved_on(self, msg):
+        # reports that were rejected but agree with each other (seq and board time both rising
+        # by the same steps) are the stream itself, at a rate not seen before: take them
+        run = self._rejected + [(msg.seq, msg.board_us)]
+        if len(run) < _AGREEING:
+            return False
+        steps = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(run[-_AGREEING:], run[-_AGREEING + 1:])]
+        return all(ds > 0 and dus > 0 for ds, dus in steps) and \
+            max(dus / ds for ds, dus in steps) < 2 * min(dus / ds for ds, dus in steps)
+
     def _accept(self, msg):
         last = self._last_pulse
         if last is not None and msg.seq > last[0] and msg.board_us > last[1]:
@@ -196,11 +213,19 @@ class Receiver:
 
     def _on_pulse(self, msg, mono, wall):
         why = self._implausible(msg, mono)
+        if why is not None and self._moved_on(msg):
+            _log.warning("trigger board on %s: %d consecutive pulse reports agree with each other "
+                         "from seq %d on: taking them as the stream (the rate changed)", self.url,
+                         _AGREEING, self._rejected[-_AGREEING + 1][0])
+            self._last_pulse, why = None, None
+            self._periods.clear()
         if why is not None:
+            self._rejected = (self._rejected + [(msg.seq, msg.board_us)])[-_AGREEING:]
             self.stats["rejected"] = self.stats.get("rejected", 0) + 1
             self._warn_malformed("trigger board on %s: pulse report seq %d at %d us rejected: %s",
                                  self.url, msg.seq, msg.board_us, why)
             return
+        self._rejected = []
         if self._last_board_us is not None and msg.board_us + _RESTART_SLACK_US < \
                 self._last_board_us:
             self._last_pulse = None  # a restart: the next reports start a new sequence
