@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import time
 import warnings
 
@@ -56,6 +57,27 @@ def load_trained(checkpoint):
     return model.eval(), state
 
 
+#: Node metadata the exporter records about the Python source (stack traces with this machine's
+#: absolute paths): nothing onnxruntime reads, and no build path belongs in a shipped model.
+_SOURCE_KEYS = ("pkg.torch.onnx.stack_trace",)
+
+
+def strip_build_paths(proto):
+    """Remove the exporter's source stack traces from every node (in place); returns ``proto``."""
+    for node in proto.graph.node:
+        keep = [(p.key, p.value) for p in node.metadata_props if p.key not in _SOURCE_KEYS]
+        del node.metadata_props[:]
+        for k, v in keep:
+            entry = node.metadata_props.add()
+            entry.key, entry.value = k, v
+    return proto
+
+
+def _data_spec_by_name(spec):
+    """A training-data spec with each folder named by its last part, not its absolute path."""
+    return re.sub(r"(?<=:)(/[^%+,]*/)([^/%+,]+)", r"\2", str(spec))
+
+
 def export_onnx(model, path, size=(384, 512), opset=18, metadata=None):
     """Write ``model`` as ONNX for ``size`` (multiples of 32) and attach ``metadata`` (str values)."""
     h, w = size
@@ -74,6 +96,7 @@ def export_onnx(model, path, size=(384, 512), opset=18, metadata=None):
                                     verbose=False)
     program.save(path)
     proto = onnx.load(path)
+    strip_build_paths(proto)
     for k, v in (metadata or {}).items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = str(k), str(v)
@@ -152,7 +175,7 @@ def model_metadata(model, state, size, sigma_scale=None):
            "input_width": size[1], "max_disparity": model.cfg.max_disparity,
            "mean": json.dumps(list(MEAN)), "std": json.dumps(list(STD)), "channel_order": CHANNEL_ORDER,
            "value_range": "0..1 before normalisation", "outputs": "disparity (px at input), log_variance",
-           "training_data": meta.get("data", "unknown"), "training_iterations": state.get("iteration", 0),
+           "training_data": _data_spec_by_name(meta.get("data", "unknown")), "training_iterations": state.get("iteration", 0),
            "training_loss": meta.get("loss", "unknown")}
     scale = sigma_scale if sigma_scale is not None else state.get("sigma_scale")
     if scale is not None:

@@ -22,7 +22,8 @@ def exported(tmp_path_factory):
     model = build_model("small", max_disparity=32).eval()
     for c in model.classifiers:  # non-trivial delta so its parity is tested too
         torch.nn.init.normal_(c[-1].weight, std=0.05)
-    meta = model_metadata(model, {"iteration": 7, "meta": {"data": "synth"}, "sigma_scale": 1.5}, SIZE)
+    data = "synth@19+sceneflow:/home/someone/shared/data/sceneflow%0.5"
+    meta = model_metadata(model, {"iteration": 7, "meta": {"data": data}, "sigma_scale": 1.5}, SIZE)
     path = str(tmp_path_factory.mktemp("onnx") / "tiny.onnx")
     export_onnx(model, path, SIZE, 18, meta)
     return model, path
@@ -46,7 +47,8 @@ def test_metadata_round_trip(exported):
     assert (int(meta["input_height"]), int(meta["input_width"])) == SIZE
     assert int(meta["max_disparity"]) == 32 and meta["channel_order"] == "RGB"
     assert json.loads(meta["mean"]) == pytest.approx([0.485, 0.456, 0.406])
-    assert float(meta["sigma_scale"]) == 1.5 and meta["training_data"] == "synth"
+    assert float(meta["sigma_scale"]) == 1.5
+    assert meta["training_data"] == "synth@19+sceneflow:sceneflow%0.5"  # no machine path
     assert meta["training_iterations"] == "7" and meta["config"] == "small"
 
 
@@ -64,3 +66,19 @@ def test_rejects_bad_size(exported):
     model, _ = exported
     with pytest.raises(ValueError, match="multiples of 32"):
         export_onnx(model, "unused.onnx", (100, 128))
+
+
+def test_no_build_machine_path_in_the_file(exported):
+    # the exporter records each node's Python stack trace, with this machine's absolute paths
+    import pathlib
+    _, path = exported
+    blob = pathlib.Path(path).read_bytes()
+    here = str(pathlib.Path(__file__).resolve().parents[2]).encode()
+    assert here not in blob and b"stack_trace" not in blob
+
+
+def test_the_shipped_model_holds_no_machine_path():
+    import pathlib
+    from hrstereo.guidance import DEFAULT_MODEL
+    blob = pathlib.Path(DEFAULT_MODEL).read_bytes()
+    assert b"stack_trace" not in blob and b"/shared/data/" not in blob
