@@ -27,8 +27,10 @@ def _opencv_hh(left, right, num):
 
 
 def _agreement(ours, theirs):
+    """Share of the pixels both call valid that agree within 1 px, and the share of OpenCV's
+    valid pixels that SGBMP calls valid too."""
     both = np.isfinite(ours) & np.isfinite(theirs)
-    return (np.abs(ours[both] - theirs[both]) <= 1).mean(), both.mean()
+    return (np.abs(ours[both] - theirs[both]) <= 1).mean(), both.sum() / np.isfinite(theirs).sum()
 
 
 @pytest.fixture(scope="module")
@@ -36,11 +38,15 @@ def scene():
     return make_scene(240, 360, seed=5, min_disparity=8, max_disparity=56)
 
 
+# Measured (2026-12-17): agreement 0.99978 (generated), 0.99994 (Adirondack), 0.99963
+# (Motorcycle); SGBMP keeps 99.87-99.93% of OpenCV's valid pixels. With P1 and P2 swapped at the
+# kernel call agreement fell to 0.974, and a left-right check off by one moves both figures.
+
+
 def test_full_range_agrees_with_opencv_hh_on_generated_scene(scene):
     ours = SGBMP(num_disparities=64, paths=8, cost_scale=1, **PAPER).compute(scene.left, scene.right)
-    agree, both = _agreement(ours, _opencv_hh(scene.left, scene.right, 64))
-    assert both > 0.5
-    assert agree >= 0.90
+    agree, kept = _agreement(ours, _opencv_hh(scene.left, scene.right, 64))
+    assert agree >= 0.999 and kept >= 0.998
 
 
 @pytest.mark.parametrize("name", ["Adirondack", "Motorcycle"])
@@ -48,12 +54,24 @@ def test_full_range_agrees_with_opencv_hh_on_middlebury(middlebury_q, name):
     folder = middlebury_q / name
     left, right = read_image(folder / "im0.png"), read_image(folder / "im1.png")
     ours = SGBMP(num_disparities=80, paths=8, cost_scale=1, **PAPER).compute(left, right)
-    agree, both = _agreement(ours, _opencv_hh(left, right, 80))
-    assert both > 0.5
-    assert agree >= 0.90
+    agree, kept = _agreement(ours, _opencv_hh(left, right, 80))
+    assert agree >= 0.999 and kept >= 0.998
     gt = read_pfm(folder / "disp0GT.pfm")
     ok = np.isfinite(gt) & np.isfinite(ours)
     assert np.abs(ours[ok] - gt[ok]).mean() < 3.0
+
+
+def test_middlebury_bad2_is_pinned(middlebury_q):
+    # Adirondack full range, Middlebury's bad2 with invalid counted as bad: 17.23% measured;
+    # P1/P2 swapped at the kernel call gave 24.5%
+    from hrstereo.eval.metrics import disparity_metrics
+    folder = middlebury_q / "Adirondack"
+    left, right = read_image(folder / "im0.png"), read_image(folder / "im1.png")
+    d = SGBMP(num_disparities=80, paths=8, cost_scale=1, **PAPER).compute(left, right)
+    gt = read_pfm(folder / "disp0GT.pfm")
+    gt[~np.isfinite(gt)] = np.nan
+    m = disparity_metrics(d, gt, max_disparity=73)
+    assert m["totbad2"] == pytest.approx(17.23, abs=0.5)
 
 
 def _guide(scene, noise=1.0, seed=0):
@@ -185,22 +203,30 @@ def test_every_column_is_matched():
     assert (np.abs(ours - sc.disparity)[ok & np.isfinite(ours)] <= 2).mean() > 0.9
 
 
-def test_kernels_release_the_gil(scene):
-    m = SGBMP(num_disparities=64, **PAPER)
-    done = threading.Event()
-
-    def work():
-        for _ in range(3):
-            m.compute(scene.left, scene.right)
-        done.set()
-
-    t = threading.Thread(target=work)
-    t.start()
-    spins = 0
-    while not done.is_set():
-        spins += 1
-    t.join()
-    assert spins > 1000
+def test_kernels_release_the_gil():
+    # while one call runs in a thread, the main thread's Python loop must keep going: a kernel
+    # that held the GIL would stall it for the whole kernel (aggregation is half the call).
+    # Measured: the longest stall 8 ms in a 0.94 s call. The spin counter this replaces passed
+    # for a kernel that never released the GIL.
+    import time
+    from hrstereo.sgbmp import get_num_threads, set_num_threads
+    s = make_scene(480, 640, seed=5, min_disparity=8, max_disparity=100)
+    m = SGBMP(num_disparities=128)
+    before = get_num_threads()
+    set_num_threads(1)
+    try:
+        t0 = time.perf_counter()
+        m.compute(s.left, s.right)
+        call = time.perf_counter() - t0
+        worker = threading.Thread(target=m.compute, args=(s.left, s.right))
+        stamps = []
+        worker.start()
+        while worker.is_alive():
+            stamps.append(time.perf_counter())
+        worker.join()
+    finally:
+        set_num_threads(before)
+    assert len(stamps) > 1000 and np.diff(stamps).max() < 0.1 * call
 
 
 def test_uint16_and_grey_inputs(scene):
@@ -256,3 +282,55 @@ def test_bad_images_and_guides(scene):
     for args, kw, exc, match in cases:
         with pytest.raises(exc, match=match):
             m.compute(*args, **kw)
+
+
+def test_uint16_views_with_different_gains_share_one_scale(scene):
+    # one common maximum keeps the photometric relation between the views; scaling each view
+    # by its own maximum (a bug that passed before) would undo the gain difference
+    from hrstereo.sgbmp import as_8bit
+    grey_l = cv2.cvtColor(scene.left, cv2.COLOR_BGR2GRAY).astype(np.uint16)
+    grey_r = cv2.cvtColor(scene.right, cv2.COLOR_BGR2GRAY).astype(np.uint16)
+    l16, r16 = grey_l * 200, grey_r * 120  # the right camera at 60% of the left's gain
+    a, b = as_8bit(l16, r16)
+    top = int(l16.max())
+    np.testing.assert_array_equal(a, (l16 * (255.0 / top) + 0.5).astype(np.uint8))
+    np.testing.assert_array_equal(b, (r16 * np.float32(255.0 / top) + 0.5).astype(np.uint8))
+    assert b.max() < 0.65 * a.max()
+    m = SGBMP(num_disparities=64, **PAPER)
+    np.testing.assert_array_equal(m.compute(l16, r16), m.compute(a, b))
+
+
+def _select_row(winners, costs, disp12, W=8, D=4):
+    """Run the kernel's select on one row of full-range bands [0, min(D, x + 1)) whose
+    aggregated cost has one clear minimum at ``winners[x]`` (cost ``costs[x]``, symmetric
+    neighbours so the sub-pixel step is 0)."""
+    from hrstereo import _sgbmp
+    lo = np.zeros((1, W), np.int32)
+    hi = np.minimum(np.arange(W) + 1, D).astype(np.int32)[None]
+    width = (hi - lo).ravel()
+    off = np.concatenate([[0], np.cumsum(width)]).astype(np.int64)
+    S = np.full(off[-1], 5000, np.uint16)
+    for x, (w, c) in enumerate(zip(winners, costs)):
+        if w is not None:
+            S[off[x] + w] = c
+    disp = np.empty((1, W), np.int16)
+    z = np.zeros((1, W), np.float32)
+    _sgbmp.select(S, lo, hi, off, z, z, False, 0.0, 0.0, 0, disp12, 0, disp, int(width.max()))
+    out = disp[0].astype(np.float32) / 16
+    out[disp[0] < 0] = np.nan
+    return out
+
+
+def test_left_right_check_by_hand():
+    # Right pixel xr's winner is the lowest-cost left pixel that lands on it (ties: the
+    # rightmost, as the row is scanned right to left). Here right pixel 2 is claimed by x = 5
+    # with d = 3; x = 4 (d = 2, costlier) and x = 3 (d = 1) land there too. Right pixel 0 is
+    # claimed by x = 1 (d = 1), x = 0 (d = 0) lands there too.
+    winners = [0, 1, 1, 1, 2, 3, 3, 3]
+    costs = [100, 100, 100, 100, 200, 100, 100, 100]
+    nan = np.nan
+    strict = _select_row(winners, costs, disp12=0)
+    loose = _select_row(winners, costs, disp12=1)
+    np.testing.assert_array_equal(strict, [nan, 1, 1, nan, nan, 3, 3, 3])
+    # one off is kept at disp12MaxDiff 1 (inclusive); two off never
+    np.testing.assert_array_equal(loose, [0, 1, 1, nan, 2, 3, 3, 3])

@@ -153,3 +153,12 @@ def test_matches_the_sdk_on_middlebury(middlebury_q):
         assert m[f"bad{t:g}"] == pytest.approx(bad) and m["invalid"] == pytest.approx(inv)
         assert m[f"totbad{t:g}"] == pytest.approx(tot) and m["avgErr"] == pytest.approx(avg)
     assert 0 < inv < 100 and bad > 0  # the crop exercises both
+
+
+def test_inf_predictions_are_invalid_even_with_max_disparity():
+    # clipping before testing which pixels are predicted would turn inf into max_disparity
+    from hrstereo.eval.metrics import disparity_metrics
+    gt = np.full((1, 4), 5.0)
+    d = np.array([[5.0, np.inf, -np.inf, np.nan]])
+    m = disparity_metrics(d, gt, max_disparity=10)
+    assert m["invalid"] == 75.0 and m["avgErr"] == 0.0 and m["bad2"] == 0.0

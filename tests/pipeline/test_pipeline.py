@@ -8,6 +8,7 @@ from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration
 from hrstereo.pipeline import Pipeline, PPSRParams, load_pair, ppsr_sigma
 from hrstereo.pipeline.ppsr import band_cap
+from hrstereo.sgbmp import SGBMP
 from hrstereo.synthetic import make_scene
 
 
@@ -169,3 +170,39 @@ def test_load_raw_pair_with_yaml_is_rectified(tmp_path):
     pair = load_pair(tmp_path / "l.png", tmp_path / "r.png", calib)
     assert pair.rectified_here and pair.left.shape == (H, W) and pair.calibration.width == W
     assert not np.array_equal(pair.left, img)
+
+
+@pytest.fixture(scope="module")
+def run():
+    s = make_scene(160, 240, seed=4, max_disparity=48)
+    y, sigma = simulated_guide(s.disparity_visible, seed=4)
+    p = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64, occlusion_sigma=8.0,
+                 min_confidence=0)
+    return s, y, sigma, p, p.process(s.left, s.right)
+
+
+class TestWiring:
+    """Each stage gets what the one before it made (bugs that passed every test before: the
+    guided filter's y thrown away, the occlusion mask not passed to PPSR)."""
+
+    def test_y_is_the_guided_filters_output(self, run):
+        from hrstereo.pipeline import guided_filter, occlusion_proposal
+        s, y, sigma, p, r = run
+        occ = occlusion_proposal(y, p.params["occlusion"])
+        filtered, occ_f = guided_filter(y, occ, p.params["guided_filter"])
+        np.testing.assert_array_equal(r.y, filtered)
+        np.testing.assert_array_equal(r.occlusion, occ_f)
+        assert not np.array_equal(filtered, y)  # the filter did change something here
+
+    def test_sigma_is_raised_inside_the_occlusion_proposal(self, run):
+        s, y, sigma, p, r = run
+        assert r.occlusion.sum() > 100
+        assert (r.sigma[r.occlusion] >= 8.0).all()
+        assert (r.sigma[~r.occlusion] == np.maximum(sigma, 0.5)[~r.occlusion]).all()
+
+    def test_the_matcher_gets_left_as_left_and_the_filtered_guide(self, run):
+        s, y, sigma, p, r = run
+        m = SGBMP(num_disparities=64)
+        np.testing.assert_array_equal(m.compute(s.left, s.right, y=r.y, sigma=r.sigma),
+                                      r.disparity)
+        assert not np.array_equal(m.compute(s.right, s.left, y=r.y, sigma=r.sigma), r.disparity)

@@ -112,3 +112,35 @@ def test_acks_repair_failing_does_not_stop_recovery(tmp_path, monkeypatch, caplo
     monkeypatch.setattr(again, "_journal", readonly)
     assert again.recover() == (0, 0)
     assert "cannot add the complete pairs missing from it" in caplog.text
+
+
+_KILLED_MID_SAVE = """
+import os, sys
+import numpy as np
+from hrstereo.camera import Frame
+from hrstereo.service import raw_store
+real = raw_store.atomic_write
+def dying(path, *a, **kw):
+    if str(path).endswith("im1.png"):
+        os._exit(9)  # killed between the two images
+    return real(path, *a, **kw)
+raw_store.atomic_write = dying
+img = np.zeros((8, 8, 3), np.uint8)
+store = raw_store.RawStore(sys.argv[1])
+store.save("p", Frame(img, "L", 1, None, 1.0), Frame(img, "R", 1, None, 1.0))
+"""
+
+
+def test_meta_json_is_written_last(tmp_path):
+    # "a folder with meta.json is a complete, acknowledged pair": a process killed between the
+    # two images leaves no meta.json, and recovery sets the folder aside (before, only a random
+    # kill -9 test stood for this)
+    import subprocess
+    import sys
+    rc = subprocess.run([sys.executable, "-c", _KILLED_MID_SAVE, str(tmp_path / "raw")]).returncode
+    assert rc == 9
+    folder = tmp_path / "raw" / "p"
+    assert (folder / "im0.png").exists() and not (folder / META).exists()
+    store = RawStore(tmp_path / "raw")
+    assert store.names() == [] and store.recover() == (0, 1)
+    assert (tmp_path / "incomplete" / "p" / "im0.png").exists() and store.acks() == []
