@@ -300,10 +300,10 @@ def test_uint16_views_with_different_gains_share_one_scale(scene):
     np.testing.assert_array_equal(m.compute(l16, r16), m.compute(a, b))
 
 
-def _select_row(winners, costs, disp12, W=8, D=4):
+def _select_row(winners, costs, disp12, W=8, D=4, extra=None):
     """Run the kernel's select on one row of full-range bands [0, min(D, x + 1)) whose
     aggregated cost has one clear minimum at ``winners[x]`` (cost ``costs[x]``, symmetric
-    neighbours so the sub-pixel step is 0)."""
+    neighbours so the sub-pixel step is 0); ``extra``: {x: {d: cost}} set afterwards."""
     from hrstereo import _sgbmp
     lo = np.zeros((1, W), np.int32)
     hi = np.minimum(np.arange(W) + 1, D).astype(np.int32)[None]
@@ -313,6 +313,9 @@ def _select_row(winners, costs, disp12, W=8, D=4):
     for x, (w, c) in enumerate(zip(winners, costs)):
         if w is not None:
             S[off[x] + w] = c
+    for x, entries in (extra or {}).items():
+        for d, c in entries.items():
+            S[off[x] + d] = c
     disp = np.empty((1, W), np.int16)
     z = np.zeros((1, W), np.float32)
     _sgbmp.select(S, lo, hi, off, z, z, False, 0.0, 0.0, 0, disp12, 0, disp, int(width.max()))
@@ -334,3 +337,14 @@ def test_left_right_check_by_hand():
     np.testing.assert_array_equal(strict, [nan, 1, 1, nan, nan, 3, 3, 3])
     # one off is kept at disp12MaxDiff 1 (inclusive); two off never
     np.testing.assert_array_equal(loose, [0, 1, 1, nan, 2, 3, 3, 3])
+
+
+def test_left_right_check_needs_both_neighbours_to_fail():
+    # x = 6 wins d = 3 with a cheaper d = 2 beside it: sub-pixel 2.75 (44 / 16), so the check
+    # looks at both right pixels 6 - 2 = 4 (winner 3, from x = 7: within 1 of 2, passes) and
+    # 6 - 3 = 3 (winner 1, from the cheaper x = 4: 2 off, fails). One passing keeps the pixel
+    # (as OpenCV); an OR of the two failures (a bug that passed before) would drop it.
+    winners = [0, 0, 0, 0, 1, 0, None, 3]
+    costs = [100, 100, 100, 100, 50, 100, None, 100]
+    d = _select_row(winners, costs, disp12=1, D=5, extra={6: {2: 150, 3: 100, 4: 300}})
+    assert d[6] == 2.75 and d[7] == 3.0
