@@ -11,6 +11,18 @@ cimport numpy as cnp
 
 cnp.import_array()
 
+cdef int _num_threads = 1
+
+
+def set_num_threads(int n):
+    """Threads of these kernels' parallel loops (hrstereo.sgbmp.set_num_threads sets it)."""
+    global _num_threads
+    _num_threads = max(1, n)
+
+
+def get_num_threads():
+    return _num_threads
+
 
 def occlusion_proposal(const float[:, ::1] y, unsigned char[:, ::1] out, float tolerance):
     """Forward-project each row of ``y``; mark left pixels claimed by a nearer pixel on the right.
@@ -24,7 +36,7 @@ def occlusion_proposal(const float[:, ::1] y, unsigned char[:, ::1] out, float t
     cdef Py_ssize_t h = y.shape[0], w = y.shape[1], j, k
     cdef float lowest, t
     with nogil:
-        for j in prange(h, schedule="static"):
+        for j in prange(h, schedule="static", num_threads=_num_threads):
             lowest = INFINITY
             for k in range(w - 1, -1, -1):
                 if isnan(y[j, k]):
@@ -46,7 +58,7 @@ def guided_filter_rows(float[:, ::1] y, unsigned char[:, ::1] m):
     cdef Py_ssize_t h = y.shape[0], w = y.shape[1], j, k
     cdef unsigned char med
     with nogil:
-        for j in prange(h, schedule="static"):
+        for j in prange(h, schedule="static", num_threads=_num_threads):
             for k in range(1, w - 1):
                 med = _median3(m[j, k - 1], m[j, k], m[j, k + 1])
                 if m[j, k] != med:
@@ -64,7 +76,7 @@ def guided_filter_cols(float[:, ::1] y, unsigned char[:, ::1] m, int block):
     cdef Py_ssize_t nb = (w + block - 1) // block
     cdef unsigned char med
     with nogil:
-        for b in prange(nb, schedule="static"):
+        for b in prange(nb, schedule="static", num_threads=_num_threads):
             k0 = b * block
             k1 = min(k0 + block, w)
             for j in range(1, h - 1):

@@ -348,3 +348,16 @@ def test_left_right_check_needs_both_neighbours_to_fail():
     costs = [100, 100, 100, 100, 50, 100, None, 100]
     d = _select_row(winners, costs, disp12=1, D=5, extra={6: {2: 150, 3: 100, 4: 300}})
     assert d[6] == 2.75 and d[7] == 3.0
+
+
+def test_one_thread_setting_for_every_kernel():
+    # the filters' parallel loops used OpenMP's own default, against the kernels' rule
+    from hrstereo import _filters
+    from hrstereo.sgbmp import get_num_threads, set_num_threads
+    before = get_num_threads()
+    try:
+        set_num_threads(1)
+        assert _filters.get_num_threads() == 1 == get_num_threads()
+    finally:
+        set_num_threads(before)
+    assert _filters.get_num_threads() == before

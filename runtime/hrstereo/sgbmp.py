@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import _sgbmp
+from . import _filters, _sgbmp
 
 _log = logging.getLogger(__name__)
 
@@ -49,9 +49,11 @@ def _default_threads():
 
 
 def set_num_threads(n: int) -> None:
-    """Set how many threads SGBMP's kernels use (default: OMP_NUM_THREADS or all usable cores)."""
+    """Set how many threads the kernels use (SGBMP's, the pipeline's filters and the confidence;
+    default: OMP_NUM_THREADS or all usable cores)."""
     _check_int("n", n, 1, 1024)
     _sgbmp.set_num_threads(int(n))
+    _filters.set_num_threads(int(n))
 
 
 def get_num_threads() -> int:
@@ -371,4 +373,4 @@ def _dilate_range(lo, hi, ry, rx):
     return lo_d, hi_d, row_max
 
 
-_sgbmp.set_num_threads(_default_threads())
+set_num_threads(_default_threads())
