@@ -111,3 +111,22 @@ def test_resample_keeps_full_resolution_units():
     r = resample(low, (8, 12))
     assert r.scale == pytest.approx(2.0)
     assert np.allclose(r.y * r.scale, 12) and np.allclose(r.sigma * r.scale, 4)
+
+
+@pytest.mark.parametrize("lambda_b", [1.5, 2.0, 4.0])
+def test_the_band_reaches_both_ys_at_the_matchers_lambda_b(lambda_b):
+    # the rule used a constant 3: with Pipeline(guide="fused", lambda_b=2) the band silently
+    # fell short of the other guide's y
+    rng = np.random.default_rng(1)
+    y1, y2 = rng.uniform(0, 200, 1000).astype(np.float32), rng.uniform(0, 200, 1000).astype(np.float32)
+    s1, s2 = rng.uniform(0.1, 20, 1000).astype(np.float32), rng.uniform(0.1, 20, 1000).astype(np.float32)
+    y, s, _ = fuse(y1, s1, y2, s2, k=lambda_b, lambda_b=lambda_b)
+    tol = 1e-3 * (1 + np.abs(y))
+    for other in (y1, y2):
+        assert np.all(np.abs(other - y) <= lambda_b * s + tol)
+
+
+def test_the_pipeline_passes_its_lambda_b_to_the_fused_guide():
+    from hrstereo.pipeline import Pipeline
+    assert Pipeline(guide="fused", lambda_b=2.0).guide.lambda_b == 2.0
+    assert Pipeline(guide="fused").guide.lambda_b == 3.0

@@ -31,7 +31,9 @@ from .onnx_guide import LowResGuide
 
 #: Agreement threshold, in combined sigmas; equal to SGBMP's lambda_b.
 K = 3.0
-#: SGBMP's band half-width in sigmas: a sigma of ``distance / LAMBDA_B`` reaches ``distance``.
+#: SGBMP's default band half-width in sigmas: a sigma of ``distance / lambda_b`` reaches
+#: ``distance``. The pipeline passes its own ``lambda_b`` (the rule holds for the matcher's).
+#: Bands capped by ``max_band`` or the budget may still fall short of the far guide's y.
 LAMBDA_B = 3.0
 _TINY = np.float32(1e-6)
 
@@ -56,7 +58,7 @@ def full_resolution(low, shape):
                     low.scale)
 
 
-def fuse(y1, s1, y2, s2, k=K):
+def fuse(y1, s1, y2, s2, k=K, lambda_b=LAMBDA_B):
     """The per-pixel fusion rule of the module docstring on two (y, sigma) pairs of one grid.
 
     Returns ``(y, sigma, source)``: float32 maps and an int8 map of which rule applied
@@ -79,10 +81,10 @@ def fuse(y1, s1, y2, s2, k=K):
     y = np.full(y1.shape, np.nan, np.float32)
     sigma = np.full(y1.shape, np.nan, np.float32)
     mean = (b1 * w1 + b2 * w2) / (w1 + w2)
-    reach = np.maximum(np.abs(mean - b1), np.abs(mean - b2)) / np.float32(LAMBDA_B)
+    reach = np.maximum(np.abs(mean - b1), np.abs(mean - b2)) / np.float32(lambda_b)
     y[agree] = mean[agree]
     sigma[agree] = np.maximum(1 / np.sqrt(w1 + w2), reach)[agree]
-    widened = np.where(ok1 & ok2, diff / np.float32(LAMBDA_B), 0)
+    widened = np.where(ok1 & ok2, diff / np.float32(lambda_b), 0)
     y[pick1], sigma[pick1] = b1[pick1], np.maximum(s1, widened)[pick1]
     y[pick2], sigma[pick2] = b2[pick2], np.maximum(s2, widened)[pick2]
     source = np.zeros(y1.shape, np.int8)
@@ -102,10 +104,13 @@ class FusedGuide:
 
     name = "fused"
 
-    def __init__(self, first, second, k=K):
+    def __init__(self, first, second, k=K, lambda_b=LAMBDA_B):
         if not np.isfinite(k) or k <= 0:
             raise ValueError(f"k must be a positive number, got {k!r}")
+        if not np.isfinite(lambda_b) or lambda_b <= 0:
+            raise ValueError(f"lambda_b must be a positive number, got {lambda_b!r}")
         self.first, self.second, self.k = first, second, float(k)
+        self.lambda_b = float(lambda_b)
         # the sidecar's model entry: the first source that has a file
         self.path = getattr(first, "path", None) or getattr(second, "path", None)
         self.sha256 = getattr(first, "sha256", None) or getattr(second, "sha256", None)
@@ -117,5 +122,5 @@ class FusedGuide:
         g1, g2 = resample(g1, shape), resample(g2, shape)
         # the same grid has the same scale up to rounding; express both in g1's pixels
         y, sigma, _ = fuse(g1.y, g1.sigma, g2.y * np.float32(g2.scale / g1.scale),
-                           g2.sigma * np.float32(g2.scale / g1.scale), self.k)
+                           g2.sigma * np.float32(g2.scale / g1.scale), self.k, self.lambda_b)
         return LowResGuide(y, sigma, g1.scale, max(g1.max_disparity, g2.max_disparity))

@@ -16,7 +16,7 @@ FALLBACK_GUIDE = "coarse"
 
 
 def make_guide(name=DEFAULT_GUIDE, *, model=None, threads=None, providers=None,
-               num_disparities=None):
+               num_disparities=None, lambda_b=None):
     """Build a guide by name.
 
     Parameters
@@ -28,6 +28,9 @@ def make_guide(name=DEFAULT_GUIDE, *, model=None, threads=None, providers=None,
         onnxruntime options of the PSMNU guide.
     num_disparities : int, optional
         Full-resolution range the coarse guide searches (default a quarter of the width).
+    lambda_b : float, optional
+        The matcher's band half-width in sigmas, which "fused" widens its sigma for (default
+        SGBMP's 3).
 
     Raises
     ------
@@ -43,4 +46,7 @@ def make_guide(name=DEFAULT_GUIDE, *, model=None, threads=None, providers=None,
             raise ValueError("the coarse guide uses no model; pick guide psmnu or fused for --model")
         return CoarseGuide(num_disparities)
     psmnu = OnnxGuide(model, threads=threads, providers=providers)
-    return psmnu if name == "psmnu" else FusedGuide(psmnu, CoarseGuide(num_disparities))
+    if name == "psmnu":
+        return psmnu
+    kw = {} if lambda_b is None else {"k": lambda_b, "lambda_b": lambda_b}  # K is lambda_b
+    return FusedGuide(psmnu, CoarseGuide(num_disparities), **kw)

@@ -25,12 +25,14 @@ class GuidanceParams(StageParams):
             raise TypeError("GuidanceParams.providers must be a tuple of provider names")
 
 
-def make_guide(model=None, params=GuidanceParams(), name="psmnu", num_disparities=None):
+def make_guide(model=None, params=GuidanceParams(), name="psmnu", num_disparities=None,
+               lambda_b=None):
     """The guide called ``name`` ("psmnu", "coarse" or "fused"; PSMNU from ``model``, the
-    built-in one when None). Raises ModelError, or ValueError for an unknown name."""
+    built-in one when None; ``lambda_b``: the matcher's, for "fused"). Raises ModelError, or
+    ValueError for an unknown name."""
     return _make_named_guide(name, model=model, threads=params.threads,
                              providers=None if params.providers is None else tuple(params.providers),
-                             num_disparities=num_disparities)
+                             num_disparities=num_disparities, lambda_b=lambda_b)
 
 
 def guidance(guide, left, right):

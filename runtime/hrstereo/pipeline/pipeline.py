@@ -125,7 +125,8 @@ class Pipeline:
             guide = "psmnu" if model is not None else DEFAULT_GUIDE
         if isinstance(guide, str):
             build = lambda name: make_guide(model, self.params["guidance"], name,  # noqa: E731
-                                            matcher.get("num_disparities"))
+                                            matcher.get("num_disparities"),
+                                            matcher.get("lambda_b"))
             try:
                 guide = build(guide)
             except ValueError as e:
