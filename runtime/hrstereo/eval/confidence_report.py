@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .figures import write_png
-from .sparsification import auc, curve, mean_curve, plot_curves, plot_reliability, reliability
+from .sparsification import (auc, curve_of, matched_errors, mean_curve, plot_curves,
+                             plot_reliability, reliability)
 
 #: Figures of the report, relative to its folder.
 FIGURES = {"sparsification": "figures/sparsification.png",
@@ -28,35 +29,29 @@ class ConfidenceSummary:
         self.at_sgbm = {}   # case -> {method: avgErr of the most confident at SGBM's density}
 
     def add(self, case, predictions, rows):
-        mine = {}
-        for name, p in predictions.items():
-            if p.confidence is None:
-                continue
-            dense = p.dense if p.dense is not None else p.disparity
-            mine[name] = curve(dense, p.confidence, case.gt, case.mask, case.num_disparities)
-            known = np.isfinite(case.gt) & np.isfinite(dense)
-            if case.mask is not None:
-                known &= case.mask > 0
-            err = np.abs(np.clip(dense[known], 0, case.num_disparities) - case.gt[known])
-            conf, ok = self.pixels.setdefault(name, ([], []))
-            conf.append(p.confidence[known].astype(np.float32))
-            ok.append(err <= 1)
-        if not mine:
-            return
-        self.curves[case.name] = mine
-        self.markers[case.name] = {
+        markers = {
             r["method"]: (100.0 - r["invalid"], r["avgErr"],
                           100.0 * r["bad2"] / max(100.0 - r["invalid"], 1e-9))
             for r in rows if r["mask"] == "all" and r["method"] in MARKERS}
-        sgbm = self.markers[case.name].get("sgbm")
+        sgbm = markers.get("sgbm")
+        mine, at = {}, {}
+        for name, p in predictions.items():
+            if p.confidence is None:
+                continue
+            matched = matched_errors(p.dense if p.dense is not None else p.disparity,
+                                     p.confidence, case.gt, case.mask, case.num_disparities)
+            mine[name] = curve_of(*matched)
+            conf, ok = self.pixels.setdefault(name, ([], []))
+            conf.append(matched[1].astype(np.float32))
+            ok.append(matched[0] <= 1)
+            if sgbm is not None:
+                c = curve_of(*matched, densities=[sgbm[0]])
+                at[name] = c["avgErr"][0] if c["avgErr"] else None
+        if not mine:
+            return
+        self.curves[case.name] = mine
+        self.markers[case.name] = markers
         if sgbm is not None:
-            at = {}
-            for name, p in predictions.items():
-                if p.confidence is not None:
-                    dense = p.dense if p.dense is not None else p.disparity
-                    c = curve(dense, p.confidence, case.gt, case.mask, case.num_disparities,
-                              densities=[sgbm[0]])
-                    at[name] = c["avgErr"][0] if c["avgErr"] else None
             self.at_sgbm[case.name] = {"sgbm_density": sgbm[0], "sgbm_avgErr": sgbm[1], **at}
 
     def write(self, out):

@@ -18,8 +18,8 @@ import numpy as np
 
 from .metrics import evaluation_mask
 
-__all__ = ["DENSITIES", "auc", "curve", "mean_curve", "plot_curves", "plot_reliability",
-           "reliability"]
+__all__ = ["DENSITIES", "auc", "curve", "curve_of", "matched_errors", "mean_curve", "plot_curves",
+           "plot_reliability", "reliability"]
 
 #: Densities (% of the pixels with ground truth) at which the curves are read.
 DENSITIES = np.round(np.arange(2.5, 100.01, 2.5), 1)
@@ -56,21 +56,30 @@ def curve(disparity, confidence, gt, mask=None, max_disparity=None, densities=DE
         ``density`` (% kept, the densities the method reaches), ``avgErr``, ``bad2``,
         ``oracle_avgErr``, ``oracle_bad2`` (lists, one value per density), ``dense_density``.
     """
+    return curve_of(*matched_errors(disparity, confidence, gt, mask, max_disparity), densities)
+
+
+def matched_errors(disparity, confidence, gt, mask=None, max_disparity=None):
+    """``(|err|, confidence, n)`` of the matched pixels among the ``n`` with ground truth
+    ("all"), predictions clipped to ``[0, max_disparity]`` as the scores are."""
     ev = evaluation_mask(gt, mask, "all")
-    n = int(ev.sum())
     d = np.asarray(disparity, np.float64)[ev]
     c = np.asarray(confidence, np.float64)[ev]
     g = np.asarray(gt, np.float64)[ev]
     ok = np.isfinite(d) & np.isfinite(c)
     if max_disparity is not None:
         d = np.clip(d, 0.0, float(max_disparity))
-    err = np.abs(d[ok] - g[ok])
+    return np.abs(d[ok] - g[ok]), c[ok], int(ev.sum())
+
+
+def curve_of(err, conf, n, densities=DENSITIES):
+    """:func:`curve` from :func:`matched_errors`' output."""
     dense = 100.0 * err.size / max(n, 1)
     densities = np.asarray(densities, np.float64)
     dens = densities[densities <= dense + 1e-9]
     counts = np.round(dens / 100.0 * n).astype(np.int64)
     counts = np.minimum(counts, err.size)
-    by_conf = err[np.argsort(-c[ok], kind="stable")]
+    by_conf = err[np.argsort(-conf, kind="stable")]
     avg, bad2 = _stats(by_conf, counts)
     oavg, obad2 = _stats(np.sort(err), counts)
     return {"density": dens.tolist(), "avgErr": avg.tolist(), "bad2": bad2.tolist(),
