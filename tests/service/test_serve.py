@@ -223,3 +223,28 @@ def test_check_probe_opens_the_hardware(rig, board, capsys):
     assert cli_main(["serve", "--config", str(wrong), "--check", "--probe"]) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if " ERROR " in ln]
     assert len(err) == 1 and "[camera.right]" in err[0] and "no-such-camera" in err[0]
+
+
+def test_a_calibration_for_another_frame_size_is_refused_before_ready(rig, board, capsys):
+    # the emulated cameras deliver 320x240; a calib.txt for 640x480 would fail on every pair
+    from hrstereo.errors import ConfigError
+    from hrstereo.service.config import load_config
+    from hrstereo.service.service import Service
+    other = rig.root / "calib640.txt"
+    other.write_text(rig.calib.read_text().replace("width=320", "width=640")
+                     .replace("height=240", "height=480"))
+    config = rig.write_config(board.port, pipeline={"calibration": str(other)},
+                              service={"process": False})
+    assert cli_main(["serve", "--config", str(config), "--check"]) == 0  # size needs the cameras
+    capsys.readouterr()
+    assert cli_main(["serve", "--config", str(config), "--check", "--probe"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if " ERROR " in ln]
+    assert len(err) == 1 and "[camera.left]" in err[0] and "delivers 320x240 frames" in err[0] \
+        and "calib640.txt" in err[0] and "for 640x480" in err[0], err
+    svc = Service(load_config(config))  # the start itself: refused while opening, never READY
+    try:
+        with pytest.raises(ConfigError, match="delivers 320x240 frames.*for 640x480"):
+            svc.open()
+        assert svc.capture is None
+    finally:
+        svc.close()

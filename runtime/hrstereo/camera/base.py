@@ -135,6 +135,11 @@ class Camera(ABC):
         returns None.
         """
 
+    def image_size(self) -> tuple[int, int] | None:
+        """(width, height) of the frames the open camera will deliver, where it can say before
+        the first grab (None: unknown), so a calibration for another size is refused at start."""
+        return None
+
     def software_trigger(self) -> None:
         """Fire one software trigger (with ``TriggerConfig(source="Software")``)."""
         raise CameraError(f"{self.name}: this camera backend has no software trigger")

@@ -167,6 +167,13 @@ def apply_nodes(nm: NodeMap, camera: str, nodes: dict) -> None:
         _set(nm, camera, name, value)
 
 
+def image_size(nm: NodeMap):
+    """(Width, Height) the camera will deliver, from its nodes; None where it has none."""
+    if not (nm.available("Width") and nm.available("Height")):
+        return None
+    return int(nm.get("Width")), int(nm.get("Height"))
+
+
 def check_nodes(nodes):
     """``nodes`` as a dict of GenICam node names and values (None: none); ValueError otherwise."""
     if nodes is None:

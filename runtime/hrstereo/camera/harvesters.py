@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import CameraError, CameraTimeout
 from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
-from .genicam import apply_nodes, apply_trigger, check_nodes
+from .genicam import apply_nodes, apply_trigger, check_nodes, image_size
 
 __all__ = ["HarvestersCamera", "find_producers"]
 
@@ -180,6 +180,10 @@ class HarvestersCamera(Camera):
                 h.reset()
         except Exception as e:  # an unplugged camera fails to stop; nothing left to release
             _log.warning("%s: error while closing: %s", self.name, e)
+
+    def image_size(self):
+        self._opened()
+        return image_size(self._nm)
 
     def _opened(self):
         return self._require(self._ia)

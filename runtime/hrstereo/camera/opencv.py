@@ -93,6 +93,11 @@ class OpenCVCamera(Camera):
             self._reading.join(_CLOSE_WAIT_S)
         cap.release()
 
+    def image_size(self):
+        cap = self._opened()
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        return (w, h) if w > 0 and h > 0 else None  # some backends report 0 until a read
+
     def _opened(self):
         return self._require(self._cap)
 

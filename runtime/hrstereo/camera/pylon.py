@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import CameraError, CameraTimeout
 from .base import Camera, Frame, TriggerConfig, check_timeout, check_trigger
-from .genicam import apply_nodes, apply_trigger, check_nodes
+from .genicam import apply_nodes, apply_trigger, check_nodes, image_size
 
 __all__ = ["PylonCamera", "list_pylon_cameras"]
 
@@ -188,6 +188,10 @@ class PylonCamera(Camera):
     def sdk(self):
         """The open ``pypylon.pylon.InstantCamera``, for features this class does not wrap."""
         return self._opened()
+
+    def image_size(self):
+        self._opened()
+        return image_size(self._nm)
 
     def _opened(self):
         return self._require(self._cam)

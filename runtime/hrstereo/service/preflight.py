@@ -12,7 +12,8 @@ from pathlib import Path
 from ..errors import ConfigError, HRStereoError
 from ..io.atomic import ensure_writable_dir
 
-__all__ = ["check_calibration", "check_data_dir", "check_pipeline", "preflight", "probe_hardware"]
+__all__ = ["check_calibration", "check_data_dir", "check_frame_size", "check_pipeline",
+           "preflight", "probe_hardware"]
 
 _log = logging.getLogger(__name__)
 
@@ -53,6 +54,20 @@ def check_calibration(config):
     return calib
 
 
+def check_frame_size(config, calib, cameras):
+    """Each open camera's frame size (where it can say) is the calibration's: a calibration for
+    another size fails on every pair, so it is refused before READY."""
+    if calib is None or calib.width is None or calib.height is None:
+        return
+    want = (calib.width, calib.height)
+    for side, cam in cameras.items():
+        got = cam.image_size()
+        if got is not None and tuple(got) != want:
+            raise ConfigError(f"[camera.{side}] {cam.name} delivers {got[0]}x{got[1]} frames, "
+                              f"but {config.pipeline.calibration} ([pipeline] calibration) is "
+                              f"for {want[0]}x{want[1]}")
+
+
 def check_pipeline(config):
     """The guide, the model and every ``[pipeline.params]`` key: the pipeline builds."""
     from ..pipeline import Pipeline
@@ -78,12 +93,14 @@ def probe_hardware(config):
     from .service import make_cameras
     opened = []
     try:
-        for side, cam in make_cameras(config).items():
+        cameras = make_cameras(config)
+        for side, cam in cameras.items():
             try:
                 cam.open()
             except HRStereoError as e:
                 raise ConfigError(f"[camera.{side}]: {e}") from None
             opened.append(cam)
+        check_frame_size(config, check_calibration(config), cameras)
         trig = config.trigger
         board = TriggerBoard(trig.port, baudrate=trig.baudrate, read_timeout=trig.read_timeout)
         try:

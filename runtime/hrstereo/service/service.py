@@ -20,7 +20,7 @@ from .backlog import Backlog, backlog_pair
 from .capture import Capture, Progress
 from .disk import DiskGuard
 from .notify import Notifier, watchdog_interval
-from .preflight import check_calibration, check_data_dir
+from .preflight import check_calibration, check_data_dir, check_frame_size
 from .process import Processor, clean_outputs
 from .raw_store import RawStore
 from .work_queue import Counters, WorkQueue
@@ -82,7 +82,7 @@ class Service:
         cfg = self.config
         # what would fail on every pair stops here, before READY (the model: wait_ready below)
         check_data_dir(cfg)
-        check_calibration(cfg)
+        calib = check_calibration(cfg)
         self.notifier.status("starting: recovering data")
         self.store = RawStore(self.raw_root, cfg.pipeline.calibration, cfg.service.raw_format,
                               cfg.service.png_compression)
@@ -123,6 +123,7 @@ class Service:
         if hardware and len(names) == 2 and names[0] and names[0] == names[1]:
             raise ConfigError(f"both sides opened camera {names[0]}: [camera.left] and "
                               "[camera.right] must name two cameras")
+        check_frame_size(cfg, calib, self.cameras)
         self.notifier.status("starting: opening the trigger board")
         trig = cfg.trigger
         if self.board is None:
