@@ -60,3 +60,31 @@ def test_journald_priorities(monkeypatch):
     lines = buf.getvalue().splitlines()
     assert lines == ["<4>hrstereo.test: disk nearly full", "<3>hrstereo.test: camera timeout"]
     log.handlers.clear()
+
+
+def _garbage(path, seed=7):
+    path.write_bytes(np.random.default_rng(seed).bytes(3000))
+    return path
+
+
+def test_binary_garbage_is_quoted_short(tmp_path, capsys):
+    # every file a user names that should be text: one line naming the file, a short escaped
+    # excerpt at most (it once quoted 300 raw bytes, or said only "'utf-8' codec can't decode")
+    import cv2
+    img = tmp_path / "im.png"
+    cv2.imwrite(str(img), np.zeros((24, 32), np.uint8))
+    runs = [
+        ["run", str(img), str(img), "--calib", str(_garbage(tmp_path / "calib.txt")), "--out",
+         str(tmp_path / "o1")],
+        ["run", str(img), str(img), "--calib", str(_garbage(tmp_path / "Q.dat", 8)), "--out",
+         str(tmp_path / "o2")],
+        ["serve", "--config", str(_garbage(tmp_path / "config.toml")), "--check"],
+        ["batch", str(_garbage(tmp_path / "pairs.txt")), "--out", str(tmp_path / "o3")],
+    ]
+    for argv in runs:
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        named = next(a for a in argv if a.startswith(str(tmp_path)) and not a.endswith("im.png"))
+        assert len(err) == 1 and named in err[0], (argv, err)
+        assert len(err[0]) - len(named) < 200 and err[0].isascii(), err[0]

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import excerpt
+
 _log = logging.getLogger(__name__)
 
 #: Keys a Middlebury 2014 ``calib.txt`` may hold; anything else is rejected as a typo.
@@ -147,13 +149,13 @@ def _parse_matrix(path, key, text):
     try:
         m = np.array([[float(v) for v in r] for r in rows])
     except ValueError:
-        raise ValueError(f"{path}: field {key} is not a 3x3 matrix: {text!r}") from None
+        raise ValueError(f"{path}: field {key} is not a 3x3 matrix: {excerpt(text)}") from None
     if m.shape != (3, 3):
-        raise ValueError(f"{path}: field {key} must be 3x3, got {text!r}")
+        raise ValueError(f"{path}: field {key} must be 3x3, got {excerpt(text)}")
     f, cx, cy = m[0, 0], m[0, 2], m[1, 2]
     pattern = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
     if not np.allclose(m, pattern, rtol=0, atol=_PIXEL_TOL):
-        raise ValueError(f"{path}: field {key} must be [f 0 cx; 0 f cy; 0 0 1], got {text!r}")
+        raise ValueError(f"{path}: field {key} must be [f 0 cx; 0 f cy; 0 0 1], got {excerpt(text)}")
     return f, cx, cy
 
 
@@ -189,10 +191,10 @@ def read_middlebury_calib(path):
     for ln in lines:
         m = re.fullmatch(r"(\w+)\s*=\s*(.+)", ln)
         if m is None:
-            raise ValueError(f"{path}: malformed line {ln!r}, expected key=value")
+            raise ValueError(f"{path}: malformed line {excerpt(ln)}, expected key=value")
         key, value = m.group(1), m.group(2).strip()
         if key not in _MIDDLEBURY_KEYS:
-            raise ValueError(f"{path}: invalid field {key!r}")
+            raise ValueError(f"{path}: invalid field {excerpt(key)}")
         fields[key] = value
     for key in ("cam0", "cam1", "baseline", "width", "height"):
         if key not in fields:
@@ -209,9 +211,9 @@ def read_middlebury_calib(path):
         try:
             v = float(fields[key])
         except ValueError:
-            raise ValueError(f"{path}: field {key} is not a number: {fields[key]!r}") from None
+            raise ValueError(f"{path}: field {key} is not a number: {excerpt(fields[key])}") from None
         if kind is int and v != int(v):
-            raise ValueError(f"{path}: field {key} must be an integer, got {fields[key]!r}")
+            raise ValueError(f"{path}: field {key} must be an integer, got {excerpt(fields[key])}")
         return kind(v)
 
     # Middlebury rounds doffs and the cx values separately (Shelves is off by 1e-3 px).

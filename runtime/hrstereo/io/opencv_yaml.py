@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from .calib import Calibration
+from ..errors import excerpt
 
 _log = logging.getLogger(__name__)
 
@@ -154,7 +155,7 @@ def _cached(path, _mtime_ns):
     nodes = _read_nodes(path)
     unknown = sorted(set(nodes) - set(_REQUIRED) - set(_RT) - set(_RP))
     if unknown:
-        raise ValueError(f"{path}: invalid field {unknown[0]!r}")
+        raise ValueError(f"{path}: invalid field {excerpt(unknown[0])}")
     for key in _REQUIRED:
         if key not in nodes:
             raise ValueError(f"{path}: missing field {key}")

@@ -9,6 +9,7 @@ import re
 import numpy as np
 
 from .atomic import atomic_write
+from ..errors import excerpt
 
 _log = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ def read_pfm(path):
     try:
         scale = float(m.group(4))
     except ValueError:
-        raise ValueError(f"malformed PFM scale in {path}: {m.group(4)!r}") from None
+        raise ValueError(f"malformed PFM scale in {path}: {excerpt(m.group(4))}") from None
     if width <= 0 or height <= 0 or scale == 0 or not np.isfinite(scale):
         raise ValueError(f"malformed PFM header in {path}: size {width}x{height}, scale {scale}")
     channels = 3 if kind == b"PF" else 1

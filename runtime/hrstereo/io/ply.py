@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, excerpt
 from .atomic import atomic_write
 
 _VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
@@ -108,7 +108,7 @@ def _parse_header(f, path):
               and words[2] in _TYPES and words[3] in _TYPES):
             elements[-1][2].append((words[4], None))
         else:
-            raise ConfigError(f"{path}: malformed PLY header line {raw.decode('ascii').strip()!r}")
+            raise ConfigError(f"{path}: malformed PLY header line {excerpt(raw.strip())}")
     if fmt is None:
         raise ConfigError(f"{path}: malformed PLY header (no 'format ascii|binary_little_endian|"
                           "binary_big_endian 1.0' line)")

@@ -13,7 +13,7 @@ import shlex
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import ConfigError, HRStereoError
+from ..errors import ConfigError, HRStereoError, excerpt, not_text
 from ..io.atomic import ensure_writable_dir
 from .load import LoadParams, load_pair
 from .outputs import SIDECAR, write_outputs
@@ -61,18 +61,22 @@ def find_pairs(source, calib=None):
     override = Path(calib) if calib is not None else None
     pairs = []
     if src.is_file():
-        for no, line in enumerate(src.read_text().splitlines(), 1):
+        try:
+            text = src.read_text()
+        except UnicodeDecodeError as e:
+            raise not_text(src, e) from None
+        for no, line in enumerate(text.splitlines(), 1):
             if '"' in line or "'" in line:  # quoted paths may hold spaces: "left 1.png"
                 try:
                     parts = shlex.split(line, comments=True)
                 except ValueError as e:
-                    raise ConfigError(f"{src}:{no}: {e}: {line.strip()!r}") from None
+                    raise ConfigError(f"{src}:{no}: {e}: {excerpt(line.strip())}") from None
             else:  # plain words, backslashes kept (C:\data\im0.png)
                 parts = line.split("#", 1)[0].split()
             if not parts:
                 continue
             if len(parts) not in (2, 3):
-                raise ConfigError(f"{src}:{no}: expected 'LEFT RIGHT [CALIB]', got {line.strip()!r}")
+                raise ConfigError(f"{src}:{no}: expected 'LEFT RIGHT [CALIB]', got {excerpt(line.strip())}")
             left, right = (src.parent / p for p in parts[:2])
             c = src.parent / parts[2] if len(parts) == 3 else None
             pairs.append(PairSpec(f"{no:05d}_{left.stem}", left, right, override or c))

@@ -15,7 +15,7 @@ from pathlib import Path
 from ..camera.base import TRIGGER_ACTIVATIONS, TRIGGER_MODES
 from ..camera.factory import BACKEND_KEYS
 from ..camera.pairing import PAIRING_KEYS
-from ..errors import ConfigError
+from ..errors import ConfigError, not_text
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -300,6 +300,8 @@ def load_config(path):
             data = tomllib.load(f)
     except OSError as e:
         raise ConfigError(f"cannot read configuration {path}: {e.strerror}") from e
+    except UnicodeDecodeError as e:
+        raise not_text(path, e) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path} is not valid TOML: {e}") from e
     try:
