@@ -52,7 +52,8 @@ def _serials():
     return serials[:2]
 
 
-def _config(tmp, port, serials, size, rate, files, calib, queue_size, raw_format, mono):
+def _config(tmp, port, serials, size, rate, files, calib, queue_size, raw_format, mono,
+            disk=("2GiB", "1GiB")):
     w, h = size
     pixels = "Mono8" if mono else "BGR8Packed"
     nodes = lambda f: (f'{{Width = {w}, Height = {h}, PixelFormat = "{pixels}", '  # noqa: E731
@@ -64,8 +65,8 @@ queue_size = {queue_size}
 raw_format = "{raw_format}"
 status_interval = 5.0
 [disk]
-derived_min_free = "2GiB"
-capture_min_free = "1GiB"
+derived_min_free = "{disk[0]}"
+capture_min_free = "{disk[1]}"
 [trigger]
 port = "{port}"
 rate_hz = {rate}

@@ -1,6 +1,7 @@
 """`hrstereo serve` as a real process: the pty trigger board drives the emulated pylon cameras,
 sd_notify reaches a fake NOTIFY_SOCKET, depth maps appear, SIGTERM exits 0, kill -9 loses
 nothing that was acknowledged, and a full disk stops derived products before raw capture."""
+import logging
 import json
 import re
 import signal
@@ -13,7 +14,7 @@ import pytest
 from hrstereo.cli import main as cli_main
 from hrstereo.io import read_depth_png
 from hrstereo.trigger import BoardSimulator
-from conftest_service import NotifyListener, Serve, acked, backlog, done, free_of
+from conftest_service import HEIGHT, WIDTH, NotifyListener, Serve, acked, backlog, done, free_of
 
 
 @pytest.fixture
@@ -248,3 +249,18 @@ def test_a_calibration_for_another_frame_size_is_refused_before_ready(rig, board
         assert svc.capture is None
     finally:
         svc.close()
+
+
+def test_check_warns_when_the_rate_is_more_than_the_raw_store_sustains(rig, board, capsys):
+    from hrstereo.service.raw_store import time_save
+    seconds = time_save(rig.root, WIDTH, HEIGHT, 3, "png")
+    assert 0 < seconds < 0.5  # a 320x240 pair; its files are gone again
+    assert not list(rig.root.glob(".hrstereo-rate-probe-*"))
+    for rate, level in ((2.0, "INFO"), (1000.0, "WARNING")):
+        capsys.readouterr()
+        config = rig.write_config(board.port, trigger={"rate_hz": rate})
+        assert cli_main(["serve", "--config", str(config), "--check"]) == 0  # a warning only
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if "rate_hz" in ln]
+        assert len(lines) == 1 and f" {level} " in lines[0], lines
+        assert "320x240 colour png raw pair" in lines[0]
+    assert not rig.data.exists()  # --check creates nothing

@@ -18,7 +18,8 @@ def add_parser(sub):
                    help="TOML configuration (see systemd/config.example.toml)")
     p.add_argument("--check", action="store_true",
                    help="check the configuration and exit (0 if it is valid): every key, the "
-                        "data folder, the calibration, the model and the pipeline parameters")
+                        "data folder, the calibration, the model, the pipeline parameters, "
+                        "and (a warning) whether the raw store keeps up with rate_hz")
     p.add_argument("--probe", action="store_true",
                    help="with --check: also open the cameras and the trigger board's port")
     p.set_defaults(func=cmd_serve)
@@ -33,7 +34,7 @@ def cmd_serve(args):
         raise ValueError("--probe goes with --check")
     if args.check:
         make_cameras(config)  # the camera tables' keys, checked by their backends
-        preflight(config)
+        preflight(config, rate=True)
         if args.probe:
             probe_hardware(config)
         _log.info("%s: configuration valid; data in %s", args.config, config.data_dir)

@@ -13,7 +13,11 @@ from ..errors import ConfigError, HRStereoError
 from ..io.atomic import ensure_writable_dir
 
 __all__ = ["check_calibration", "check_data_dir", "check_frame_size", "check_pipeline",
-           "preflight", "probe_hardware"]
+           "check_rate", "preflight", "probe_hardware"]
+
+#: the share of the raw writer's measured capacity a configured rate may use: the rest absorbs
+#: the disk's and the encoder's jitter, so the in-memory raw queue does not grow
+RATE_HEADROOM = 0.8
 
 _log = logging.getLogger(__name__)
 
@@ -78,13 +82,56 @@ def check_pipeline(config):
         raise ConfigError(f"{config.path}: [pipeline.params]: {e}") from None
 
 
-def preflight(config, *, pipeline=True):
-    """Every check that needs no hardware (creating nothing); returns the pipeline it built."""
-    check_data_dir(config, create=False)
-    check_calibration(config)
-    if pipeline and config.service.process:
-        return check_pipeline(config)
+def _frame_format(config, calib):
+    """(width, height, channels) the cameras will deliver, as far as the files say; None where
+    they do not (no calibration size and no Width/Height nodes)."""
+    nodes = config.camera.left.get("nodes") or {}
+    pixels = str(nodes.get("PixelFormat", ""))
+    channels = 1 if pixels.startswith("Mono") else 3  # colour and Bayer arrive as BGR
+    if calib is not None and calib.width and calib.height:
+        return calib.width, calib.height, channels
+    if isinstance(nodes.get("Width"), int) and isinstance(nodes.get("Height"), int):
+        return nodes["Width"], nodes["Height"], channels
     return None
+
+
+def check_rate(config, calib):
+    """Time the raw store on ``data_dir`` for the configured frames; warn when ``[trigger]
+    rate_hz`` asks more than it sustains. Returns the sustainable rate in Hz (None: unknown)."""
+    fmt = _frame_format(config, calib)
+    rate = config.trigger.rate_hz
+    if fmt is None:
+        _log.info("[trigger] rate_hz %g: frame size unknown (no calibration size, no Width/Height "
+                  "nodes), raw write rate not checked", rate)
+        return None
+    from .raw_store import time_save
+    w, h, c = fmt
+    svc = config.service
+    probe = next(p for p in (config.data_dir, *config.data_dir.parents) if p.exists())
+    seconds = time_save(probe, w, h, c, svc.raw_format, svc.png_compression)
+    limit = RATE_HEADROOM / seconds
+    what = f"{w}x{h} {'mono' if c == 1 else 'colour'} {svc.raw_format}"
+    if rate > limit:
+        _log.warning("[trigger] rate_hz %g is more than this machine sustains: one %s raw pair "
+                     "takes %.0f ms to write on %s, so at most %.1f Hz (%.0f%% of %.1f); pairs "
+                     "beyond it wait in memory ([service] raw_queue %d) and a crash loses them",
+                     rate, what, 1e3 * seconds, probe, limit, 100 * RATE_HEADROOM, 1 / seconds,
+                     svc.raw_queue)
+    else:
+        _log.info("[trigger] rate_hz %g: a %s raw pair takes %.0f ms to write on %s (at most "
+                  "%.1f Hz)", rate, what, 1e3 * seconds, probe, limit)
+    return limit
+
+
+def preflight(config, *, pipeline=True, rate=False):
+    """Every check that needs no hardware (creating nothing); returns the pipeline it built.
+    ``rate``: also time the raw store against ``[trigger] rate_hz`` (:func:`check_rate`)."""
+    check_data_dir(config, create=False)
+    calib = check_calibration(config)
+    built = check_pipeline(config) if pipeline and config.service.process else None
+    if rate:  # last: it only warns, and only once everything else holds
+        check_rate(config, calib)
+    return built
 
 
 def probe_hardware(config):

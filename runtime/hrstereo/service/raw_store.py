@@ -28,7 +28,7 @@ import numpy as np
 from ..io import atomic_write
 from ..io.atomic import _fsync_dir
 
-__all__ = ["RawStore", "RawPair", "META", "ACKS"]
+__all__ = ["RawStore", "RawPair", "META", "ACKS", "time_save"]
 
 _log = logging.getLogger(__name__)
 
@@ -283,3 +283,37 @@ class RawStore:
                            "recovered": True})
             added += 1
         return added
+
+
+def _camera_like(width, height, channels, seed):
+    # a smooth scene plus sensor noise: PNG codes it about as fast as a camera frame (pure noise
+    # or a flat image would time the encoder far from what the service sees)
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    base = 128 + 60 * np.sin(xx / 37.0) * np.cos(yy / 23.0)
+    img = np.clip(base + rng.normal(0, 6, (height, width)), 0, 255).astype(np.uint8)
+    return img if channels == 1 else np.ascontiguousarray(
+        np.stack([img, np.roll(img, 3, 1), np.roll(img, 5, 0)], axis=2))
+
+
+def time_save(folder, width, height, channels=3, fmt="png", png_compression=1, repeat=3):
+    """Median seconds that :meth:`RawStore.save` takes per pair of this size and format, in a
+    temporary folder under ``folder`` (removed after): what bounds the sustainable trigger rate,
+    since raw pairs are written one at a time before anything else."""
+    from ..camera import Frame
+    tmp = Path(folder) / f".hrstereo-rate-probe-{os.getpid()}"
+    store = RawStore(tmp / "raw", fmt=fmt, png_compression=png_compression)
+    left = _camera_like(width, height, channels, 1)
+    right = np.ascontiguousarray(np.roll(left, -8, axis=1))
+    times = []
+    try:
+        for i in range(repeat):
+            now = time.time()
+            t0 = time.perf_counter()
+            store.save(f"probe{i}", Frame(left, "probe-left", i, None, now),
+                       Frame(right, "probe-right", i, None, now))
+            times.append(time.perf_counter() - t0)
+    finally:
+        store._pool.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+    return float(np.median(times))

@@ -124,6 +124,10 @@ class BoardSimulator:
     def __exit__(self, *exc):
         self.stop()
 
+    def inject(self, line: bytes):
+        """Send ``line`` as it is, as line noise or a faulty board would (fault campaigns)."""
+        self._write(line)
+
     def unplug(self):
         """Close the pty master and remove ``port``; pulses go on firing, unreported."""
         self._call(self._unplug)
