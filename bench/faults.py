@@ -11,12 +11,15 @@ Runs (``--runs`` picks some):
 - ``read-only``: the tmpfs remounted read-only for 4 s, then read-write again (root);
 - ``overload``: 640x480 pairs at 6 Hz with ``queue_size = 1``, faster than processing.
 
-Each run ends with SIGTERM. Then its data folder is checked from the outside:
+Each run ends with SIGTERM and one more start and stop (recovery, and the backlog's reconcile, as
+at the next boot). Then its data folder is checked from the outside:
 - **triggered**: pulses the board fired;
 - **acknowledged**: pairs in ``raw/acks.log``;
 - **lost**: acknowledged pairs that are not complete on disk;
 - **corrupt**: complete pairs whose images differ from the emulator's source images, bit for bit;
 - **temp files**: atomic-write temporaries left anywhere under ``data_dir``;
+- **seq ok**: no two pairs share a trigger seq and none lies beyond the pulses fired (a bogus
+  pulse report did not renumber them);
 - **depth**: pairs with a depth map (``depth/*/result.json``), then after ``hrstereo batch`` over
   the backlog;
 - **service**: whether it was still running at the SIGTERM, and its exit code.
@@ -110,7 +113,7 @@ def _rig(tmp, size, seed=3):
     return files, calib, (scene.left, scene.right)
 
 
-def check_data(data, source):
+def check_data(data, source, triggered):
     """The data folder against the emulator's source images, from the outside."""
     raw = data / "raw"
     acks = []
@@ -119,7 +122,10 @@ def check_data(data, source):
             with contextlib.suppress(ValueError):
                 acks.append(json.loads(line)["name"])
     lost = corrupt = 0
+    seqs = []
     for name in set(acks):
+        with contextlib.suppress(OSError, ValueError, TypeError):
+            seqs.append(json.loads((raw / name / "meta.json").read_text())["trigger"]["seq"])
         folder = raw / name
         left, right = (cv2.imread(str(folder / f), cv2.IMREAD_UNCHANGED)
                        for f in ("im0.png", "im1.png"))
@@ -131,7 +137,10 @@ def check_data(data, source):
     temps = sum(1 for p in data.rglob(".*.tmp"))
     depth = len(list((data / "depth").glob("*/result.json")))
     backlog = len(list((data / "backlog").iterdir())) if (data / "backlog").exists() else 0
+    known = [q for q in seqs if q is not None]
     return {"acknowledged": len(set(acks)), "complete_unlisted": complete - len(set(acks)),
+            # no pair renumbered by a bogus pulse: seqs unique and within what the board fired
+            "seq_ok": len(known) == len(set(known)) and max(known, default=0) < triggered,
             "lost": lost, "corrupt": corrupt, "temp_files": temps, "depth": depth,
             "backlog": backlog}
 
@@ -215,10 +224,12 @@ def run_one(kind, tmp, serials, args):
         elif kind == "overload":
             time.sleep(args.overload)
         alive, rc = srv.stop()
+        srv.start()  # the next start: recovery and the backlog's reconcile, as after a landing
+        _, rc_next = srv.stop()
         triggered = sim.pulses
         result = {"run": kind, "size": f"{size[0]}x{size[1]}", "rate_hz": rate,
-                  "triggered": triggered, **check_data(data, source),
-                  "alive_at_sigterm": alive, "exit_code": rc, "events": events}
+                  "triggered": triggered, **check_data(data, source, triggered),
+                  "alive_at_sigterm": alive, "exit_code": max(rc, rc_next), "events": events}
         result["batch_rc"] = finish_backlog(data)
         result["depth_after_batch"] = len(list((data / "depth").glob("*/result.json")))
         text = log.read_text()
@@ -251,7 +262,7 @@ def main(argv=None):
             with tempfile.TemporaryDirectory(prefix=f"hrstereo-fault-{kind}-") as tmp:
                 rows.append(run_one(kind, Path(tmp), serials, args))
             print(f"{kind}: {rows[-1]}", file=sys.stderr)
-    cols = ("triggered", "acknowledged", "lost", "corrupt", "temp_files", "depth",
+    cols = ("triggered", "acknowledged", "lost", "corrupt", "temp_files", "seq_ok", "depth",
             "depth_after_batch", "alive_at_sigterm", "exit_code", "tracebacks")
     print("\n| run | " + " | ".join(c.replace("_", " ") for c in cols) + " |")
     print("|---|" + "---:|" * len(cols))
@@ -259,7 +270,8 @@ def main(argv=None):
         print(f"| {r['run']} | " + " | ".join(str(r[c]) for c in cols) + " |")
     write_json(args.json, {"runs": rows, "commit": commit(),
                            "machine": machine(opencv=cv2.__version__, numpy=np.__version__)})
-    bad = any(r["lost"] or r["corrupt"] or r["temp_files"] or not r["alive_at_sigterm"]
+    bad = any(r["lost"] or r["corrupt"] or r["temp_files"] or not r["seq_ok"]
+              or not r["alive_at_sigterm"]
               or r["exit_code"] != 0 for r in rows)
     return 1 if bad else 0
 

@@ -54,7 +54,7 @@ class TestEvents:
         assert [rx.events.get_nowait().seq for _ in range(2)] == [0, 2]
         assert rx.stats["malformed"] == 2 and rx.stats["gaps"] == 1 and rx.stats["missed"] == 1
         warned = messages(trigger_log)
-        assert any("malformed line b'garbage'" in m for m in warned)
+        assert any("malformed line 'garbage'" in m for m in warned)
         assert any("1 pulse report(s) missing, seq 1..1" in m for m in warned)
 
     def test_board_clock_going_back_is_a_restart(self, trigger_log):

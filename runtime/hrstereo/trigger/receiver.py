@@ -12,6 +12,7 @@ import queue
 import statistics
 import threading
 
+from ..errors import excerpt
 from . import protocol as pr
 from .events import SeqTracker, TriggerEvent
 from .ratelog import RateLimitedLog
@@ -85,6 +86,8 @@ class Receiver:
         self._rejected = []                # consecutive rejected reports (raw seq, board us)
         self._warn_malformed = RateLimitedLog(_log, logging.WARNING)
         self._warn_gap = RateLimitedLog(_log, logging.WARNING)
+        # its own budget: line noise must not hide a rejected pulse (they matter more)
+        self._warn_rejected = RateLimitedLog(_log, logging.WARNING)
 
     def new_connection(self):
         """Forget a partial line from the last connection."""
@@ -129,8 +132,8 @@ class Receiver:
             if line[1:].split(b",")[0].split(b"*")[0].decode("ascii", "replace") in _COMMANDS:
                 self.echo = True               # reported once, by the handshake
                 return None
-            self._warn_malformed("trigger board on %s: malformed line %r (%s); %d so far",
-                                 self.url, line, e, self.stats["malformed"])
+            self._warn_malformed("trigger board on %s: malformed line %s (%s); %d so far",
+                                 self.url, excerpt(line), e, self.stats["malformed"])
             return None
 
     def _dispatch(self, msg, mono, wall):
@@ -222,7 +225,7 @@ class Receiver:
         if why is not None:
             self._rejected = (self._rejected + [(msg.seq, msg.board_us)])[-_AGREEING:]
             self.stats["rejected"] = self.stats.get("rejected", 0) + 1
-            self._warn_malformed("trigger board on %s: pulse report seq %d at %d us rejected: %s",
+            self._warn_rejected("trigger board on %s: pulse report seq %d at %d us rejected: %s",
                                  self.url, msg.seq, msg.board_us, why)
             return
         self._rejected = []
