@@ -2,6 +2,8 @@
 
 import os
 import pathlib
+import shutil
+import subprocess
 
 import pytest
 
@@ -46,3 +48,26 @@ def pylon_serials():
     if len(serials) < 2:
         pytest.skip("the pylon camera emulator did not enumerate two cameras")
     return serials[:2]
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """Factory: ``small_fs(size_bytes)`` -> a folder on a fresh tmpfs of that size (unmounted
+    afterwards); skips where mounting is not permitted (not root, no CAP_SYS_ADMIN)."""
+    mounted = []
+
+    def make(size):
+        if shutil.which("mount") is None:
+            pytest.skip("no mount command for the full-disk test's small filesystem")
+        path = tmp_path / f"fs{len(mounted)}"
+        path.mkdir()
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size},mode=0755", "tmpfs",
+                            str(path)], capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a small tmpfs for the full-disk test: {r.stderr.strip()}")
+        mounted.append(path)
+        return path
+
+    yield make
+    for path in mounted:
+        subprocess.run(["umount", "-l", str(path)], check=False)

@@ -180,3 +180,31 @@ def test_demo_cloud_agrees_with_its_disparity_errors(tmp_path):
     balls = cKDTree(ref).query_ball_point(pred[lost], 0.05)
     no_plane = [len(b) < 3 or _on_a_line(ref[b]) for b in balls]
     assert np.mean(no_plane) > 0.99
+
+
+def test_a_full_disk_leaves_no_part_of_the_report(clouds, tmp_path, small_fs, capsys):
+    # room for the histogram but not for the error cloud (about 75 KB): the histogram must go
+    # too, and the one message names the file that failed
+    d, _, _ = clouds
+    disk = small_fs("60k")
+    report = disk / "report"
+    capsys.readouterr()
+    assert main(["cloud-eval", str(d / "pred.xyz"), str(d / "ref.ply"),
+                 "--report", str(report)]) == 2
+    err = _err_lines(capsys)
+    assert len(err) == 1 and "No space left on device" in err[0] and \
+        "error_cloud.ply" in err[0] and "nothing of this report was kept" in err[0], err
+    assert not report.exists()  # this run made the folder, so it takes it away too
+
+
+def test_an_unwritable_report_folder_fails_before_the_matching(clouds, tmp_path, capsys,
+                                                               monkeypatch):
+    import hrstereo.eval.cloud_command as command
+    d, _, _ = clouds
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    monkeypatch.setattr(command, "point_to_plane", lambda *a, **k: pytest.fail("matched first"))
+    assert main(["cloud-eval", str(d / "pred.xyz"), str(d / "ref.ply"),
+                 "--report", str(blocker / "report")]) == 2
+    err = _err_lines(capsys)
+    assert len(err) == 1 and str(blocker) in err[0], err

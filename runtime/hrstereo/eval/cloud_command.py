@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import platform
@@ -19,6 +20,7 @@ import numpy as np
 from .. import __version__
 from ..errors import ConfigError
 from ..io import atomic_write, read_points
+from ..io.atomic import discard_written, ensure_writable_dir
 from .cloud import (FIT_POINTS, MIN_NEIGHBOURS, ReferenceIndex, check_cloud, check_radius,
                     point_to_plane)
 from .cloud_icp import apply, read_transform, refine_icp
@@ -64,12 +66,25 @@ def run_cloud_eval(pred, ref, report, *, transform=None, radius=0.05, icp=False,
         An empty cloud, a non-finite point, a malformed file, a transform that is not rigid, or
         no predicted point with a reference plane within ``radius`` (nothing written then).
     """
-    import scipy
     t_start = time.perf_counter()
     radius = check_radius(radius)
     t = read_transform(transform) if transform else np.eye(4)
     p = _load(pred, "predicted")
     index = ReferenceIndex(_load(ref, "reference"), name=f"reference cloud {ref}")
+    out = Path(report)
+    created = not out.exists()
+    ensure_writable_dir(out)  # before minutes of matching, not after them
+    try:
+        return _evaluate(p, index, t, out, pred, ref, transform, radius, icp, progress, t_start)
+    except BaseException:
+        if created:  # a failed run leaves no empty report folder either
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+
+
+def _evaluate(p, index, t, out, pred, ref, transform, radius, icp, progress, t_start):
+    import scipy
     timings = {}
     record_icp = None
     if icp:
@@ -94,15 +109,9 @@ def run_cloud_eval(pred, ref, report, *, transform=None, radius=0.05, icp=False,
     if not stats["matched"]:
         raise ConfigError(f"no point of {pred} has {MIN_NEIGHBOURS} points of {ref} within "
                           f"{radius} m: the clouds do not overlap; check --transform")
-    out = Path(report)
-    out.mkdir(parents=True, exist_ok=True)
     hist = histogram(errors, radius)
-    write_histogram(out / FILES["histogram"], hist, stats, radius)
-    write_error_cloud(out / FILES["cloud"], p, errors)
     files = {k: FILES[k] for k in ("json", "histogram", "cloud")}
     if icp:
-        with atomic_write(out / FILES["transform"], "w") as f:
-            np.savetxt(f, t, fmt="%.12g")
         files["transform"] = FILES["transform"]
     timings["total"] = time.perf_counter() - t_start
     record = {"software": {"hrstereo": __version__, "python": platform.python_version(),
@@ -114,8 +123,25 @@ def run_cloud_eval(pred, ref, report, *, transform=None, radius=0.05, icp=False,
                          "fit_points": FIT_POINTS, "color_saturate_m": SATURATE_M, "icp": icp},
               "transform": t.tolist(), "icp": record_icp, "stats": stats, "histogram": hist,
               "timings_s": {k: round(v, 3) for k, v in timings.items()}, "files": files}
-    with atomic_write(out / FILES["json"], "w") as f:
-        json.dump(record, f, indent=2)
+    def transform_file(path):
+        with atomic_write(path, "w") as f:
+            np.savetxt(f, t, fmt="%.12g")
+
+    def json_file(path):
+        with atomic_write(path, "w") as f:
+            json.dump(record, f, indent=2)
+
+    writes = [("histogram", lambda path: write_histogram(path, hist, stats, radius)),
+              ("cloud", lambda path: write_error_cloud(path, p, errors))]
+    writes += [("transform", transform_file)] if icp else []
+    written = []
+    for key, write in writes + [("json", json_file)]:  # the JSON last: it lists the others
+        try:
+            write(out / FILES[key])
+        except OSError as e:  # a full disk: no part of the report is left, the file is named
+            e.filename = e.filename or str(out / FILES[key])
+            discard_written(written, e, "this report", out)
+        written.append(out / FILES[key])
     return record
 
 

@@ -109,3 +109,14 @@ def ensure_writable_dir(path):
             pass
     except OSError as e:
         raise OSError(e.errno, f"cannot write in {os.fspath(path)}: {e.strerror or e}") from None
+
+
+def discard_written(paths, error, what, folder=None):
+    """After a failed write (``error``, an OSError), remove ``paths`` (what this run had written)
+    and raise one OSError that names the file, so a full disk leaves no partial result."""
+    for p in paths:
+        with contextlib.suppress(OSError):
+            os.unlink(p)
+    where = error.filename or (os.fspath(folder) if folder is not None else "the output")
+    raise OSError(error.errno, f"cannot write {where}: {error.strerror or error}; nothing of "
+                               f"{what} was kept") from error

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..io import atomic_write, write_depth_png, write_disparity_preview, write_pfm, write_ply
+from ..io.atomic import discard_written
 from ..io.images import write_png
 from .depth import point_cloud
 
@@ -163,7 +164,4 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
 
 
 def _undo(out, written, e):
-    for key in written:
-        (out / FILES[key]).unlink(missing_ok=True)
-    raise OSError(e.errno, f"cannot write {e.filename or out}: {e.strerror or e}; nothing of "
-                           "this pair was kept") from e
+    discard_written([out / FILES[key] for key in written], e, "this pair", out)
