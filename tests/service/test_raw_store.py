@@ -144,3 +144,82 @@ def test_meta_json_is_written_last(tmp_path):
     store = RawStore(tmp_path / "raw")
     assert store.names() == [] and store.recover() == (0, 1)
     assert (tmp_path / "incomplete" / "p" / "im0.png").exists() and store.acks() == []
+
+
+# An fsync that fails with EIO for the files whose path holds $FAIL_FSYNC, as a disk that loses
+# a write reports it (a power-loss stand-in: the bytes may not be on the medium).
+_FSYNC_SHIM = r"""
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+int fsync(int fd) {
+    static int (*real)(int) = 0;
+    if (!real) real = (int (*)(int))dlsym(RTLD_NEXT, "fsync");
+    const char *match = getenv("FAIL_FSYNC");
+    char link[64], path[4096];
+    snprintf(link, sizeof link, "/proc/self/fd/%d", fd);
+    ssize_t n = readlink(link, path, sizeof path - 1);
+    if (match && n > 0) {
+        path[n] = 0;
+        const char *base = strrchr(path, '/');
+        if (strstr(path, match) && (match[0] != '/' || strcmp(base, match) == 0)) {
+            errno = EIO;
+            return -1;
+        }
+    }
+    return real(fd);
+}
+"""
+
+_SAVE_ONE = r"""
+import json, sys, time
+import numpy as np
+from hrstereo.camera import Frame
+from hrstereo.service.raw_store import RawStore
+store = RawStore(sys.argv[1], calibration=sys.argv[2])
+img = np.zeros((16, 16, 3), np.uint8)
+try:
+    store.save("pair0", Frame(img, "l", 0, None, time.time()), Frame(img, "r", 0, None, time.time()))
+    print(json.dumps({"raised": None}))
+except OSError as e:
+    print(json.dumps({"raised": str(e)}))
+"""
+
+
+@pytest.fixture(scope="module")
+def fsync_shim(tmp_path_factory):
+    import shutil
+    import subprocess
+    cc = shutil.which("cc")
+    if cc is None:
+        pytest.skip("no C compiler for the failing-fsync shim")
+    d = tmp_path_factory.mktemp("shim")
+    (d / "shim.c").write_text(_FSYNC_SHIM)
+    subprocess.run([cc, "-shared", "-fPIC", "-o", str(d / "shim.so"), str(d / "shim.c"), "-ldl"],
+                   check=True, capture_output=True)
+    return d / "shim.so"
+
+
+@pytest.mark.parametrize("fails", [".im0.png.", ".calib.txt.", ".meta.json.", "/pair0"],
+                         ids=["left-image", "calibration", "meta.json", "pair-folder"])
+def test_a_failed_fsync_is_never_acknowledged(tmp_path, fsync_shim, fails):
+    # whichever fsync the disk fails (a file's bytes, or the folder that makes a rename
+    # durable), save() raises and leaves neither the pair nor its acks.log line
+    import os
+    import subprocess
+    import sys
+    calib = tmp_path / "calib.txt"
+    calib.write_text("cam0=[9 0 7.5; 0 9 7.5; 0 0 1]\n")
+    env = dict(os.environ, LD_PRELOAD=str(fsync_shim), FAIL_FSYNC=fails)
+    r = subprocess.run([sys.executable, "-c", _SAVE_ONE, str(tmp_path / "raw"), str(calib)],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["raised"] and "Input/output error" in out["raised"], out
+    store = RawStore(tmp_path / "raw")
+    assert store.names() == [] and store.acks() == []
+    assert not (tmp_path / "raw" / "pair0").exists()

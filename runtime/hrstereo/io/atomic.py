@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import tempfile
@@ -11,14 +12,19 @@ _log = logging.getLogger(__name__)
 
 
 def _fsync_dir(directory):
-    # Directory fsync makes the rename itself durable; not every platform allows opening a dir.
+    # Directory fsync makes the rename itself durable; not every platform allows opening a dir,
+    # and some file systems refuse fsync on one (EINVAL). Any other failure (EIO: the disk lost
+    # the write) means the rename may not survive a power cut: it is raised, not acknowledged.
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
         return
     try:
         os.fsync(fd)
-    except OSError:
+    except OSError as e:
+        if e.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise OSError(e.errno, f"cannot make the rename durable in {os.fspath(directory)}: "
+                                   f"{e.strerror}") from e
         _log.debug("fsync of directory %s not supported", directory)
     finally:
         os.close(fd)
