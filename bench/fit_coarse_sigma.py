@@ -33,7 +33,7 @@ import numpy as np
 
 from hrstereo.guidance.coarse import SIGMA_FLOOR, CoarseGuide, sigma_from_features
 from hrstereo.guidance.fused import full_resolution
-from hrstereo.guidance.onnx_guide import LowResGuide
+from hrstereo.guidance.base import LowResGuide
 from hrstereo.synthetic import make_scene
 from _record import write_json
 from psmnu.synth import photometric  # the training's camera model (numpy and OpenCV only)

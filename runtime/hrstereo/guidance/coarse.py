@@ -50,7 +50,7 @@ import cv2
 import numpy as np
 
 from ..sgbmp import SGBMP
-from .onnx_guide import LowResGuide
+from .base import LowResGuide
 
 _log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .onnx_guide import LowResGuide
+from .base import LowResGuide
 
 
 class FixedGuide:

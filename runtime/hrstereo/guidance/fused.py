@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .onnx_guide import LowResGuide
+from .base import LowResGuide, resize_scaled
 
 #: Agreement threshold, in combined sigmas; equal to SGBMP's lambda_b.
 K = 3.0
@@ -41,21 +41,17 @@ _TINY = np.float32(1e-6)
 def resample(low, shape):
     """``low`` on another (h, w) grid, y and sigma in that grid's pixels (linear interpolation;
     NaN spreads to the neighbours it touches, which then have no opinion either)."""
-    from ..pipeline.upsample import upsample  # here: pipeline/ imports guidance/ at load time
     h, w = shape
     if low.y.shape == (h, w):
         return low
-    y, s = upsample(np.asarray(low.y, np.float32), np.asarray(low.sigma, np.float32), (h, w),
-                    w / low.y.shape[1])
+    y, s = resize_scaled(low.y, low.sigma, (h, w), w / low.y.shape[1])
     return LowResGuide(y, s, low.scale * low.y.shape[1] / w, low.max_disparity)
 
 
 def full_resolution(low, shape):
     """Full-resolution ``(y, sigma)`` (float32, full-resolution px) of a guide's output: what the
     pipeline's linear up-sampling stage gives, for a guide used outside the pipeline."""
-    from ..pipeline.upsample import upsample
-    return upsample(np.asarray(low.y, np.float32), np.asarray(low.sigma, np.float32), shape,
-                    low.scale)
+    return resize_scaled(low.y, low.sigma, shape, low.scale)
 
 
 def fuse(y1, s1, y2, s2, k=K, lambda_b=LAMBDA_B):

@@ -12,13 +12,13 @@ import hashlib
 import json
 import logging
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..errors import ModelError
+from .base import LowResGuide
 
 _log = logging.getLogger(__name__)
 
@@ -29,20 +29,6 @@ PREFERRED_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CP
 _REQUIRED_META = ("input_height", "input_width", "mean", "std")
 #: delta is clipped to this range before exp(): sigma from 2e-7 to 5e6 px, never inf.
 _DELTA_CLIP = 30.0
-
-
-@dataclass(frozen=True)
-class LowResGuide:
-    """Guidance at the model's working resolution, cropped to the image's aspect.
-
-    ``y`` and ``sigma`` are (h, w) float32 in pixels *of that resolution*; multiply by
-    ``scale`` (full width / w) after up-sampling to get full-resolution pixels.
-    """
-
-    y: np.ndarray
-    sigma: np.ndarray
-    scale: float
-    max_disparity: float  # largest disparity the source can report, full-resolution px
 
 
 def available_providers(preferred=PREFERRED_PROVIDERS):

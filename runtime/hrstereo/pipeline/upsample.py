@@ -3,9 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
-import numpy as np
-
+from ..guidance.base import resize_scaled
 from ._params import INTERPOLATION, StageParams, check_choice
 
 
@@ -43,19 +41,4 @@ def upsample(y, sigma, shape, scale, params=UpsampleParams()):
     Hu et al., Sec. "SGBM with PPSR": "y_p and sigma_p are scaled ... to ensure the consistency
     between image scales".
     """
-    H, W = shape
-    if scale <= 0:
-        raise ValueError(f"scale must be > 0, got {scale}")
-    how = INTERPOLATION[params.upsample_interpolation]
-    out = []
-    for a in (y, sigma):
-        a = np.asarray(a, np.float32)
-        if a.shape != (H, W):
-            a = cv2.resize(a, (W, H), interpolation=how)
-        else:
-            a = a.copy()
-        a *= np.float32(scale)
-        out.append(a)
-    if how in (cv2.INTER_CUBIC, cv2.INTER_LANCZOS4):  # overshoot: keep sigma >= 0
-        np.maximum(out[1], 0, out=out[1])
-    return out[0], out[1]
+    return resize_scaled(y, sigma, shape, scale, INTERPOLATION[params.upsample_interpolation])
