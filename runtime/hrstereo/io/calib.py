@@ -258,8 +258,3 @@ def read_q_matrix(path):
     if len(values) != 16:
         raise ValueError(f"{path}: Q matrix must hold 16 numbers, got {len(values)}")
     return np.array(values, dtype=np.float64).reshape(4, 4)
-
-
-# OpenCV YAML calibration (K1, D1, K2, D2, R, T from cv2.stereoCalibrate) belongs here as
-# ``read_opencv_yaml(path) -> Calibration``, built with cv2.FileStorage and cv2.stereoRectify,
-# then Calibration.from_q(Q). Another engineer owns it.
