@@ -33,6 +33,13 @@ def test_match_runs_on_files_and_matches_the_api(tmp_path):
     gt = read_pfm(tmp_path / "disp0GT.pfm")
     ok = np.isfinite(d) & np.isfinite(gt)
     assert ok.mean() > 0.5 and np.median(np.abs(d[ok] - gt[ok])) < 0.5
+    # the API on the same files: the command adds nothing and loses nothing (inf -> NaN aside)
+    from hrstereo.io import read_image
+    from hrstereo.sgbmp import SGBMP
+    api = SGBMP(num_disparities=64).compute(read_image(tmp_path / "left.png"),
+                                            read_image(tmp_path / "right.png"))
+    np.testing.assert_array_equal(np.isfinite(d), np.isfinite(api))
+    np.testing.assert_array_equal(d[np.isfinite(d)], api[np.isfinite(api)])
 
 
 def test_missing_file_is_one_clear_error(tmp_path, capsys):

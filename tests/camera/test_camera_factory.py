@@ -10,11 +10,16 @@ from hrstereo.errors import CameraError, ConfigError
 
 class TestMakeCamera:
     def test_each_backend(self, tmp_path):
-        assert isinstance(make_camera({"backend": "pylon", "serial": "123"}), PylonCamera)
-        assert isinstance(make_camera({"backend": "harvesters", "index": 1}), HarvestersCamera)
-        assert isinstance(make_camera({"backend": "opencv", "device": 0}), OpenCVCamera)
+        # each table's keys reach the backend's own attributes, not only its class
+        cam = make_camera({"backend": "pylon", "serial": "123", "nodes": {"Width": 64}})
+        assert isinstance(cam, PylonCamera) and cam.serial == "123" and cam.nodes == {"Width": 64}
+        cam = make_camera({"backend": "harvesters", "index": 1})
+        assert isinstance(cam, HarvestersCamera) and cam.index == 1 and cam.serial is None
+        cam = make_camera({"backend": "opencv", "device": 2, "width": 640})
+        assert isinstance(cam, OpenCVCamera) and cam.device == 2 and cam.width == 640
         cam = make_camera({"backend": "replay", "path": str(tmp_path)}, side="right")
-        assert isinstance(cam, ReplayCamera) and cam.side == "right"
+        assert isinstance(cam, ReplayCamera) and cam.side == "right" and \
+            str(cam.path) == str(tmp_path)
 
     def test_serial_written_as_a_number(self):
         assert make_camera({"backend": "pylon", "serial": 40000001}).serial == "40000001"

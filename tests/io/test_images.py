@@ -25,12 +25,20 @@ class TestReadImage:
         np.testing.assert_array_equal(img, g)
 
     def test_jpeg(self, tmp_path):
-        cv2.imwrite(str(tmp_path / "a.jpg"), np.full((8, 8, 3), 128, np.uint8))
-        assert read_image(tmp_path / "a.jpg").shape == (8, 8, 3)
+        # flat colour blocks survive JPEG within a few levels; red must come out first (RGB)
+        bgr = np.zeros((16, 16, 3), np.uint8)
+        bgr[..., 2] = 200  # red in OpenCV order
+        cv2.imwrite(str(tmp_path / "a.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        img = read_image(tmp_path / "a.jpg")
+        assert img.shape == (16, 16, 3) and img.dtype == np.uint8
+        assert np.abs(img[..., 0].astype(int) - 200).max() <= 3 and img[..., 2].max() <= 3
 
     def test_real_middlebury(self, shared_data):
-        img = read_image(shared_data / "MiddEval3/trainingQ/Teddy/im0.png")
+        # against OpenCV's own reader, flipped to RGB by indexing (not by the code under test)
+        path = shared_data / "MiddEval3/trainingQ/Teddy/im0.png"
+        img = read_image(path)
         assert img.shape == (375, 450, 3) and img.dtype == np.uint8
+        np.testing.assert_array_equal(img, cv2.imread(str(path))[..., ::-1])
 
     @pytest.mark.parametrize("content", [None, b"not an image"])
     def test_error_unreadable(self, tmp_path, content):

@@ -55,7 +55,12 @@ class TestOcclusionProposal:
         assert not occ[:, x - y[0] >= -0.5].any()
 
     def test_float64_accepted(self):
-        assert occlusion_proposal(np.zeros((3, 5))).shape == (3, 5)
+        # the same step edge as float32 and float64: the same occluded columns
+        y = np.where(np.arange(30) < 15, 4.0, 10.0)[None].repeat(3, 0)
+        occ32 = occlusion_proposal(y.astype(np.float32))
+        occ64 = occlusion_proposal(y)
+        assert occ32.any() and occ64.dtype == occ32.dtype
+        np.testing.assert_array_equal(occ64, occ32)
 
     def test_error_ndim(self):
         with pytest.raises(ValueError, match=r"\(H, W\)"):

@@ -24,11 +24,21 @@ def test_steps_lower_the_loss(tmp_path):
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
-    assert losses[-1] < losses[0]
+    # measured: 153 -> 6.8, falling at every step; a broken gradient (a detached output, the
+    # loss's sign, a frozen parameter group) stalls or reverses it
+    assert all(b < a for a, b in zip(losses, losses[1:])), losses
+    assert losses[-1] < 0.1 * losses[0], losses
     path = tmp_path / "last.pt"
     save_checkpoint(path, model, opt, None, 8, {"data": "synth"})
     state = load_checkpoint(path)
     assert state["iteration"] == 8 and state["config"] == "small"
+    from psmnu.export import load_trained
+    loaded, _ = load_trained(path)
+    model.eval()
+    with torch.no_grad():  # the checkpoint holds these weights, not fresh ones
+        want, got = model(left, right), loaded(left, right)
+    for a, b in zip(want, got):
+        torch.testing.assert_close(b, a)
 
 
     from psmnu.export import load_trained
