@@ -186,9 +186,27 @@ def test_median_and_speckle_filter_as_opencv():
     assert np.isnan(out[11:13, 11:13]).all()
     assert (out[32:48, 32:68] == 45).all()
     assert out[5, 60] == 30
-    want = cv2.medianBlur(fixed, 3)
-    cv2.filterSpeckles(want, -16, 20, 32)
-    np.testing.assert_array_equal(np.nan_to_num(out, nan=-1), np.where(want == -16, -1, want / 16))
+    # an independent oracle on a random piecewise-constant map: scipy's median (edges
+    # replicated) and its 4-connected labelling, where a region of at most 20 pixels whose
+    # neighbours all differ by more than speckle_range is a speckle
+    from scipy import ndimage
+    rng = np.random.default_rng(5)
+    levels = rng.choice(np.arange(0, 60, 4), size=(10, 14))  # regions 4 px apart (> range 2)
+    blocks = np.kron(levels, np.ones((6, 6), int))[:60, :80]  # 36 px: kept unless broken up
+    blocks[20:23, 30:33] = 100  # a 9-pixel speckle
+    noise = rng.random(blocks.shape) < 0.08  # pixels of other levels, also 4 px apart
+    fixed = np.where(noise, 4 * rng.integers(0, 15, blocks.shape), blocks).astype(np.int16) * 16
+    out = m._postfilter(fixed.copy())
+    med = ndimage.median_filter(fixed, size=3, mode="nearest")
+    want = med.astype(np.float32) / 16
+    for v in np.unique(med):
+        labels, n = ndimage.label(med == v)
+        counts = np.bincount(labels.ravel())
+        small = np.isin(labels, np.nonzero(counts <= 20)[0]) & (labels > 0)
+        want[small] = np.nan
+    assert 0.05 < np.isnan(want).mean() < 0.6  # the oracle removed some speckles, not all
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+    np.testing.assert_array_equal(out[~np.isnan(out)], want[~np.isnan(want)])
 
 
 def test_every_column_is_matched():

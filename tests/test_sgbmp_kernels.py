@@ -127,43 +127,59 @@ def test_kernels_run_on_all_cores():
         S.set_num_threads(S._default_threads())
 
 
-def _ranges_reference(y, sigma, lambda_b, max_band, dmin, dmax):
-    h, w = y.shape
-    full = ~(np.isfinite(y) & np.isfinite(sigma))
-    yc = np.where(full, 0, y).astype(np.float64)
-    half = lambda_b * np.where(full, 0, sigma).astype(np.float64)
-    lo = np.floor(yc - half).astype(np.int64)
-    hi = np.ceil(yc + half).astype(np.int64) + 1
-    wide = (hi - lo) > max_band
-    centre = np.round(yc).astype(np.int64) - max_band // 2
-    lo = np.where(wide, centre, lo)
-    hi = np.where(wide, centre + max_band, hi)
-    lo = np.where(full, dmin, np.clip(lo, dmin, dmax))
-    hi = np.where(full, dmax, np.clip(hi, dmin, dmax))
-    xs = np.arange(w)[None, :]
-    lo = np.maximum(lo, xs - w + 1)
-    hi = np.maximum(np.minimum(hi, xs + 1), lo)
-    return lo, hi
-
-
-def test_band_ranges_follow_the_rules():
-    rng = np.random.default_rng(3)
-    h, w = 7, 60
-    y = rng.uniform(-5, 70, (h, w)).astype(np.float32)
-    sigma = rng.uniform(0, 8, (h, w)).astype(np.float32)
-    y[0, :5] = np.nan
-    sigma[1, 3] = np.inf
-    sigma[2, 10:20] = 40.0  # wider than max_band: centred on y
+def test_band_ranges_hand_values():
+    # y +- 3 sigma, floor and ceil, [lo, hi) with hi one past; a band wider than max_band is
+    # max_band wide around round(y); no guide: the full range; then [dmin, dmax] and the
+    # right image's columns (x - w + 1 <= d <= x). min_disparity -2, 50 disparities: d < 48.
+    h, w = 1, 200
+    cases = {  # x: (y, sigma, lo, hi)
+        150: (10.0, 1.0, 7, 14),
+        151: (10.5, 0.5, 9, 13),
+        152: (10.0, 40.0, -2, 22),      # wide: round(10) - 12 .. + 12
+        153: (np.nan, 1.0, -2, 48),     # no guide here: the full range
+        154: (20.0, np.inf, -2, 48),
+        155: (45.0, 2.0, 39, 48),       # ceil(51) + 1 = 52, clipped to the range
+        156: (-3.0, 0.1, -2, -1),       # floor(-3.3) = -4, clipped up to dmin; hi = ceil(-2.7) + 1
+        5: (10.0, 1.0, 7, 7),           # beyond the column (d <= 5): empty
+        6: (4.0, 1.0, 1, 7),            # hi = ceil(7) + 1 = 8, cut to x + 1 = 7
+        199: (-1.0, 0.2, 0, 1),         # the last column: d >= 0
+    }
+    y = np.full((h, w), 20.0, np.float32)
+    sigma = np.full((h, w), 1.0, np.float32)
+    for x, (yy, ss, _, _) in cases.items():
+        y[0, x], sigma[0, x] = yy, ss
     m = S.SGBMP(min_disparity=-2, num_disparities=50, max_band=24)
     lo, hi = m.ranges(h, w, y, sigma)
-    want_lo, want_hi = _ranges_reference(y, sigma, 3.0, 24, -2, 48)
-    np.testing.assert_array_equal(lo, want_lo)
-    np.testing.assert_array_equal(hi, want_hi)
-    assert (hi - lo).max() <= 50
-    assert (hi[2, 10:20] - lo[2, 10:20]).max() <= 24
+    got = {x: (int(lo[0, x]), int(hi[0, x])) for x in cases}
+    assert got == {x: (c[2], c[3]) for x, c in cases.items()}
+
+
+def test_band_ranges_properties():
+    rng = np.random.default_rng(3)
+    h, w = 7, 300
+    y = rng.uniform(-5, 70, (h, w)).astype(np.float32)
+    sigma = rng.uniform(0, 8, (h, w)).astype(np.float32)
+    m = S.SGBMP(min_disparity=-2, num_disparities=50, max_band=24)
+    lo, hi = m.ranges(h, w, y, sigma)
+    xs = np.arange(w)[None, :].repeat(h, 0)
+    nonempty = hi > lo
+    assert (hi >= lo).all() and (hi - lo).max() <= 24
+    assert (lo[nonempty] >= np.maximum(-2, xs - w + 1)[nonempty]).all()
+    assert (hi[nonempty] <= np.minimum(48, xs + 1)[nonempty]).all()
+    # the guide's own disparity is searched wherever the image and the range allow it
+    d = np.round(y).astype(int)
+    reach = (d >= -2) & (d < 48) & (d <= xs) & (d >= xs - w + 1)
+    assert ((lo <= d) & (d < hi))[reach].all()
+    # a wider sigma never searches less (below the max_band cap)
+    lo2, hi2 = m.ranges(h, w, y, sigma * 1.5)
+    half = 3 * 1.5 * sigma.astype(np.float64)
+    uncapped = np.ceil(y + half) + 1 - np.floor(y - half) <= 24  # before the range clips it
+    assert uncapped.mean() > 0.3
+    assert ((lo2 <= lo) & (hi2 >= hi))[uncapped & nonempty].all()
+    # no guide: the full range, clipped by the columns only
     full_lo, full_hi = m.ranges(h, w)
-    np.testing.assert_array_equal(lo[0, :5], full_lo[0, :5])
-    np.testing.assert_array_equal(hi[0, :5], full_hi[0, :5])
+    np.testing.assert_array_equal(full_lo, np.maximum(-2, xs - w + 1))
+    np.testing.assert_array_equal(full_hi, np.maximum(np.minimum(48, xs + 1), full_lo))
 
 
 def test_dilate_ranges_is_the_window_hull():

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -54,11 +55,19 @@ class TestMiddlebury:
         scene = shared_data / "MiddEval3/trainingQ/Teddy"
         c = read_middlebury_calib(scene / "calib.txt")
         d = read_pfm(scene / "disp0GT.pfm")
-        y, x = 200, 225
-        assert np.isfinite(d[y, x])
-        expected = c.baseline * c.f / (d[y, x] + c.doffs)
-        assert c.depth(d)[y, x] == pytest.approx(expected, rel=1e-6)
         assert d.shape == (c.height, c.width)
+        # an independent oracle: triangulate the left pixel and its match in the right view
+        # (x - d) with the two cameras' projection matrices, as the calibration file gives them
+        K0 = np.array([[c.f, 0, c.cx0], [0, c.f, c.cy], [0, 0, 1]])
+        K1 = np.array([[c.f, 0, c.cx1], [0, c.f, c.cy], [0, 0, 1]])
+        P0 = K0 @ np.hstack([np.eye(3), np.zeros((3, 1))])
+        P1 = K1 @ np.hstack([np.eye(3), [[-c.baseline], [0], [0]]])
+        z = c.depth(d)
+        for y, x in ((200, 225), (50, 400), (300, 100)):
+            assert np.isfinite(d[y, x])
+            X = cv2.triangulatePoints(P0, P1, np.array([[x], [y]], float),
+                                      np.array([[x - d[y, x]], [y]], float))
+            assert z[y, x] == pytest.approx(X[2, 0] / X[3, 0], rel=1e-5)
 
     def test_all_training_scenes(self, shared_data):
         files = sorted((shared_data / "MiddEval3/trainingQ").glob("*/calib.txt"))
