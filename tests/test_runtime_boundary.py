@@ -30,6 +30,7 @@ def test_importing_every_runtime_module_loads_no_torch():
 
 #: each part of the runtime may import only the parts of a lower rank (docs: DESIGN's layout)
 _RANK = {"errors": 0, "log": 0, "__init__": 0, "_sgbmp": 0, "_filters": 0, "_confidence": 0,
+         "checks": 0.5,
          "io": 1, "sgbmp": 1, "synthetic": 1,
          "camera": 2, "trigger": 2, "guidance": 2,
          "pipeline": 3,

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from . import _filters, _sgbmp
+from .checks import check_int
 
 _log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ def _default_threads():
 def set_num_threads(n: int) -> None:
     """Set how many threads the kernels use (SGBMP's, the pipeline's filters and the confidence;
     default: OMP_NUM_THREADS or all usable cores)."""
-    _check_int("n", n, 1, 1024)
+    check_int("n", n, 1, 1024)
     _sgbmp.set_num_threads(int(n))
     _filters.set_num_threads(int(n))
 
@@ -128,23 +129,23 @@ class SGBMP:
     max_band: int = 128
 
     def __post_init__(self):
-        _check_int("num_disparities", self.num_disparities, 1, 4096)
-        _check_int("min_disparity", self.min_disparity, -4096, 4096)
-        _check_int("block_size", self.block_size, 1, 31)
+        check_int("num_disparities", self.num_disparities, 1, 4096)
+        check_int("min_disparity", self.min_disparity, -4096, 4096)
+        check_int("block_size", self.block_size, 1, 31)
         if self.block_size % 2 == 0:
             raise ValueError(f"block_size must be odd, got {self.block_size}")
-        _check_int("P1", self.P1, 0, 1 << 20)
-        _check_int("P2", self.P2, 0, 1 << 20)
+        check_int("P1", self.P1, 0, 1 << 20)
+        check_int("P2", self.P2, 0, 1 << 20)
         if self.P2 < self.P1:
             raise ValueError(f"P2 must be >= P1, got P1={self.P1}, P2={self.P2}")
-        _check_int("pre_filter_cap", self.pre_filter_cap, 1, 63)
-        _check_int("uniqueness_ratio", self.uniqueness_ratio, 0, 99)
-        _check_int("disp12_max_diff", self.disp12_max_diff, -1, 1 << 14)
-        _check_int("speckle_window_size", self.speckle_window_size, 0, 1 << 24)
-        _check_int("speckle_range", self.speckle_range, 0, 1 << 10)
+        check_int("pre_filter_cap", self.pre_filter_cap, 1, 63)
+        check_int("uniqueness_ratio", self.uniqueness_ratio, 0, 99)
+        check_int("disp12_max_diff", self.disp12_max_diff, -1, 1 << 14)
+        check_int("speckle_window_size", self.speckle_window_size, 0, 1 << 24)
+        check_int("speckle_range", self.speckle_range, 0, 1 << 10)
         if self.paths not in (4, 8):
             raise ValueError(f"paths must be 4 or 8, got {self.paths!r}")
-        _check_int("max_band", self.max_band, 3, 4096)
+        check_int("max_band", self.max_band, 3, 4096)
         for name in ("lambda_b", "lambda_s", "lambda_d", "cost_scale"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
@@ -284,11 +285,6 @@ class SGBMP:
         return out
 
 
-def _check_int(name, value, lo, hi):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value}")
 
 
 def as_8bit(left, right):

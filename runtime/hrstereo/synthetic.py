@@ -18,11 +18,12 @@ Used by the tests, the benchmarks, the demo and (with ``style="flying"``) traini
 from __future__ import annotations
 
 import logging
-import numbers
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+from .checks import check_int
 
 _log = logging.getLogger(__name__)
 
@@ -78,12 +79,6 @@ class _Surface:
     texture: np.ndarray = None  # (h, w, 3) uint8, same grid as mask
 
 
-def _check_int(name, value, lo, hi):
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} must be between {lo} and {hi}, got {value}")
-    return int(value)
 
 
 def _check_textures(textures):
@@ -377,10 +372,10 @@ def make_scene(height=752, width=1028, *, seed=0, min_disparity=None, max_dispar
     >>> s.left.shape, s.disparity.dtype
     ((96, 128, 3), dtype('float32'))
     """
-    height = _check_int("height", height, _MIN_SIZE, _MAX_SIZE)
-    width = _check_int("width", width, _MIN_SIZE, _MAX_SIZE)
-    seed = _check_int("seed", seed, 0, 2**63 - 1)
-    n_objects = _check_int("n_objects", n_objects, 0, 1000)
+    height = check_int("height", height, _MIN_SIZE, _MAX_SIZE)
+    width = check_int("width", width, _MIN_SIZE, _MAX_SIZE)
+    seed = check_int("seed", seed, 0, 2**63 - 1)
+    n_objects = check_int("n_objects", n_objects, 0, 1000)
     if style not in _STYLES:
         raise ValueError(f"style must be one of {_STYLES}, got {style!r}")
     textures = _check_textures(textures)

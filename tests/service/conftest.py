@@ -1,8 +1,6 @@
 """Fixtures of the service tests (helpers are in conftest_service.py)."""
-import shutil
-import subprocess
-
 import pytest
+
 
 @pytest.fixture
 def rig(tmp_path, pylon_serials):

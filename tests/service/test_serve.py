@@ -1,7 +1,6 @@
 """`hrstereo serve` as a real process: the pty trigger board drives the emulated pylon cameras,
 sd_notify reaches a fake NOTIFY_SOCKET, depth maps appear, SIGTERM exits 0, kill -9 loses
 nothing that was acknowledged, and a full disk stops derived products before raw capture."""
-import logging
 import json
 import re
 import signal

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import cv2
 
@@ -33,18 +32,3 @@ class StageParams:
 
     def as_dict(self):
         return dataclasses.asdict(self)
-
-
-def check_number(owner, name, value, lo=-math.inf, hi=math.inf, *, lo_open=False):
-    """Raise ConfigError unless ``value`` is a real number in [lo, hi] (or (lo, hi] if lo_open)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{owner}.{name} must be a finite number, got {value!r}")
-    if value > hi or value < lo or (lo_open and value == lo):
-        bound = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
-        raise ConfigError(f"{owner}.{name} must be in {bound}, got {value}")
-
-
-def check_choice(owner, name, value, choices):
-    if value not in choices:
-        raise ConfigError(f"{owner}.{name} must be one of {', '.join(map(repr, choices))}, "
-                          f"got {value!r}")

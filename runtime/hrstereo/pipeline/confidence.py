@@ -33,7 +33,8 @@ import numpy as np
 
 from .. import _confidence
 from ..sgbmp import get_num_threads
-from ._params import StageParams, check_number
+from ..checks import check_number
+from ._params import StageParams
 
 #: Feature names, in the order of :data:`WEIGHTS` (the last weight is the intercept).
 _BASE = ("log_curvature", "log_margin", "log_cost", "lr_0", "lr_1", "lr_none", "at_edge", "y_cut",
@@ -69,7 +70,7 @@ class ConfidenceParams(StageParams):
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
     def __post_init__(self):
-        check_number("ConfidenceParams", "min_confidence", self.min_confidence, 0, 1)
+        check_number("ConfidenceParams.min_confidence", self.min_confidence, 0, 1)
 
 
 _EVIDENCE = ("best", "best_cost", "second_cost", "curvature", "lr_diff", "lo", "hi")

@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._params import StageParams, check_number
+from ..checks import check_number
+from ._params import StageParams
 
 
 @dataclass(frozen=True)
@@ -19,7 +20,7 @@ class DepthParams(StageParams):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
             raise ValueError(f"DepthParams.max_depth must be > 0 m, got {v!r}")
         if v != float("inf"):
-            check_number("DepthParams", "max_depth", v, 0, 1e9, lo_open=True)
+            check_number("DepthParams.max_depth", v, 0, 1e9, lo_open=True)
 
 
 def depth(disparity, calib, params=DepthParams()):

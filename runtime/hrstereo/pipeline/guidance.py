@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..guidance import make_guide as _make_named_guide
-from ._params import StageParams, check_number
+from ..checks import check_number
+from ._params import StageParams
 
 
 @dataclass(frozen=True)
@@ -19,7 +20,7 @@ class GuidanceParams(StageParams):
         if self.threads is not None:
             if not isinstance(self.threads, int):
                 raise TypeError(f"GuidanceParams.threads must be an integer, got {self.threads!r}")
-            check_number("GuidanceParams", "threads", self.threads, 1, 256)
+            check_number("GuidanceParams.threads", self.threads, 1, 256)
         if self.providers is not None and (isinstance(self.providers, str) or not all(
                 isinstance(p, str) for p in self.providers)):
             raise TypeError("GuidanceParams.providers must be a tuple of provider names")

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
-from ._params import INTERPOLATION, StageParams, check_choice
+from ..checks import check_choice
+from ._params import INTERPOLATION, StageParams
 
 _log = logging.getLogger(__name__)
 
@@ -24,7 +25,7 @@ class LoadParams(StageParams):
     rectify_interpolation: str = "linear"
 
     def __post_init__(self):
-        check_choice("LoadParams", "rectify_interpolation", self.rectify_interpolation,
+        check_choice("LoadParams.rectify_interpolation", self.rectify_interpolation,
                      tuple(INTERPOLATION))
 
 

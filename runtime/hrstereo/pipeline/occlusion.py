@@ -6,7 +6,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _filters
-from ._params import StageParams, check_number
+from ..checks import check_number
+from ._params import StageParams
 
 
 @dataclass(frozen=True)
@@ -18,7 +19,7 @@ class OcclusionParams(StageParams):
     occlusion_tolerance: float = 0.5
 
     def __post_init__(self):
-        check_number("OcclusionParams", "occlusion_tolerance", self.occlusion_tolerance, 0, 1)
+        check_number("OcclusionParams.occlusion_tolerance", self.occlusion_tolerance, 0, 1)
 
 
 def occlusion_proposal(y, params=OcclusionParams()):

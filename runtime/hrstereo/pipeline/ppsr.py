@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._params import StageParams, check_number
+from ..checks import check_number
+from ._params import StageParams
 
 
 @dataclass(frozen=True)
@@ -37,10 +38,10 @@ class PPSRParams(StageParams):
     max_mean_band: float | None = 40.0
 
     def __post_init__(self):
-        check_number("PPSRParams", "occlusion_sigma", self.occlusion_sigma, 0, 1024)
-        check_number("PPSRParams", "min_sigma", self.min_sigma, 0, 1024)
+        check_number("PPSRParams.occlusion_sigma", self.occlusion_sigma, 0, 1024)
+        check_number("PPSRParams.min_sigma", self.min_sigma, 0, 1024)
         if self.max_mean_band is not None:
-            check_number("PPSRParams", "max_mean_band", self.max_mean_band, 3, 4096)
+            check_number("PPSRParams.max_mean_band", self.max_mean_band, 3, 4096)
 
 
 def ppsr_sigma(sigma, occlusion, params=PPSRParams()):

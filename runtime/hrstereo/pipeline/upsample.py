@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..guidance.base import resize_scaled
-from ._params import INTERPOLATION, StageParams, check_choice
+from ..checks import check_choice
+from ._params import INTERPOLATION, StageParams
 
 
 @dataclass(frozen=True)
@@ -14,7 +15,7 @@ class UpsampleParams(StageParams):
     upsample_interpolation: str = "linear"
 
     def __post_init__(self):
-        check_choice("UpsampleParams", "upsample_interpolation", self.upsample_interpolation,
+        check_choice("UpsampleParams.upsample_interpolation", self.upsample_interpolation,
                      tuple(INTERPOLATION))
 
 

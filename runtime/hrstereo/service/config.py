@@ -6,7 +6,6 @@ value raises one :class:`ConfigError` that names the file, the table and the key
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 import sys
 from dataclasses import dataclass, field
@@ -15,6 +14,7 @@ from pathlib import Path
 from ..camera.base import TRIGGER_ACTIVATIONS, TRIGGER_MODES
 from ..camera.factory import BACKEND_KEYS
 from ..camera.pairing import PAIRING_KEYS
+from ..checks import check_choice, check_number
 from ..errors import ConfigError, not_text
 
 if sys.version_info >= (3, 11):
@@ -55,20 +55,6 @@ def parse_size(text, where):
                       f"got {text!r}")
 
 
-def _number(where, value, lo=-math.inf, hi=math.inf, *, integer=False, lo_open=False):
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
-        raise ConfigError(f"{where} must be {'an integer' if integer else 'a number'}, "
-                          f"got {value!r}")
-    if value > hi or value < lo or (lo_open and value == lo):
-        raise ConfigError(f"{where} must be in {'(' if lo_open else '['}{lo}, {hi}], got {value}")
-
-
-def _choice(where, value, choices):
-    if value not in choices:
-        raise ConfigError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-
-
 def _kind(where, value, kind, name):
     if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
         raise ConfigError(f"{where} must be {name}, got {value!r}")
@@ -94,14 +80,14 @@ class ServiceSection:
         _kind(f"{t} data_dir", self.data_dir, str, "a folder path")
         if not self.data_dir:
             raise ConfigError(f"{t} data_dir must not be empty")
-        _number(f"{t} queue_size", self.queue_size, 1, 10_000, integer=True)
-        _choice(f"{t} queue_policy", self.queue_policy, QUEUE_POLICIES)
-        _number(f"{t} raw_queue", self.raw_queue, 1, 1000, integer=True)
-        _number(f"{t} process_nice", self.process_nice, 0, 19, integer=True)
-        _choice(f"{t} raw_format", self.raw_format, RAW_FORMATS)
-        _number(f"{t} png_compression", self.png_compression, 0, 9, integer=True)
-        _number(f"{t} stop_timeout", self.stop_timeout, 0, 3600, lo_open=True)
-        _number(f"{t} status_interval", self.status_interval, 0, 3600, lo_open=True)
+        check_number(f"{t} queue_size", self.queue_size, 1, 10_000, integer=True)
+        check_choice(f"{t} queue_policy", self.queue_policy, QUEUE_POLICIES)
+        check_number(f"{t} raw_queue", self.raw_queue, 1, 1000, integer=True)
+        check_number(f"{t} process_nice", self.process_nice, 0, 19, integer=True)
+        check_choice(f"{t} raw_format", self.raw_format, RAW_FORMATS)
+        check_number(f"{t} png_compression", self.png_compression, 0, 9, integer=True)
+        check_number(f"{t} stop_timeout", self.stop_timeout, 0, 3600, lo_open=True)
+        check_number(f"{t} status_interval", self.status_interval, 0, 3600, lo_open=True)
         _kind(f"{t} process", self.process, bool, "true or false")
 
 
@@ -115,7 +101,7 @@ class DiskSection:
     check_interval: float = 1.0
 
     def __post_init__(self):
-        _number("[disk] check_interval", self.check_interval, 0, 600, lo_open=True)
+        check_number("[disk] check_interval", self.check_interval, 0, 600, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -134,13 +120,13 @@ class TriggerSection:
     def __post_init__(self):
         t = "[trigger]"
         _kind(f"{t} port", self.port, str, "a device path or pyserial URL")
-        _number(f"{t} baudrate", self.baudrate, 300, 12_000_000, integer=True)
-        _number(f"{t} rate_hz", self.rate_hz, 0, 1000, lo_open=True)
+        check_number(f"{t} baudrate", self.baudrate, 300, 12_000_000, integer=True)
+        check_number(f"{t} rate_hz", self.rate_hz, 0, 1000, lo_open=True)
         _kind(f"{t} control", self.control, bool, "true or false")
         _kind(f"{t} software_trigger", self.software_trigger, bool, "true or false")
-        _number(f"{t} match_tolerance", self.match_tolerance, 0, 10, lo_open=True)
-        _number(f"{t} match_latency", self.match_latency, 0, 10)
-        _number(f"{t} read_timeout", self.read_timeout, 0, 10, lo_open=True)
+        check_number(f"{t} match_tolerance", self.match_tolerance, 0, 10, lo_open=True)
+        check_number(f"{t} match_latency", self.match_latency, 0, 10)
+        check_number(f"{t} read_timeout", self.read_timeout, 0, 10, lo_open=True)
 
 
 def _camera_identity(side, spec):
@@ -182,23 +168,23 @@ class CameraSection:
             spec = getattr(self, side)
             if not isinstance(spec, dict) or not spec:
                 raise ConfigError(f"[camera.{side}] is missing: give at least its backend")
-            _choice(f"[camera.{side}] backend", spec.get("backend"), BACKENDS)
+            check_choice(f"[camera.{side}] backend", spec.get("backend"), BACKENDS)
             ident[side] = _camera_identity(side, spec)
         if ident["left"] is not None and ident["left"] == ident["right"]:
             raise ConfigError(f"[camera.left] and [camera.right] name the same camera "
                               f"({ident['left'][1]} = {ident['left'][2]!r}); give each side its "
                               "own")
-        _choice(f"{t} mode", self.mode, TRIGGER_MODES)
-        _choice(f"{t} source", self.source, ("Line1", "Line2", "Line3", "Line4", "Software"))
-        _choice(f"{t} activation", self.activation, TRIGGER_ACTIVATIONS)
+        check_choice(f"{t} mode", self.mode, TRIGGER_MODES)
+        check_choice(f"{t} source", self.source, ("Line1", "Line2", "Line3", "Line4", "Software"))
+        check_choice(f"{t} activation", self.activation, TRIGGER_ACTIVATIONS)
         if self.exposure_us is not None:
-            _number(f"{t} exposure_us", self.exposure_us, 0, 10_000_000, lo_open=True)
+            check_number(f"{t} exposure_us", self.exposure_us, 0, 10_000_000, lo_open=True)
         if self.gain_db is not None:
-            _number(f"{t} gain_db", self.gain_db, 0, 100)
-        _choice(f"{t} pairing", self.pairing, PAIRING_KEYS)
-        _number(f"{t} pair_tolerance", self.pair_tolerance, 0, 10, lo_open=True)
-        _number(f"{t} pair_window", self.pair_window, 1, 1000, integer=True)
-        _number(f"{t} grab_timeout", self.grab_timeout, 0, 600, lo_open=True)
+            check_number(f"{t} gain_db", self.gain_db, 0, 100)
+        check_choice(f"{t} pairing", self.pairing, PAIRING_KEYS)
+        check_number(f"{t} pair_tolerance", self.pair_tolerance, 0, 10, lo_open=True)
+        check_number(f"{t} pair_window", self.pair_window, 1, 1000, integer=True)
+        check_number(f"{t} grab_timeout", self.grab_timeout, 0, 600, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -216,7 +202,7 @@ class PipelineSection:
         t = "[pipeline]"
         if self.guide is not None:
             from ..guidance import GUIDES
-            _choice(f"{t} guide", self.guide, GUIDES)
+            check_choice(f"{t} guide", self.guide, GUIDES)
         for key in ("model", "calibration"):
             value = getattr(self, key)
             if value is not None:
