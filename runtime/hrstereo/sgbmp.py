@@ -204,7 +204,7 @@ class SGBMP:
         return self._run(left, right, y, sigma, evidence=True)
 
     def _run(self, left, right, y, sigma, evidence):
-        left8, right8 = _check_pair(left, right)
+        left8, right8 = as_8bit(left, right)
         h, w = left8.shape[:2]
         if min(h, w) < self.block_size:
             raise ValueError(f"images of {w}x{h} are smaller than block_size={self.block_size}")
@@ -287,17 +287,11 @@ class SGBMP:
 
 
 
-def as_8bit(left, right):
-    """The pair as SGBMP matches it: validated, single-channel squeezed, 16-bit scaled to 8 bits
-    by the pair's common maximum; uint8 input is returned as it is (contiguous).
-
-    Raises TypeError or ValueError as :meth:`SGBMP.compute`.
-    """
-    return _check_pair(left, right)
-
-
-def _check_pair(left, right):
-    for name, a in (("left", left), ("right", right)):
+def check_pair(left, right, names=("left", "right")):
+    """Raise TypeError or ValueError unless ``left`` and ``right`` are images SGBMP can match:
+    (H, W), (H, W, 1) or (H, W, 3) numpy arrays of one shape and one dtype, uint8 or uint16.
+    ``names`` (file names, say) go into the messages."""
+    for name, a in zip(names, (left, right)):
         if not isinstance(a, np.ndarray):
             raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
         if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3)):
@@ -305,9 +299,19 @@ def _check_pair(left, right):
         if a.dtype not in (np.uint8, np.uint16):
             raise TypeError(f"{name} has dtype {a.dtype}; convert the image to uint8 or uint16")
     if left.shape != right.shape:
-        raise ValueError(f"left and right differ in shape: {left.shape} vs {right.shape}")
+        size = lambda a: f"{a.shape[1]}x{a.shape[0]}" + (f"x{a.shape[2]}" if a.ndim == 3 else "")  # noqa: E731
+        raise ValueError(f"left and right differ in shape: {names[0]} is {size(left)} but "
+                         f"{names[1]} is {size(right)}")
     if left.dtype != right.dtype:
-        raise TypeError(f"left and right differ in dtype: {left.dtype} vs {right.dtype}")
+        raise TypeError(f"left and right differ in dtype: {names[0]} is {left.dtype} but "
+                        f"{names[1]} is {right.dtype}")
+
+
+def as_8bit(left, right):
+    """The pair as SGBMP matches it: validated (:func:`check_pair`), single-channel squeezed,
+    16-bit scaled to 8 bits by the pair's common maximum; uint8 input is returned as it is
+    (contiguous)."""
+    check_pair(left, right)
     if left.ndim == 3 and left.shape[2] == 1:
         left, right = left[..., 0], right[..., 0]
     if left.dtype == np.uint16:

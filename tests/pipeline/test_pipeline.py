@@ -149,7 +149,7 @@ class TestLoad:
         with pytest.raises(ValueError, match=r"l\.png is 8x8 but .*r\.png is 9x8"):
             load_pair(tmp_path / "l.png", tmp_path / "r.png")
         cv2.imwrite(str(tmp_path / "r16.png"), np.zeros((8, 8), np.uint16))
-        with pytest.raises(ValueError, match="uint8 but .* uint16"):
+        with pytest.raises(TypeError, match="uint8 but .* uint16"):
             load_pair(tmp_path / "l.png", tmp_path / "r16.png")
 
     def test_error_wrong_calibration(self, tmp_path):

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
 from ..checks import check_choice
+from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
+from ..sgbmp import check_pair
 from ._params import INTERPOLATION, StageParams
 
 _log = logging.getLogger(__name__)
@@ -64,22 +65,6 @@ def read_calibration(path):
         return Calibration.from_q(read_q_matrix(path)), None
     except ValueError as e:
         raise ValueError(f"{path}: not a calib.txt, Q matrix or OpenCV YAML calibration: {e}") from e
-
-
-def check_pair(left, right, names=("left", "right")):
-    """Raise ValueError unless ``left`` and ``right`` are images of one shape and dtype."""
-    for name, img in zip(names, (left, right)):
-        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or \
-                (img.ndim == 3 and img.shape[2] != 3):
-            raise ValueError(f"{name} must be an (H, W) or (H, W, 3) image array")
-        if img.dtype not in (np.uint8, np.uint16):
-            raise TypeError(f"{name} has dtype {img.dtype}; convert the image to uint8 or uint16")
-    if left.shape != right.shape:
-        raise ValueError(f"{names[0]} is {left.shape[1]}x{left.shape[0]}"
-                         f"{'x3' if left.ndim == 3 else ''} but {names[1]} is "
-                         f"{right.shape[1]}x{right.shape[0]}{'x3' if right.ndim == 3 else ''}")
-    if left.dtype != right.dtype:
-        raise ValueError(f"{names[0]} is {left.dtype} but {names[1]} is {right.dtype}")
 
 
 def check_calibration(calib, shape):

@@ -11,12 +11,12 @@ import numpy as np
 
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
-from ..sgbmp import SGBMP, as_8bit
+from ..sgbmp import SGBMP, as_8bit, check_pair
 from .confidence import ConfidenceParams, apply_threshold, confidence
 from .depth import DepthParams, depth
 from .guidance import GuidanceParams, guidance, make_guide
 from .guided_filter import GuidedFilterParams, guided_filter
-from .load import LoadParams, check_calibration, check_pair
+from .load import LoadParams, check_calibration
 from .occlusion import OcclusionParams, occlusion_proposal
 from .ppsr import PPSRParams, band_cap, num_disparities, ppsr_sigma
 from .upsample import UpsampleParams, upsample
