@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ModelError
-from .eval.figures import write_png as write_rgb_png
+from .eval.figures import write_rgb_png
 from .eval.metrics import disparity_metrics
 from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
 from .io import Calibration, atomic_write, write_pfm, write_ply

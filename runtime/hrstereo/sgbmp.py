@@ -316,10 +316,19 @@ def as_8bit(left, right):
         left, right = left[..., 0], right[..., 0]
     if left.dtype == np.uint16:
         # One common scale keeps the photometric relation between the views.
-        top = max(int(left.max()), int(right.max()), 1)
-        left = (left.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)
-        right = (right.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)
+        top = max(int(left.max()), int(right.max()))
+        left, right = scale_to_8bit(left, top), scale_to_8bit(right, top)
     return np.ascontiguousarray(left), np.ascontiguousarray(right)
+
+
+def multiple_of_16(n):
+    """``n`` rounded up to a multiple of 16, as OpenCV's SGBM needs ``numDisparities``."""
+    return -(-int(np.ceil(n)) // 16) * 16
+
+
+def scale_to_8bit(image, top):
+    """A 16-bit ``image`` as uint8, ``top`` (its maximum, or a pair's) mapped to 255, rounded."""
+    return (image.astype(np.float32) * (255.0 / max(int(top), 1)) + 0.5).astype(np.uint8)
 
 
 def _check_guide(y, sigma, shape):

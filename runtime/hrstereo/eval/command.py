@@ -69,7 +69,7 @@ def main(args):
     from tqdm import tqdm
 
     from .datasets import open_cases
-    from .figures import GridFigure, write_png
+    from .figures import GridFigure, write_rgb_png
     from .report import FILES, write_report
     from .confidence_report import ConfidenceSummary
     from .runner import evaluate
@@ -89,7 +89,7 @@ def main(args):
             notes = {r["method"]: f"{r['method']} b1 {r['bad1']:.1f} inv {r['invalid']:.1f}"
                      for r in case_rows if r["mask"] == "all"}
             disparities = {n: p.disparity for n, p in predictions.items()}
-            write_png(out / "figures" / f"{case.name}.png",
+            write_rgb_png(out / "figures" / f"{case.name}.png",
                       grid.row(case.name, case.left, case.gt, disparities, notes))
             confidence.add(case, predictions, case_rows)
 
@@ -104,7 +104,7 @@ def main(args):
         rows = evaluate(source, built, progress=bar, warmup=not args.no_warmup, on_case=draw,
                         on_error=failed)
         if rows:
-            write_png(out / FILES["grid"], grid.image())
+            write_rgb_png(out / FILES["grid"], grid.image())
         curves = confidence.write(out)
     realworld = []
     if args.realworld:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .figures import write_png
+from .figures import write_rgb_png
 from .sparsification import (auc, curve_of, matched_errors, mean_curve, plot_curves,
                              plot_reliability, reliability)
 
@@ -68,11 +68,11 @@ class ConfidenceSummary:
                 marks[name] = tuple(float(np.mean([p[i] for p in pts])) for i in range(3))
         rows = [("mean", mean, marks)] + [(case, c, self.markers[case])
                                            for case, c in self.curves.items()]
-        write_png(out / FIGURES["sparsification"], plot_curves(rows))
+        write_rgb_png(out / FIGURES["sparsification"], plot_curves(rows))
         bins = {m: reliability(np.concatenate(c), np.concatenate(o))
                 for m, (c, o) in self.pixels.items()}
         panels = [plot_reliability(b, m) for m, b in bins.items()]
-        write_png(out / FIGURES["reliability"], np.concatenate(panels, axis=1))
+        write_rgb_png(out / FIGURES["reliability"], np.concatenate(panels, axis=1))
 
         def areas(c):
             return {"auc_avgErr": auc(c["avgErr"]), "auc_bad2": auc(c["bad2"]),

@@ -15,7 +15,7 @@ import numpy as np
 from ..io.images import write_png as write_bgr_png
 
 __all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_disparity", "colour_error", "fit_width",
-           "label_tile", "write_png"]
+           "label_tile", "write_rgb_png"]
 
 #: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
 ERROR_TOP = 4.0
@@ -146,6 +146,6 @@ class GridFigure:
         return np.concatenate(parts[:-1], axis=0)
 
 
-def write_png(path, rgb):
+def write_rgb_png(path, rgb):
     """Write an RGB uint8 image as PNG, atomically."""
     write_bgr_png(path, np.ascontiguousarray(rgb[..., ::-1]))

@@ -150,8 +150,8 @@ def _psmnu_guide(model, threads):
 
 @functools.lru_cache(maxsize=4)
 def _cached_guide(model, threads):
-    from ..pipeline import GuidanceParams, make_guide
-    return make_guide(model, GuidanceParams(threads=threads))
+    from ..pipeline import GuidanceParams, guide_from_params
+    return guide_from_params("psmnu", GuidanceParams(threads=threads), model=model)
 
 
 def make_pipeline(model=None, threads=None, guide=None, **params):

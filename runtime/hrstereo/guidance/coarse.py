@@ -49,7 +49,7 @@ import logging
 import cv2
 import numpy as np
 
-from ..sgbmp import SGBMP
+from ..sgbmp import SGBMP, multiple_of_16
 from .base import LowResGuide
 
 _log = logging.getLogger(__name__)
@@ -184,7 +184,7 @@ class CoarseGuide:
         num = self.num_disparities or default_num_disparities(width)
         f = self.factor or coarse_factor(width, num)
         w, h = max(8, round(width / f)), max(8, round(height / f))
-        return f, h, w, -(-int(np.ceil(num * w / width)) // 16) * 16
+        return f, h, w, multiple_of_16(num * w / width)
 
     def predict_with_evidence(self, left, right):
         """:meth:`predict` plus the evidence features (for calibration)."""

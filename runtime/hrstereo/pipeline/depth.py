@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..checks import check_number
+from ..sgbmp import scale_to_8bit
 from ._params import StageParams
 
 
@@ -68,6 +69,6 @@ def point_cloud(z, calib, image=None):
     if image is not None:
         c = image[rows, cols]
         if image.dtype == np.uint16:
-            c = (c.astype(np.float32) * (255.0 / max(int(image.max()), 1)) + 0.5).astype(np.uint8)
+            c = scale_to_8bit(c, image.max())
         colors = np.repeat(c[:, None], 3, 1) if c.ndim == 1 else np.ascontiguousarray(c)
     return points, colors

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..guidance import make_guide as _make_named_guide
+from ..guidance import make_guide
 from ..checks import check_number
 from ._params import StageParams
 
@@ -26,12 +26,13 @@ class GuidanceParams(StageParams):
             raise TypeError("GuidanceParams.providers must be a tuple of provider names")
 
 
-def make_guide(model=None, params=GuidanceParams(), name="psmnu", num_disparities=None,
-               lambda_b=None):
-    """The guide called ``name`` ("psmnu", "coarse" or "fused"; PSMNU from ``model``, the
-    built-in one when None; ``lambda_b``: the matcher's, for "fused"). Raises ModelError, or
-    ValueError for an unknown name."""
-    return _make_named_guide(name, model=model, threads=params.threads,
+def guide_from_params(name, params=GuidanceParams(), *, model=None, num_disparities=None,
+                      lambda_b=None):
+    """:func:`hrstereo.guidance.make_guide` with this stage's parameters (threads, providers):
+    the guide called ``name`` ("psmnu", "coarse" or "fused"; PSMNU from ``model``, the built-in
+    one when None; ``lambda_b``: the matcher's, for "fused"). Raises ModelError, or ValueError
+    for an unknown name."""
+    return make_guide(name, model=model, threads=params.threads,
                              providers=None if params.providers is None else tuple(params.providers),
                              num_disparities=num_disparities, lambda_b=lambda_b)
 

@@ -14,7 +14,7 @@ from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
 from ..sgbmp import SGBMP, as_8bit, check_pair
 from .confidence import ConfidenceParams, apply_threshold, confidence
 from .depth import DepthParams, depth
-from .guidance import GuidanceParams, guidance, make_guide
+from .guidance import GuidanceParams, guidance, guide_from_params
 from .guided_filter import GuidedFilterParams, guided_filter
 from .load import LoadParams, check_calibration
 from .occlusion import OcclusionParams, occlusion_proposal
@@ -124,9 +124,9 @@ class Pipeline:
         if guide is None:
             guide = "psmnu" if model is not None else DEFAULT_GUIDE
         if isinstance(guide, str):
-            build = lambda name: make_guide(model, self.params["guidance"], name,  # noqa: E731
-                                            matcher.get("num_disparities"),
-                                            matcher.get("lambda_b"))
+            build = lambda name: guide_from_params(  # noqa: E731
+                name, self.params["guidance"], model=model,
+                num_disparities=matcher.get("num_disparities"), lambda_b=matcher.get("lambda_b"))
             try:
                 guide = build(guide)
             except ValueError as e:

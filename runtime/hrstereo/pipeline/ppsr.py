@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..checks import check_number
+from ..sgbmp import multiple_of_16
 from ._params import StageParams
 
 
@@ -73,7 +74,7 @@ def ppsr_sigma(sigma, occlusion, params=PPSRParams()):
 def num_disparities(max_disparity, min_disparity=0):
     """Smallest multiple of 16 that covers ``[min_disparity, max_disparity]`` (16..4096)."""
     span = max(16.0, float(max_disparity) - min_disparity + 1)
-    return int(min(4096, -(-int(np.ceil(span)) // 16) * 16))
+    return int(min(4096, multiple_of_16(span)))
 
 
 def band_cap(widths, max_mean_band, max_band):
