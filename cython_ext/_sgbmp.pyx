@@ -89,6 +89,28 @@ cdef inline int _clamp(int v, int a, int b) noexcept nogil:
     return a if v < a else (b if v > b else v)
 
 
+cdef inline int _argmin(const float* a, int n) noexcept nogil:
+    # first index of the lowest value, as OpenCV's winner-take-all breaks ties (the caller
+    # reads a[best] itself: a value written through a pointer would be shared by the threads)
+    cdef int i, best = 0
+    cdef float m = a[0]
+    for i in range(1, n):
+        if a[i] < m:
+            m = a[i]
+            best = i
+    return best
+
+
+cdef inline void _right_winner(float* d2cost, int32_t* d2, int W, int x, int d,
+                               float cost) noexcept nogil:
+    # the right view's winner at x - d, taken along the left pixels' diagonals (OpenCV's
+    # disp2 from the left costs): the cheapest left pixel that lands on it
+    cdef int xr = x - d
+    if 0 <= xr < W and d2cost[xr] > cost:
+        d2cost[xr] = cost
+        d2[xr] = d
+
+
 cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, int W,
                           const int32_t* lo, const int32_t* hi, const int32_t* roff,
                           int P, int Wp, uint8_t* rv, uint8_t* rv0, uint8_t* rv1,
@@ -363,6 +385,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int y, x, n, i, best, lo_p, d, xr, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, ratio, e, minS, sm, sc, spv, denom
+    cdef float minF
     cdef float *Sw
     cdef float *d2cost
     cdef int32_t *d2
@@ -405,12 +428,9 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]
-                best = 0
-                minS = Sw[0]
-                for i in range(1, n):
-                    if Sw[i] < minS:
-                        minS = Sw[i]
-                        best = i
+                best = _argmin(Sw, n)
+                minF = Sw[best]
+                minS = minF
                 if uniqueness_ratio > 0:
                     d = 0
                     for i in range(n):
@@ -419,10 +439,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                             break
                     if d:
                         continue
-                xr = x - (best + lo_p)
-                if 0 <= xr < W and d2cost[xr] > minS:
-                    d2cost[xr] = <float>minS
-                    d2[xr] = best + lo_p
+                _right_winner(d2cost, d2, W, x, best + lo_p, minF)
                 if 0 < best < n - 1:
                     sm = Sw[best - 1]
                     sc = Sw[best]
@@ -563,10 +580,17 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
     cdef int y, x, n, i, best, lo_p, xr, dr
     cdef float minS, sec, v
     cdef float *d2cost
+    cdef float *Sw
     cdef int32_t *d2
     cdef const cost_t *Sp
     cdef float nan = float("nan")
+    cdef int max_w = 1
+    for y in range(H):
+        for x in range(W):
+            if hi[y, x] - lo[y, x] > max_w:
+                max_w = hi[y, x] - lo[y, x]
     with nogil, parallel(num_threads=_num_threads):
+        Sw = <float*>malloc(max_w * sizeof(float))
         d2cost = <float*>malloc(W * sizeof(float))
         d2 = <int32_t*>malloc(W * sizeof(int32_t))
         for y in prange(H, schedule='dynamic'):
@@ -583,16 +607,14 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     continue
                 lo_p = lo[y, x]
                 Sp = &S[off[y * W + x]]
-                best = 0
-                minS = Sp[0]
-                for i in range(1, n):
-                    if Sp[i] < minS:
-                        minS = Sp[i]
-                        best = i
+                for i in range(n):
+                    Sw[i] = Sp[i]
+                best = _argmin(Sw, n)
+                minS = Sw[best]
                 sec = 3.0e38
                 for i in range(n):
-                    if (i - best > 1 or best - i > 1) and Sp[i] < sec:
-                        sec = Sp[i]
+                    if (i - best > 1 or best - i > 1) and Sw[i] < sec:
+                        sec = Sw[i]
                 best_d[y, x] = best + lo_p
                 best_cost[y, x] = minS
                 second_cost[y, x] = sec if sec < 1.0e38 else minS
@@ -601,10 +623,7 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     curvature[y, x] = v
                 else:
                     curvature[y, x] = 0
-                xr = x - (best + lo_p)
-                if 0 <= xr < W and d2cost[xr] > minS:
-                    d2cost[xr] = minS
-                    d2[xr] = best + lo_p
+                _right_winner(d2cost, d2, W, x, best + lo_p, minS)
             for x in range(W):
                 lr_diff[y, x] = nan
                 if hi[y, x] <= lo[y, x]:
@@ -615,5 +634,6 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     lr_diff[y, x] = <float>(dr if dr >= 0 else -dr)
                 else:
                     lr_diff[y, x] = -1
+        free(Sw)
         free(d2cost)
         free(d2)
