@@ -57,3 +57,94 @@ class TestHarvestersCamera:
         cti.write_bytes(b"")
         with pytest.raises(CameraError, match="no GenTL camera with serial 'X1'; found: none"):
             HarvestersCamera(serial="X1", cti=cti).open()
+
+
+# The real open / configure / grab code against a fake GenTL (fake_gentl.py), which follows the
+# harvesters 1.4 API: what the skips above leave untested without a producer.
+
+def _rig(monkeypatch, tmp_path, *images):
+    import fake_gentl
+    devices = [fake_gentl.FakeDevice(fake_gentl.DeviceInfo(f"SN{i}"), img)
+               for i, img in enumerate(images)]
+    fake_gentl.install(monkeypatch, devices)
+    cti = tmp_path / "vendor.cti"
+    cti.write_bytes(b"")
+    return devices, cti
+
+
+class TestAgainstAFakeGenTL:
+    def test_open_by_serial_configure_and_grab(self, monkeypatch, tmp_path):
+        import numpy as np
+        from hrstereo.camera import TriggerConfig
+        rng = np.random.default_rng(0)
+        bgr = rng.integers(0, 256, (24, 32, 3), dtype=np.uint8)
+        devices, cti = _rig(monkeypatch, tmp_path, np.zeros((24, 32, 3), np.uint8), bgr)
+        cam = HarvestersCamera(serial="SN1", cti=cti, nodes={"Width": 32})
+        cam.open()
+        try:
+            assert cam.name == "SN1" and devices[1].opened and not devices[0].opened
+            assert cam.image_size() == (32, 24)
+            cam.configure(TriggerConfig(mode="On", source="Software", exposure_us=5000.04,
+                                        gain_db=3.0))
+            nm = cam._ia.remote_device.node_map
+            assert (nm.TriggerMode.value, nm.TriggerSource.value) == ("On", "Software")
+            assert nm.ExposureAuto.value == "Off" and nm.ExposureTime.value == 5000.0
+            cam.software_trigger()
+            f = cam.grab(1.0)
+            # RGB8 on the wire, BGR (OpenCV order) in the frame, bit for bit
+            np.testing.assert_array_equal(f.image, bgr)
+            assert f.camera == "SN1" and f.frame_id == 1 and f.camera_time_ns == 100_000_000
+            assert f.exposure_us == 5000.0 and f.gain_db == 3.0  # what the camera took
+        finally:
+            cam.close()
+        assert not devices[1].opened
+
+    def test_index_mono12_and_a_timeout(self, monkeypatch, tmp_path):
+        import numpy as np
+        from hrstereo.camera import TriggerConfig
+        from hrstereo.errors import CameraTimeout
+        mono = (np.arange(24 * 32).reshape(24, 32) * 5 % 4096).astype(np.uint16)
+        _, cti = _rig(monkeypatch, tmp_path, mono)
+        with HarvestersCamera(index=0, cti=cti) as cam:
+            cam.configure(TriggerConfig(mode="On", source="Software"))
+            with pytest.raises(CameraTimeout, match="no frame within 0.2 s"):
+                cam.grab(0.2)
+            cam.software_trigger()
+            f = cam.grab(1.0)
+            assert f.image.dtype == np.uint16
+            np.testing.assert_array_equal(f.image, mono)
+
+    def test_an_incomplete_buffer_is_an_error_and_the_next_frame_is_kept(self, monkeypatch,
+                                                                        tmp_path):
+        import numpy as np
+        from hrstereo.camera import TriggerConfig
+        img = np.full((24, 32), 7, np.uint8)
+        devices, cti = _rig(monkeypatch, tmp_path, img)
+        with HarvestersCamera(serial="SN0", cti=cti) as cam:
+            cam.configure(TriggerConfig(mode="On", source="Software"))
+            devices[0].queued += [False, True]  # a lost transfer, then a good frame
+            with pytest.raises(CameraError, match="1 incomplete frame"):
+                cam.grab(1.0)
+            f = cam.grab(1.0)  # the good one, not lost with the error
+            assert f.frame_id == 2 and (f.image == 7).all()
+
+    def test_errors_name_what_was_found(self, monkeypatch, tmp_path):
+        import numpy as np
+        _, cti = _rig(monkeypatch, tmp_path, np.zeros((24, 32), np.uint8))
+        with pytest.raises(CameraError, match=r"no GenTL camera with serial 'SN9'; found: SN0 "
+                                              r"\(FakeVendor FakeCam\)"):
+            HarvestersCamera(serial="SN9", cti=cti).open()
+        with pytest.raises(CameraError, match="no GenTL camera at index 3"):
+            HarvestersCamera(index=3, cti=cti).open()
+        with pytest.raises(CameraError, match="has no node 'Binning'"):
+            HarvestersCamera(index=0, cti=cti, nodes={"Binning": 2}).open()
+        cam = HarvestersCamera(index=0, cti=cti, nodes={"PixelFormat": "Mono10p"})
+        cam.open()
+        try:
+            from hrstereo.camera import TriggerConfig
+            cam.configure(TriggerConfig(mode="On", source="Software"))
+            cam.software_trigger()
+            with pytest.raises(CameraError, match="pixel format Mono10p is not supported"):
+                cam.grab(1.0)
+        finally:
+            cam.close()
