@@ -137,6 +137,11 @@ class NotifyListener:
         self.sock.close()
 
 
+def _default_sighup():
+    import signal
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 class Serve:
     """``hrstereo serve --config FILE`` as a real subprocess, stderr to a file."""
 
@@ -151,9 +156,11 @@ class Serve:
             env["WATCHDOG_USEC"] = str(watchdog_usec)
         self.log_path = log_path
         self._log = open(log_path, "ab")
+        # SIGHUP at its default, as systemd starts a service: a test run under nohup would
+        # otherwise hand the service an ignored SIGHUP, which it keeps ignored by design
         self.proc = subprocess.Popen([sys.executable, "-m", "hrstereo.cli", "serve", "--config",
                                       str(config)], stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=env)
+                                     env=env, preexec_fn=_default_sighup)
 
     def log(self):
         return self.log_path.read_text()
