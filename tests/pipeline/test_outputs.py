@@ -35,6 +35,12 @@ def test_files_round_trip(tmp_path, result):
     assert np.abs(z[ok] - r.depth[ok]).max() <= 0.0005 + 1e-6  # millimetres
     zf = read_pfm(tmp_path / "depth.pfm")
     np.testing.assert_array_equal(zf[ok], r.depth[ok])
+    # on disk, read as raw floats (not through read_pfm): invalid depth is NaN (REP 117: +inf
+    # would mean "too far"), invalid disparity is Middlebury's inf
+    raw = lambda name: np.frombuffer((tmp_path / name).read_bytes()[-4 * r.depth.size:], "<f4")  # noqa: E731
+    raw_depth, raw_disp = raw("depth.pfm"), raw("disparity.pfm")
+    assert (~ok).any() and np.isnan(raw_depth).sum() == (~ok).sum()
+    assert not np.isinf(raw_depth).any() and np.isinf(raw_disp).sum() == np.isnan(r.disparity).sum()
     pts, cols = read_ply(tmp_path / "cloud.ply")
     assert len(pts) == ok.sum() and cols.dtype == np.uint8
     np.testing.assert_allclose(pts[:, 2], r.depth[ok], rtol=1e-6)
@@ -103,10 +109,10 @@ def test_a_failed_write_leaves_nothing_and_names_the_file(tmp_path, result, monk
     p, r, s = result
     real = outputs.write_pfm
 
-    def full(path, array):
+    def full(path, array, *rest):
         if path.name == "depth.pfm":
             raise OSError(errno.ENOSPC, "No space left on device")
-        real(path, array)
+        real(path, array, *rest)
     monkeypatch.setattr(outputs, "write_pfm", full)
     with pytest.raises(OSError, match=r"cannot write .*depth\.pfm: No space left on device; "
                                       r"nothing of this pair was kept"):

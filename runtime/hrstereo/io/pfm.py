@@ -58,8 +58,8 @@ def read_pfm(path):
     return np.ascontiguousarray(arr.reshape(shape)[::-1])
 
 
-def write_pfm(path, array):
-    """Write a float array as little-endian PFM, NaN stored as ``inf`` (Middlebury's unknown).
+def write_pfm(path, array, invalid=np.inf):
+    """Write a float array as little-endian PFM, NaN stored as ``invalid``.
 
     Parameters
     ----------
@@ -67,6 +67,10 @@ def write_pfm(path, array):
         Destination; written atomically.
     array : (H, W) or (H, W, 3) float ndarray
         Values, top row first.
+    invalid : float
+        What NaN becomes: ``inf`` for disparities (Middlebury's "unknown"), NaN for depth (ROS
+        REP 117: +inf is "no return, too far", so an invalid pixel stored as inf reads as free
+        space).
 
     Raises
     ------
@@ -79,7 +83,7 @@ def write_pfm(path, array):
     if not np.issubdtype(a.dtype, np.floating):
         raise ValueError(f"write_pfm needs a float array, got {a.dtype}; convert it to float32")
     a = a.astype("<f4")
-    a[np.isnan(a)] = np.inf
+    a[np.isnan(a)] = invalid
     kind = "PF" if a.ndim == 3 else "Pf"
     header = f"{kind}\n{a.shape[1]} {a.shape[0]}\n-1.0\n".encode("ascii")
     with atomic_write(path, "wb") as f:

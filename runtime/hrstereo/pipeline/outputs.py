@@ -82,7 +82,7 @@ def _write_products(out, result, left, ply, written):
         put("dense", write_pfm, dense)
     if result.depth is not None:
         put("depth_png", write_depth_png, result.depth)
-        put("depth", write_pfm, result.depth)
+        put("depth", write_pfm, result.depth, np.nan)  # NaN = invalid (REP 117), not inf
         if ply:
             pts, cols = point_cloud(result.depth, result.calibration, left)
             put("cloud", write_ply, pts, cols)
@@ -97,7 +97,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     ``valid.png`` and ``occlusion.png`` (255 = yes), ``confidence.pfm`` (every matched pixel,
     inf where none) and its preview ``confidence.png``, ``disparity_dense.pfm`` (every matched
     pixel, only when the confidence threshold removed some), and with a calibration ``depth.png``
-    (uint16 mm, 0 = invalid), ``depth.pfm`` (float32 m) and, if ``ply``, ``cloud.ply`` (valid
+    (uint16 mm, 0 = invalid), ``depth.pfm`` (float32 m, NaN = invalid) and, if ``ply``, ``cloud.ply`` (valid
     pixels, coloured from ``left``); then ``result.json``.
 
     Parameters
