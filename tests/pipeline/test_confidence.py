@@ -94,7 +94,9 @@ def test_confidence_is_computed_from_what_sgbmp_was_given(scene):
                         r.occlusion)
     matched = np.isfinite(r.disparity_dense)
     assert np.mean(before[matched] != r.confidence[matched]) > 0.1
-    again = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion)
+    floor = r.meta["disparity_floor"] if r.meta["disparity_floor"] is not None else -np.inf
+    again = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion,
+                       floor=floor)
     np.testing.assert_array_equal(again, r.confidence)
     other = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, ~r.occlusion)
     assert not np.array_equal(other, r.confidence)
@@ -236,7 +238,34 @@ def test_kernel_features_match_the_numpy_reference(scene, guided):
 def test_kernel_model_is_logistic_of_the_features(scene, guided):
     _, r = guided
     X, keep = features(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion)
-    np.testing.assert_allclose(r.confidence[keep], logistic(X), rtol=1e-5, atol=1e-6)
+    # the model, except where a rule overrides it with 0: the guide's y was never searched (the
+    # features' y_cut), or the match lies below the disparity floor
+    floor = r.meta["disparity_floor"] if r.meta["disparity_floor"] is not None else -np.inf
+    ruled = (X[:, FEATURES.index("y_cut")] > 0) | (r.disparity_dense[keep] < floor)
+    assert 0 < ruled.sum() < 0.5 * ruled.size
+    assert (r.confidence[keep][ruled] == 0).all()
+    np.testing.assert_allclose(r.confidence[keep][~ruled], logistic(X)[~ruled], rtol=1e-5,
+                               atol=1e-6)
     w = np.random.default_rng(0).normal(0, 0.3, len(FEATURES) + 1).astype(np.float32)
     mine = confidence(scene.left, r.disparity_dense, r.evidence, r.y, r.sigma, r.occlusion, w)
-    np.testing.assert_allclose(mine[keep], logistic(X, w), rtol=1e-5, atol=1e-6)
+    cut = X[:, FEATURES.index("y_cut")] > 0
+    np.testing.assert_allclose(mine[keep][~cut], logistic(X, w)[~cut], rtol=1e-5, atol=1e-6)
+
+
+def test_a_left_strip_without_match_gives_no_confident_far_points():
+    # the scene's farthest surface is at 60 px, so the leftmost 60 columns have their match
+    # off the right image. Measured with the default guide: 3124 pixels matched below
+    # 40 px (impossible), 0 of them kept at the default threshold; the depth limit derived from
+    # the rig keeps the cloud within the scene's depths
+    s = make_scene(376, 514, seed=2, min_disparity=60, max_disparity=120)
+    calib = Calibration(f=500.0, cx0=256.5, cy=187.5, cx1=256.5, baseline=0.2)
+    r = Pipeline(num_disparities=128).process(s.left, s.right, calib)
+    impossible = lambda d: np.isfinite(d) & (d < 40)  # noqa: E731
+    assert impossible(r.disparity_dense).sum() > 1000
+    assert impossible(r.disparity).sum() <= 5
+    assert np.isfinite(r.disparity[:, :60]).mean() < 0.005
+    floor = r.meta["disparity_floor"]
+    assert 20 < floor < 60  # half the guide's lower bound on this scene's range
+    assert r.meta["max_depth_m"] == pytest.approx(500 * 0.2 / floor)
+    assert np.nanmax(r.depth) <= r.meta["max_depth_m"]
+    assert np.nanmax(r.depth) < 500 * 0.2 / 50  # no point beyond the scene's farthest depth

@@ -3,8 +3,8 @@
 guidance -> up-sampling -> occlusion proposal -> guided filter -> PPSR -> SGBMP -> confidence
 -> depth
 """
-from .confidence import ConfidenceParams, apply_threshold
-from .depth import DepthParams, depth, point_cloud
+from .confidence import ConfidenceParams, apply_threshold, disparity_floor
+from .depth import DepthParams, auto_max_depth, depth, point_cloud
 from .guidance import GuidanceParams, guide_from_params
 from .guided_filter import GuidedFilterParams, guided_filter
 from .load import LoadParams, load_pair, read_calibration
@@ -16,6 +16,6 @@ from .upsample import UpsampleParams, upsample
 
 __all__ = ["ConfidenceParams", "DepthParams", "GuidanceParams", "GuidedFilterParams", "LoadParams",
            "OcclusionParams", "PPSRParams", "Pipeline", "Result", "STAGES", "UpsampleParams",
-           "apply_threshold", "depth", "guided_filter", "load_pair", "guide_from_params",
+           "apply_threshold", "auto_max_depth", "depth", "disparity_floor", "guided_filter", "load_pair", "guide_from_params",
            "occlusion_proposal", "point_cloud", "ppsr_sigma", "read_calibration", "upsample",
            "write_outputs"]

@@ -147,14 +147,45 @@ def logistic(X, weights=None):
     return (1.0 / (1.0 + np.exp(-np.clip(t, -30, 30)))).astype(np.float32)
 
 
-def confidence(left, d, evidence, y, sigma, occlusion, weights=None):
+#: Matches below this share of the guide's smallest disparity (the 1st percentile of its lower
+#: bound y - lambda_b * sigma, over the pixels it does not call occluded) are no believable
+#: matches: on the 4K demo scene (smallest true disparity 100 px) they were pixels of the left
+#: strip, whose match lies off the right image, and of occlusions, and became points kilometres
+#: away (there the guide was wrong too, and 98% were in the occlusion proposal). The guide's
+#: lower bound, not y, so that an unsure guide (wide sigma) cuts nothing; the 1st percentile, not
+#: the minimum, because the guide's own outliers reach far below the scene's range.
+FLOOR_SHARE = 0.5
+FLOOR_PERCENTILE = 1.0
+
+
+def disparity_floor(y, sigma, lambda_b, occlusion=None):
+    """The smallest believable disparity: :data:`FLOOR_SHARE` of the 1st percentile of
+    ``y - lambda_b * sigma`` outside ``occlusion``; -inf (no floor) when that is not positive."""
+    low = np.asarray(y, np.float32) - np.float32(lambda_b) * np.asarray(sigma, np.float32)
+    ok = np.isfinite(low) if occlusion is None else np.isfinite(low) & ~np.asarray(occlusion, bool)
+    if not ok.any():
+        return -np.inf
+    p = float(np.percentile(low[ok], FLOOR_PERCENTILE))
+    return FLOOR_SHARE * p if p > 0 else -np.inf
+
+
+def confidence(left, d, evidence, y, sigma, occlusion, weights=None, floor=-np.inf):
     """(H, W) float32 P(|err| <= 1 px) of each matched pixel, NaN where ``d`` is NaN.
 
     Arguments as :func:`features`; ``weights`` None: :data:`WEIGHTS`. One pass of the kernel:
-    ``logistic(features(...)[0], weights)`` without the feature matrix.
+    ``logistic(features(...)[0], weights)`` without the feature matrix; then 0 wherever the
+    guide's y (rounded) lies outside the band SGBMP searched, and where ``d < floor``
+    (:func:`disparity_floor`).
     """
-    return _run(left, d, evidence, y, sigma, occlusion, weights,
-                np.empty((0, len(FEATURES)), np.float32), np.zeros(d.shape[0], np.int64))
+    c = _run(left, d, evidence, y, sigma, occlusion, weights,
+             np.empty((0, len(FEATURES)), np.float32), np.zeros(d.shape[0], np.int64))
+    # the guide's own disparity was never searched (the image edge or the range cut the band):
+    # the true match may lie off the right image, so whatever won is no confident match
+    guess = np.round(np.asarray(y, np.float32))
+    unsearched = np.isfinite(guess) & ((guess < evidence["lo"]) | (guess >= evidence["hi"]))
+    c[unsearched & np.isfinite(c)] = 0
+    c[d < floor] = 0  # NaN compares False: unmatched pixels stay NaN
+    return c
 
 
 def apply_threshold(d, conf, min_confidence):

@@ -12,19 +12,30 @@ from ._params import StageParams
 
 @dataclass(frozen=True)
 class DepthParams(StageParams):
-    """``max_depth`` (m): depths beyond it are invalid (NaN); ``inf`` keeps every one."""
+    """``max_depth`` (m): depths beyond it are invalid (NaN); ``inf`` keeps every one; None (the
+    default) derives it from the rig and the guide (:func:`auto_max_depth`)."""
 
-    max_depth: float = float("inf")
+    max_depth: float | None = None
 
     def __post_init__(self):
         v = self.max_depth
+        if v is None:
+            return
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
             raise ValueError(f"DepthParams.max_depth must be > 0 m, got {v!r}")
         if v != float("inf"):
             check_number("DepthParams.max_depth", v, 0, 1e9, lo_open=True)
 
 
-def depth(disparity, calib, params=DepthParams()):
+def auto_max_depth(calib, floor):
+    """The default ``max_depth``: the depth ``f * B / (floor + doffs)`` of the smallest believable
+    disparity (:func:`hrstereo.pipeline.confidence.disparity_floor`, at least 1 px); inf when
+    ``floor + doffs <= 0``."""
+    denom = max(1.0, floor) + calib.doffs
+    return float(calib.f * calib.baseline / denom) if denom > 0 else float("inf")
+
+
+def depth(disparity, calib, params=DepthParams(), max_depth=None):
     """Depth ``Z = f * B / (d + doffs)`` in metres (a Q matrix gives the same f, B and doffs).
 
     Parameters
@@ -32,15 +43,19 @@ def depth(disparity, calib, params=DepthParams()):
     disparity : (H, W) float32 ndarray
         NaN where invalid.
     calib : Calibration
+    params : DepthParams
+    max_depth : float, optional
+        The limit when ``params.max_depth`` is None (:func:`auto_max_depth`); none if both are.
 
     Returns
     -------
     (H, W) float32 ndarray
-        NaN where the disparity is invalid, ``d + doffs <= 0`` or beyond ``max_depth``.
+        NaN where the disparity is invalid, ``d + doffs <= 0`` or beyond the depth limit.
     """
     z = calib.depth(disparity)
-    if params.max_depth != float("inf"):
-        z[z > params.max_depth] = np.nan
+    limit = params.max_depth if params.max_depth is not None else max_depth
+    if limit is not None and limit != float("inf"):
+        z[z > limit] = np.nan
     return z
 
 

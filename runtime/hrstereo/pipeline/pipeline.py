@@ -12,8 +12,8 @@ import numpy as np
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
 from ..sgbmp import SGBMP, as_8bit, check_pair
-from .confidence import ConfidenceParams, apply_threshold, confidence
-from .depth import DepthParams, depth
+from .confidence import ConfidenceParams, apply_threshold, confidence, disparity_floor
+from .depth import DepthParams, auto_max_depth, depth
 from .guidance import GuidanceParams, guidance, guide_from_params
 from .guided_filter import GuidedFilterParams, guided_filter
 from .load import LoadParams, check_calibration
@@ -200,15 +200,19 @@ class Pipeline:
         lap("ppsr")
         left8, right8 = as_8bit(left, right)  # once, for SGBMP and the confidence's texture
         dense, ev = m.compute_evidence(left8, right8, y=y, sigma=sigma); lap("sgbmp")
-        conf = confidence(left8, dense, ev, y, sigma, occ)
+        floor = disparity_floor(y, sigma, m.lambda_b, occ)
+        conf = confidence(left8, dense, ev, y, sigma, occ, floor=floor)
         del left8, right8
         d = apply_threshold(dense, conf, self.params["confidence"].min_confidence)
         if not keep_evidence:
             ev = None
         lap("confidence")
-        z = None
+        z = max_depth = None
         if calib is not None:
-            z = depth(d, calib, self.params["depth"]); lap("depth")
+            max_depth = self.params["depth"].max_depth
+            if max_depth is None:
+                max_depth = auto_max_depth(calib, floor)
+            z = depth(d, calib, self.params["depth"], max_depth); lap("depth")
         t["total"] = time.perf_counter() - t0
         _log.debug("pipeline %dx%d: %s", shape[1], shape[0],
                    ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
@@ -217,5 +221,6 @@ class Pipeline:
                       {"scale": low.scale, "guide_max_disparity": low.max_disparity,
                        "mean_band": mean_band, "max_band": m.max_band,
                        "min_confidence": self.params["confidence"].min_confidence,
-                       "confidence_kept": float(kept)},
+                       "confidence_kept": float(kept), "max_depth_m": max_depth,
+                       "disparity_floor": floor if np.isfinite(floor) else None},
                       dense, conf, ev)
