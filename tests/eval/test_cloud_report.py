@@ -78,3 +78,11 @@ def test_error_cloud_colours_and_scalar(tmp_path):
     body = raw[raw.index(b"end_header\n") + 11:]
     rec = np.frombuffer(body, [("xyz", "<f4", 3), ("rgb", "u1", 3), ("error", "<f4")])
     np.testing.assert_allclose(rec["error"], err.error, atol=1e-7)
+
+
+def test_error_cloud_keeps_survey_coordinates_to_the_millimetre(tmp_path):
+    # the reference frame of a georeferenced scan (UTM): float32 would quantise it to 0.5 m
+    pts = np.array([412_345.678, 5_432_109.876, 210.5]) + np.random.default_rng(3).random((4, 3))
+    write_error_cloud(tmp_path / "e.ply", pts, errors([0.0, 0.05, np.nan, 0.01]))
+    p, _ = read_ply(tmp_path / "e.ply")
+    assert np.abs(p - pts).max() < 1e-6

@@ -176,3 +176,41 @@ def test_out_of_memory_is_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
     assert "out of memory in hrstereo run (Unable to allocate 2.7 GiB)" in err[0]
+
+
+def _header_and_body(path):
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    return data[:end].decode("ascii").splitlines(), data[end:]
+
+
+def test_survey_coordinates_are_written_as_double(tmp_path):
+    # UTM-sized coordinates: float32 steps there are 0.5 m; the file must keep millimetres
+    rng = np.random.default_rng(1)
+    pts = np.array([500_000.0, 5_000_000.0, 300.0]) + rng.uniform(0, 10, (50, 3))
+    write_ply(tmp_path / "geo.ply", pts)
+    head, body = _header_and_body(tmp_path / "geo.ply")
+    assert "property double x" in head and "property double z" in head
+    raw = np.frombuffer(body, np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                                        ("r", "u1"), ("g", "u1"), ("b", "u1")]))
+    np.testing.assert_array_equal(np.stack([raw["x"], raw["y"], raw["z"]], 1), pts)
+    back, _ = read_ply(tmp_path / "geo.ply")
+    assert back.dtype == np.float64 and np.abs(back - pts).max() < 1e-6
+    write_ply(tmp_path / "near.ply", pts - pts.min(0))  # a camera-frame cloud stays float
+    assert "property float x" in _header_and_body(tmp_path / "near.ply")[0]
+
+
+def test_comments_and_pixel_coordinates(tmp_path):
+    pts = np.array([[0, 0, 1], [1, 2, 3]], np.float32)
+    write_ply(tmp_path / "c.ply", pts, comments=("units: metres", "frame: left camera"),
+              pixels=np.array([[10, 20], [640, 479]]))
+    head, body = _header_and_body(tmp_path / "c.ply")
+    assert head[2:4] == ["comment units: metres", "comment frame: left camera"]
+    assert "property ushort u" in head and "property ushort v" in head
+    raw = np.frombuffer(body, np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"),
+                                        ("g", "u1"), ("b", "u1"), ("u", "<u2"), ("v", "<u2")]))
+    assert raw["u"].tolist() == [10, 640] and raw["v"].tolist() == [20, 479]
+    back, _ = read_ply(tmp_path / "c.ply")  # the reader skips what it does not use
+    np.testing.assert_array_equal(back, pts)
+    with pytest.raises(ValueError, match="one line"):
+        write_ply(tmp_path / "x.ply", pts, comments=("two\nlines",))

@@ -103,6 +103,17 @@ class TestFormats:
         np.testing.assert_allclose(pts, [[(2 - CX0) / F, (1 - CY) / F, 1.0]], rtol=1e-6)
         np.testing.assert_array_equal(cols, [[10, 20, 30]])
 
+    def test_sixteen_bit_colours_keep_one_scale(self):
+        # a 12-bit camera's frames: a pixel of value 2048 is the same grey whatever the frame's
+        # own maximum (4095 or 2500), the full 12-bit range mapped to 255
+        calib = Calibration(F, CX0, CY, CX1, B)
+        z = depth(np.full((1, 2), 80.0, np.float32), calib)
+        colours = []
+        for top in (4095, 2500):
+            img = np.array([[2048, top]], np.uint16)
+            colours.append(point_cloud(z, calib, img)[1][0, 0])
+        assert colours[0] == colours[1] == round(2048 * 255 / 4095)
+
     def test_max_depth(self):
         z = depth(np.array([[80.0, 1.0]], np.float32), Calibration(F, CX0, CY, CX1, B),
                   DepthParams(max_depth=2.0))

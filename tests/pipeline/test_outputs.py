@@ -44,6 +44,16 @@ def test_files_round_trip(tmp_path, result):
     pts, cols = read_ply(tmp_path / "cloud.ply")
     assert len(pts) == ok.sum() and cols.dtype == np.uint8
     np.testing.assert_allclose(pts[:, 2], r.depth[ok], rtol=1e-6)
+    # the cloud says what it is, and each point names its pixel: z there is the depth map's
+    data = (tmp_path / "cloud.ply").read_bytes()
+    head = data[:data.index(b"end_header\n")].decode().splitlines()
+    assert any(h.startswith("comment frame: rectified left camera") for h in head)
+    assert any("metres" in h for h in head if h.startswith("comment"))
+    body = np.frombuffer(data[data.index(b"end_header\n") + 11:], np.dtype(
+        [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1"),
+         ("u", "<u2"), ("v", "<u2")]))
+    np.testing.assert_array_equal(body["z"], r.depth[body["v"], body["u"]])
+    assert set(zip(body["v"].tolist(), body["u"].tolist())) == set(zip(*np.nonzero(ok)))
     on_disk = json.loads((tmp_path / "result.json").read_text())
     assert on_disk == side
     assert on_disk["valid_pct"] == pytest.approx(100 * np.isfinite(r.disparity).mean(), abs=1e-3)

@@ -28,7 +28,12 @@ _COLOUR_NAMES = (("red", "green", "blue"), ("diffuse_red", "diffuse_green", "dif
 _MAX_HEADER_BYTES = 1 << 20
 
 
-def write_ply(path, points, colors=None, scalars=None):
+#: Beyond this |coordinate| (m) float32 steps exceed 1 mm (at 1e4 m they are 1 mm, at UTM
+#: northings of 5e6 m they are 0.5 m): such clouds are written with double coordinates.
+DOUBLE_ABOVE_M = 1e4
+
+
+def write_ply(path, points, colors=None, scalars=None, comments=(), pixels=None):
     """Write points (and RGB colours) as a binary PLY, atomically.
 
     Parameters
@@ -36,17 +41,24 @@ def write_ply(path, points, colors=None, scalars=None):
     path : str or os.PathLike
         Destination ``.ply``.
     points : (N, 3) float ndarray
-        Coordinates in metres; every row must be finite.
+        Coordinates in metres; every row must be finite. Written as ``float``, or as ``double``
+        when any |coordinate| exceeds :data:`DOUBLE_ABOVE_M` (georeferenced clouds).
     colors : (N, 3) uint8 ndarray, optional
         RGB per point; grey 128 when absent.
     scalars : dict of str to (N,) float ndarray, optional
         Extra per-point ``float`` properties after the colours (CloudCompare shows them as scalar
         fields), for example ``{"error": e}``; NaN is allowed.
+    comments : sequence of str
+        Header ``comment`` lines (units, frame, software), one line each.
+    pixels : (N, 2) int ndarray, optional
+        Each point's pixel ``(u, v)`` (column, row) in the image it came from, written as
+        ``ushort`` properties ``u`` and ``v``.
 
     Raises
     ------
     ValueError
-        If the shapes disagree, a point is not finite or a scalar name is not a plain word.
+        If the shapes disagree, a point is not finite, a scalar name is not a plain word, or a
+        comment holds a line break.
     """
     p = np.asarray(points)
     if p.ndim != 2 or p.shape[1] != 3:
@@ -58,21 +70,33 @@ def write_ply(path, points, colors=None, scalars=None):
         raise ValueError(f"colors must be (N, 3) uint8 like points, got {c.dtype} {c.shape}")
     scalars = dict(scalars or {})
     for name, s in scalars.items():
-        if not name.isidentifier() or name in _VERTEX.names:
-            raise ValueError(f"scalar name must be a plain word other than x/y/z/red/green/blue, "
-                             f"got {name!r}")
+        if not name.isidentifier() or name in _VERTEX.names + ("u", "v"):
+            raise ValueError(f"scalar name must be a plain word other than x/y/z/red/green/blue/"
+                             f"u/v, got {name!r}")
         if np.shape(s) != (len(p),):
             raise ValueError(f"scalar {name!r} must be ({len(p)},), got shape {np.shape(s)}")
-    dtype = np.dtype(_VERTEX.descr + [(name, "<f4") for name in scalars])
+    if pixels is not None and np.shape(pixels) != (len(p), 2):
+        raise ValueError(f"pixels must be ({len(p)}, 2), got shape {np.shape(pixels)}")
+    if any("\n" in t or "\r" in t for t in comments):
+        raise ValueError("a PLY comment must be one line")
+    coord, ctype = ("<f8", "double") if len(p) and np.abs(p).max() > DOUBLE_ABOVE_M \
+        else ("<f4", "float")
+    fields = [("x", coord), ("y", coord), ("z", coord)] + _VERTEX.descr[3:]
+    fields += [("u", "<u2"), ("v", "<u2")] if pixels is not None else []
+    dtype = np.dtype(fields + [(name, "<f4") for name in scalars])
     v = np.empty(len(p), dtype)
     v["x"], v["y"], v["z"] = p[:, 0], p[:, 1], p[:, 2]
     v["red"], v["green"], v["blue"] = c[:, 0], c[:, 1], c[:, 2]
+    if pixels is not None:
+        v["u"], v["v"] = np.asarray(pixels)[:, 0], np.asarray(pixels)[:, 1]
     for name, s in scalars.items():
         v[name] = s
     header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(p)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+              + "".join(f"comment {t}\n" for t in comments)
+              + f"element vertex {len(p)}\n"
+              + "".join(f"property {ctype} {a}\n" for a in "xyz")
+              + "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+              + ("property ushort u\nproperty ushort v\n" if pixels is not None else "")
               + "".join(f"property float {name}\n" for name in scalars) + "end_header\n")
     with atomic_write(path, "wb") as f:
         f.write(header.encode("ascii"))

@@ -59,6 +59,11 @@ def depth(disparity, calib, params=DepthParams(), max_depth=None):
     return z
 
 
+#: The frame every hrstereo cloud is in, for its PLY comment.
+CLOUD_FRAME = ("frame: rectified left camera, origin at its optical centre, x right, y down, "
+               "z forward (OpenCV), metres")
+
+
 def point_cloud(z, calib, image=None):
     """3-D points (metres, left camera frame) and colours of the pixels with a finite depth.
 
@@ -68,13 +73,21 @@ def point_cloud(z, calib, image=None):
         Depth from :func:`depth`.
     calib : Calibration
     image : (H, W[, 3]) uint8 or uint16 ndarray, optional
-        Left view for the colours (grey is repeated, 16 bit is scaled to 8).
+        Left view for the colours (grey is repeated; 16 bit is scaled by the full range of its
+        bit depth, 2**bits - 1 for the smallest bits >= 8 that hold its maximum, so a 12-bit
+        camera's frames keep one colour scale whatever they show).
 
     Returns
     -------
     points : (N, 3) float32 ndarray
     colors : (N, 3) uint8 ndarray or None
     """
+    points, colors, _ = point_cloud_pixels(z, calib, image)
+    return points, colors
+
+
+def point_cloud_pixels(z, calib, image=None):
+    """:func:`point_cloud` and each point's pixel ``(u, v)`` = (column, row), (N, 2) int."""
     rows, cols = np.nonzero(np.isfinite(z))
     zz = z[rows, cols].astype(np.float64)
     x = (cols - calib.cx0) * zz / calib.f
@@ -84,6 +97,7 @@ def point_cloud(z, calib, image=None):
     if image is not None:
         c = image[rows, cols]
         if image.dtype == np.uint16:
-            c = scale_to_8bit(c, image.max())
+            bits = max(8, int(image.max()).bit_length())
+            c = scale_to_8bit(c, 2 ** bits - 1)
         colors = np.repeat(c[:, None], 3, 1) if c.ndim == 1 else np.ascontiguousarray(c)
-    return points, colors
+    return points, colors, np.stack([cols, rows], 1)

@@ -19,7 +19,7 @@ from .. import __version__
 from ..io import atomic_write, write_depth_png, write_disparity_preview, write_pfm, write_ply
 from ..io.atomic import discard_written
 from ..io.images import write_png
-from .depth import point_cloud
+from .depth import CLOUD_FRAME, point_cloud_pixels
 
 _log = logging.getLogger(__name__)
 
@@ -84,8 +84,10 @@ def _write_products(out, result, left, ply, written):
         put("depth_png", write_depth_png, result.depth)
         put("depth", write_pfm, result.depth, np.nan)  # NaN = invalid (REP 117), not inf
         if ply:
-            pts, cols = point_cloud(result.depth, result.calibration, left)
-            put("cloud", write_ply, pts, cols)
+            pts, cols, pix = point_cloud_pixels(result.depth, result.calibration, left)
+            put("cloud", write_ply, pts, cols, None,
+                (CLOUD_FRAME, f"software: hrstereo {__version__}",
+                 "u, v: the point's pixel (column, row) in the rectified left image"), pix)
     elif ply:
         _log.warning("no calibration: no depth and no point cloud for %s", out)
 
