@@ -176,13 +176,13 @@ def main(argv=None):
     for name, r in rows.items():
         label = f"{name} ({r['guide']} guide)" if "guide" in r else name
         ratio = f"{r['x_MODE_SGBM']:.3f}" if r["x_MODE_SGBM"] is not None else "-"
-        print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.2f}"
+        print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.2f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
     for name, sweep in sweeps.items():
         print(f"\n{name}: other min_confidence values on the same run (valid %, bad2 % of "
               "valid, avgErr px)")
         for t, e in sweep.items():
-            print(f"  {t:4.2f}  {e['valid_pct']:6.2f}  {e['bad2_pct']:6.3f}  "
+            print(f"  {t:4.2f}  {e['valid_gt_pct']:6.2f}  {e['bad2_pct']:6.3f}  "
                   f"{e['avg_err_px']:6.3f}")
     for name, r in rows.items():
         if "stages" in r and not name.endswith(" dense"):

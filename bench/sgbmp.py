@@ -115,7 +115,7 @@ def table(title, rows, ref):
     print("-" * len(head))
     for name, r in rows.items():
         ratio = r["wall_s"] / rows[ref]["wall_s"]
-        print(f"{name:<16}{r['wall_s']:>8.2f}{ratio:>14.3f}{r['peak_rss_mb']:>9.0f}{r['valid_pct']:>9.1f}"
+        print(f"{name:<16}{r['wall_s']:>8.2f}{ratio:>14.3f}{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.1f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
 
 

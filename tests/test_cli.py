@@ -17,7 +17,7 @@ def test_demo_writes_results(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["guide"] == "simulated"
-    assert summary["valid_pct"] > 80 and summary["bad2_pct"] < 5
+    assert summary["valid_gt_pct"] > 80 and summary["bad2_pct"] < 5
     assert set(summary["timings_s"]) >= {"guidance", "upsample", "occlusion", "guided_filter", "sgbmp", "depth"}
     d = read_pfm(tmp_path / "disparity.pfm")
     assert d.shape == (240, 320) and np.isinf(d).any()  # PFM stores invalid as inf

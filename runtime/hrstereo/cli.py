@@ -119,8 +119,8 @@ def cmd_demo(args):
     dense = s["dense_errors"]
     _log.info("%dx%d with a %s guide: %.1f s; at min_confidence %g: %.2f%% valid, bad2 %.2f%%, "
               "avgErr %.3f px (every match: %.2f%% valid, bad2 %.2f%%, avgErr %.3f px); wrote %s",
-              *s["size"], s["guide"], s["seconds"], s["min_confidence"], s["valid_pct"],
-              s["bad2_pct"] or 0, s["avg_err_px"] or 0, dense["valid_pct"],
+              *s["size"], s["guide"], s["seconds"], s["min_confidence"], s["valid_gt_pct"],
+              s["bad2_pct"] or 0, s["avg_err_px"] or 0, dense["valid_gt_pct"],
               dense["bad2_pct"] or 0, dense["avg_err_px"] or 0, args.out)
     return 0
 

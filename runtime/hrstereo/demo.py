@@ -35,18 +35,18 @@ _DEMO_F, _DEMO_BASELINE = 3300.0, 0.35
 
 
 def errors_against(d, gt):
-    """valid %, bad1/bad2 % (own valid), bad2 % counting invalid as bad, avgErr; gt NaN = unknown.
+    """valid % (of the pixels with ground truth; result.json's valid_pct is of all pixels), bad1/bad2 % (own valid), bad2 % counting invalid as bad, avgErr; gt NaN = unknown.
 
     From the Middlebury definitions (:func:`hrstereo.eval.metrics.disparity_metrics`): valid is
     100 - invalid, bad2 with invalid is totbad2, and the own-valid bads divide by the predicted.
     """
     if not np.isfinite(gt).any():
-        return {"valid_pct": 0.0, "bad1_pct": None, "bad2_pct": None, "bad2_all_pct": 0.0,
+        return {"valid_gt_pct": 0.0, "bad1_pct": None, "bad2_pct": None, "bad2_all_pct": 0.0,
                 "avg_err_px": None}
     m = disparity_metrics(d, gt)
     valid = 100.0 - m["invalid"]
     own = (lambda k: round(100 * m[k] / valid, 3)) if valid > 0 else (lambda k: None)
-    return {"valid_pct": round(valid, 3), "bad1_pct": own("bad1"), "bad2_pct": own("bad2"),
+    return {"valid_gt_pct": round(valid, 3), "bad1_pct": own("bad1"), "bad2_pct": own("bad2"),
             "bad2_all_pct": round(m["totbad2"], 3),
             "avg_err_px": round(m["avgErr"], 4) if valid > 0 else None}
 

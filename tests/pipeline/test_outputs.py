@@ -59,6 +59,14 @@ def test_files_round_trip(tmp_path, result):
     assert on_disk["valid_pct"] == pytest.approx(100 * np.isfinite(r.disparity).mean(), abs=1e-3)
     assert set(on_disk["timings_s"]) >= {"guidance", "sgbmp", "depth"}
     assert on_disk["calibration"]["f"] == 300.0 and on_disk["software"]["hrstereo"]
+    assert on_disk["schema_version"] == 2 and on_disk["created_utc"].endswith("+00:00")
+    # every matcher parameter as it ran (not only the overrides), with OpenCV's names
+    assert on_disk["params"]["sgbmp"]["P2"] > on_disk["params"]["sgbmp"]["P1"] > 0
+    assert {"block_size", "disp12_max_diff", "lambda_b", "paths"} <= set(on_disk["params"]["sgbmp"])
+    dep = on_disk["depth"]
+    assert dep["valid_pct"] == pytest.approx(100 * ok.mean(), abs=1e-3)
+    assert dep["png_clipped_pixels"] == int((r.depth[ok] > 65.535).sum())
+    assert dep["max_depth_m"] == r.meta["max_depth_m"]
     assert {"disparity", "depth_png", "depth", "sigma", "valid", "occlusion", "preview", "cloud",
             "confidence", "confidence_preview", "dense"} == set(on_disk["files"])
     assert not list(tmp_path.glob(".*.tmp"))

@@ -60,7 +60,9 @@ class TestEndToEnd:
         s = small_scene
         y, sigma = simulated_guide(s.disparity_visible)
         p = Pipeline(guide=FixedGuide(y, sigma), occlusion_sigma=4.0, lambda_b=2.0, guided_filter=False)
-        assert p.params["ppsr"].occlusion_sigma == 4.0 and p.describe()["sgbmp"] == {"lambda_b": 2.0}
+        resolved = p.describe()["sgbmp"]
+        assert p.params["ppsr"].occlusion_sigma == 4.0 and resolved["lambda_b"] == 2.0
+        assert resolved["P1"] == SGBMP().P1 and resolved["num_disparities"] is None
         assert p.params["guided_filter"].guided_filter is False
 
 

@@ -6,6 +6,7 @@ pair is complete; ``hrstereo batch`` resumes on that.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import logging
 import platform
@@ -26,6 +27,10 @@ _log = logging.getLogger(__name__)
 #: Mask PNGs: 255 where the property holds, 0 elsewhere.
 MASK_ON = 255
 SIDECAR = "result.json"
+#: result.json's layout version: 2 added created_utc, the depth entry and the resolved matcher
+SCHEMA_VERSION = 2
+#: depth.png holds uint16 millimetres: deeper valid pixels are stored as 0 (invalid)
+DEPTH_PNG_MAX_M = 65.535
 FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sigma.pfm",
          "valid": "valid.png", "occlusion": "occlusion.png", "confidence": "confidence.pfm",
          "confidence_preview": "confidence.png", "dense": "disparity_dense.pfm",
@@ -132,7 +137,16 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     valid = np.isfinite(d)
     dense = result.disparity_dense
     calib = result.calibration
+    z = result.depth
+    depth_entry = None if z is None else {
+        "max_depth_m": result.meta.get("max_depth_m"),
+        "disparity_floor_px": result.meta.get("disparity_floor"),
+        "valid_pct": round(100.0 * float(np.isfinite(z).mean()), 3),
+        "png_clipped_pixels": int(np.count_nonzero(np.isfinite(z) & (z > DEPTH_PNG_MAX_M))),
+    }
     sidecar = {
+        "schema_version": SCHEMA_VERSION,
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "software": {"hrstereo": __version__, "python": platform.python_version(),
                      "numpy": np.__version__, "opencv": cv2.__version__},
         "inputs": inputs or {},
@@ -146,7 +160,9 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "occlusion_pct": round(100.0 * float(result.occlusion.mean()), 3),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
         "guide": {k: v for k, v in result.meta.items()
-                  if k not in ("min_confidence", "confidence_kept")},
+                  if k not in ("min_confidence", "confidence_kept", "max_depth_m",
+                               "disparity_floor")},
+        "depth": depth_entry,
         "write_s": None,
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},

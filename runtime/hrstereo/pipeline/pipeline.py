@@ -141,10 +141,15 @@ class Pipeline:
     def describe(self):
         """Parameters of every stage and of the matcher, as plain values (for the sidecar)."""
         out = {n: p.as_dict() for n, p in self.params.items()}
-        out["sgbmp"] = dict(self._matcher_kw)
+        # every matcher parameter as it runs, not only the overrides; num_disparities None: the
+        # pair's range decides it (the sidecar's num_disparities)
+        resolved = dataclasses.asdict(SGBMP(**{"num_disparities": 16, **self._matcher_kw}))
+        resolved["num_disparities"] = self._matcher_kw.get("num_disparities")
+        out["sgbmp"] = resolved
         out["model"] = {"path": str(self.guide.path) if self.guide.path else None,
                         "sha256": self.guide.sha256}
         out["guide"] = getattr(self.guide, "name", type(self.guide).__name__)
+        out["providers"] = _session_providers(self.guide)
         return out
 
     def process(self, left, right, calib=None, *, keep_evidence=False):
@@ -224,3 +229,12 @@ class Pipeline:
                        "confidence_kept": float(kept), "max_depth_m": max_depth,
                        "disparity_floor": floor if np.isfinite(floor) else None},
                       dense, conf, ev)
+
+
+def _session_providers(guide):
+    """The onnxruntime execution providers the guide's session really uses (None: no ONNX)."""
+    for g in (guide, getattr(guide, "first", None), getattr(guide, "second", None)):
+        session = getattr(g, "session", None)
+        if session is not None:
+            return list(session.get_providers())
+    return None
