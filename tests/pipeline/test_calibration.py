@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from hrstereo.io import Calibration, read_opencv_yaml
+from hrstereo.synthetic import make_scene
 from hrstereo.pipeline import DepthParams, depth, point_cloud, read_calibration
 
 F, CX0, CX1, CY, B = 1000.0, 300.0, 320.0, 200.0, 0.1   # px, px, px, px, m
@@ -81,6 +82,25 @@ class TestFormats:
         z_true = (R1 @ pts.T)[2]  # depth along the rectified left camera's axis
         np.testing.assert_allclose(z[0], z_true, rtol=1e-4)
         assert abs(calib.baseline - np.linalg.norm(rig["T"])) < 1e-9
+
+    def test_yaml_as_stereo_calibrate_saves_it(self, tmp_path):
+        # what a cv2.FileStorage dump after stereoCalibrate holds: E, F and the rms too, and
+        # OpenCV's stereo_calib sample names the intrinsics M1, M2; the same rig either way
+        rig = raw_rig()
+        plain = read_opencv_yaml(write_yaml(tmp_path / "plain.yaml", image_width=W,
+                                            image_height=H, **rig)).calibration
+        E = np.cross(np.eye(3), rig["T"].ravel()) @ rig["R"]
+        full = dict(rig, E=E, F=np.eye(3), rms=0.31)
+        full["M1"], full["M2"] = full.pop("K1"), full.pop("K2")
+        got = read_opencv_yaml(write_yaml(tmp_path / "full.yaml", image_width=W,
+                                          image_height=H, **full)).calibration
+        assert got == plain
+        with pytest.raises(ValueError, match="invalid field 'Kx'"):  # unknown keys still fail
+            read_opencv_yaml(write_yaml(tmp_path / "typo.yaml", image_width=W, image_height=H,
+                                        Kx=np.eye(3), **rig))
+        with pytest.raises(ValueError, match="both M1 and K1"):
+            read_opencv_yaml(write_yaml(tmp_path / "both.yaml", image_width=W, image_height=H,
+                                        M1=rig["K1"], **rig))
 
     def test_yaml_maps_are_cached_and_rectify(self, tmp_path):
         path = write_yaml(tmp_path / "raw.yaml", image_width=W, image_height=H, **raw_rig())
@@ -248,3 +268,27 @@ class TestYamlFaults:
             p = write_yaml(tmp_path / "a.yaml", image_width=W, image_height=H, **mats)
         with pytest.raises(ValueError, match=f"field {key} is not a rotation"):
             read_calibration(p)
+
+
+def test_a_ros_camera_info_file_gets_a_clear_error(tmp_path):
+    # it once failed as "Q matrix holds a non-numeric entry"
+    path = tmp_path / "left.yaml"
+    path.write_text("image_width: 640\nimage_height: 480\ncamera_name: left\n"
+                    "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n"
+                    "distortion_model: plumb_bob\n"
+                    "projection_matrix:\n  rows: 3\n  cols: 4\n  data: [500, 0, 320, 0, 0, 500, 240, 0, 0, 0, 1, 0]\n")
+    with pytest.raises(ValueError, match="ROS camera_info file"):
+        read_calibration(path)
+
+
+def test_the_calibrations_ndisp_sets_the_range(tmp_path):
+    # hrstereo run once searched 192 where calib.txt said 73; eval used 73 (rounded to 80)
+    from hrstereo.guidance import FixedGuide
+    from hrstereo.pipeline import Pipeline
+    s = make_scene(96, 128, seed=4, max_disparity=30)
+    g = FixedGuide(s.disparity_visible, np.ones_like(s.disparity_visible))
+    calib = Calibration(100.0, 63.5, 47.5, 63.5, 0.1, width=128, height=96, ndisp=73)
+    assert Pipeline(guide=g).process(s.left, s.right, calib).num_disparities == 80
+    assert Pipeline(guide=g).process(s.left, s.right).num_disparities != 80
+    assert Pipeline(guide=g, num_disparities=32).process(s.left, s.right,
+                                                         calib).num_disparities == 32

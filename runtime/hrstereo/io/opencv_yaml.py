@@ -29,6 +29,11 @@ _log = logging.getLogger(__name__)
 _REQUIRED = ("K1", "D1", "K2", "D2", "image_width", "image_height")
 _RT = ("R", "T")
 _RP = ("R1", "R2", "P1", "P2")
+#: What cv2.stereoCalibrate / stereoRectify and calibration tools also save, not needed here.
+_IGNORED = ("E", "F", "Q", "rms", "RMS", "reprojection_error", "avg_reprojection_error",
+            "roi1", "roi2", "validPixROI1", "validPixROI2", "calibration_time", "nframes", "flags")
+#: Older names of the same matrices (OpenCV's stereo_calib sample writes M1 and M2).
+_ALIASES = {"M1": "K1", "M2": "K2"}
 #: Largest image side a calibration may claim (OpenCV's remap maps are limited to SHRT_MAX).
 MAX_SIDE = 32767
 #: How far R, R1, R2 may be from a rotation (max |R^T R - I|, |det R - 1|).
@@ -153,7 +158,15 @@ def read_opencv_yaml(path):
 def _cached(path, _mtime_ns):
     # Maps of a 4K pair take ~1 s to build; batches reuse one calibration, so keep them.
     nodes = _read_nodes(path)
-    unknown = sorted(set(nodes) - set(_REQUIRED) - set(_RT) - set(_RP))
+    for old, new in _ALIASES.items():
+        if old in nodes:
+            if new in nodes:
+                raise ValueError(f"{path}: both {old} and {new} given; keep one")
+            nodes[new] = nodes.pop(old)
+    extra = sorted(k for k in nodes if k in _IGNORED)
+    if extra:
+        _log.debug("%s: not used: %s", path, ", ".join(extra))
+    unknown = sorted(set(nodes) - set(_REQUIRED) - set(_RT) - set(_RP) - set(_IGNORED))
     if unknown:
         raise ValueError(f"{path}: invalid field {excerpt(unknown[0])}")
     for key in _REQUIRED:

@@ -56,6 +56,11 @@ def read_calibration(path):
             head = f.read(4096).decode("ascii", errors="replace")
     except OSError as e:
         raise ValueError(f"cannot read calibration {path}: {e.strerror}") from e
+    if "camera_matrix" in head and "projection_matrix" in head:
+        raise ValueError(f"{path} is a ROS camera_info file (one camera); hrstereo reads a "
+                         "stereo calibration: an OpenCV YAML (K1, D1, K2, D2, R, T or R1, R2, "
+                         "P1, P2), a Middlebury calib.txt or a 4x4 Q matrix. ROS camera_info "
+                         "pairs are not read yet")
     if head.lstrip().startswith("%YAML"):
         rect = read_opencv_yaml(path)
         return rect.calibration, rect

@@ -86,7 +86,8 @@ class Pipeline:
         warning) where that needs the built-in model and it is not installed.
     **params
         Any field of the stages' parameter classes (:data:`STAGES`) or of
-        :class:`hrstereo.sgbmp.SGBMP` (``num_disparities`` defaults to the guide's range).
+        :class:`hrstereo.sgbmp.SGBMP` (``num_disparities`` defaults to the calibration's
+        ``ndisp``, rounded up to 16, where it gives one, else to the guide's range).
 
     Raises
     ------
@@ -190,8 +191,10 @@ class Pipeline:
         y, occ = guided_filter(y, occ, self.params["guided_filter"]); lap("guided_filter")
         sigma = ppsr_sigma(sigma, occ, self.params["ppsr"])
         kw = dict(self._matcher_kw)
-        kw.setdefault("num_disparities", num_disparities(low.max_disparity,
-                                                         kw.get("min_disparity", 0)))
+        # the calibration's own range (Middlebury's ndisp) where it states one, as eval does;
+        # else the guide's
+        top = calib.ndisp - 1 if calib is not None and calib.ndisp else low.max_disparity
+        kw.setdefault("num_disparities", num_disparities(top, kw.get("min_disparity", 0)))
         m = SGBMP(**kw)
         lo, hi = m.ranges(*shape, y, sigma)
         widths = hi - lo
