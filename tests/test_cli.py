@@ -95,3 +95,17 @@ def test_binary_garbage_is_quoted_short(tmp_path, capsys):
         named = next(a for a in argv if a.startswith(str(tmp_path)) and not a.endswith("im.png"))
         assert len(err) == 1 and named in err[0], (argv, err)
         assert len(err[0]) - len(named) < 200 and err[0].isascii(), err[0]
+
+
+def test_verbosity_goes_before_or_after_the_subcommand(tmp_path, capsys):
+    args = ["--out", str(tmp_path), "--size", "96x64", "--guide", "simulated", "--no-ply"]
+    for argv in (["-q", "demo", *args], ["demo", *args, "-q"]):
+        capsys.readouterr()
+        assert main(argv) == 0
+        assert capsys.readouterr().err == ""  # errors only
+    assert main(["demo", *args]) == 0
+    assert "INFO" in capsys.readouterr().err
+    assert main(["demo", *args, "-v"]) == 0
+    from hrstereo.cli import build_parser
+    assert build_parser().parse_args(["-v", "serve", "--config", "c.toml"]).verbose == 1
+    assert build_parser().parse_args(["serve", "--config", "c.toml", "-vv"]).verbose == 2

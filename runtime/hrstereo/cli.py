@@ -184,9 +184,19 @@ def cmd_eval(args):
 def build_parser():
     ap = argparse.ArgumentParser(prog="hrstereo", description="Onboard high-resolution stereo depth.")
     ap.add_argument("--version", action="version", version=f"hrstereo {__version__}")
-    ap.add_argument("-v", "--verbose", action="count", default=0)
-    ap.add_argument("-q", "--quiet", action="store_true")
+    ap.add_argument("-v", "--verbose", action="count", default=0,
+                    help="more log lines (-vv: debug)")
+    ap.add_argument("-q", "--quiet", action="store_true", help="errors only")
     sub = ap.add_subparsers(dest="command", required=True)
+    # -v and -q after the subcommand too ("hrstereo run ... -v"); SUPPRESS keeps the ones given
+    # before it when they are not repeated after
+    _add_parser = sub.add_parser
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="more log lines (-vv: debug)")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="errors only")
+    sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
 
     from .demo import DEMO_GUIDES
     p = sub.add_parser("demo", help="the whole pipeline on a generated 4K scene with exact ground truth")

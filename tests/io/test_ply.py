@@ -214,3 +214,16 @@ def test_comments_and_pixel_coordinates(tmp_path):
     np.testing.assert_array_equal(back, pts)
     with pytest.raises(ValueError, match="one line"):
         write_ply(tmp_path / "x.ply", pts, comments=("two\nlines",))
+
+
+def test_leica_faro_pts_with_a_count_line(tmp_path):
+    # "N" on the first line, then x y z intensity r g b: once a raw numpy error
+    pts = np.array([[1.5, 2.0, -0.25], [412345.125, 5432109.5, 210.75]])
+    body = "".join(f"{x} {y} {z} -1024 120 130 140\n" for x, y, z in pts)
+    (tmp_path / "scan.pts").write_text(f"2\n{body}")
+    np.testing.assert_array_equal(read_points(tmp_path / "scan.pts"), pts)
+    (tmp_path / "short.pts").write_text(f"3\n{body}")
+    with pytest.raises(ConfigError, match="first line says 3 points, the file holds 2"):
+        read_points(tmp_path / "short.pts")
+    (tmp_path / "plain.pts").write_text(body)  # no count line: read as .xyz
+    np.testing.assert_array_equal(read_points(tmp_path / "plain.pts"), pts)

@@ -230,3 +230,18 @@ def test_list_file_keeps_backslashes_of_unquoted_paths(tmp_path):
     lst.write_text("a\\\\im0.png b\\\\im1.png\n")
     (spec,) = find_pairs(lst)
     assert spec.left.name == "a\\\\im0.png"
+
+
+def test_list_pairs_are_named_by_file_not_by_line(tmp_path):
+    # editing the list (a comment, a blank line, a pair removed) keeps every output folder name,
+    # so resume still finds them
+    from hrstereo.pipeline.files import find_pairs
+    lst = tmp_path / "pairs.txt"
+    lst.write_text("flight1/Adirondack/im0.png flight1/Adirondack/im1.png\n"
+                   "cam/left_0007.png cam/right_0007.png\n"
+                   "a/im0.png a/im1.png\nb/a/im0.png b/a/im1.png\n")
+    names = [p.name for p in find_pairs(lst)]
+    assert names == ["Adirondack", "left_0007", "a__im0", "b__a__im0"]
+    lst.write_text("# the survey of 17 December\n\ncam/left_0007.png cam/right_0007.png\n"
+                   "flight1/Adirondack/im0.png flight1/Adirondack/im1.png\n")
+    assert [p.name for p in find_pairs(lst)] == ["left_0007", "Adirondack"]

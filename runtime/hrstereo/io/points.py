@@ -27,17 +27,37 @@ def _read_npy(path):
 
 def _read_xyz(path):
     # The separator is whatever the first data line uses: spaces, tabs or commas (CloudCompare).
+    # Leica and FARO .pts files start with a line holding only the point count: skipped, and
+    # checked against the points read.
     with open(path, "rb") as f:
-        first = next((ln for ln in f if ln.strip() and not ln.lstrip().startswith(b"#")), b"")
+        lines = (ln for ln in f if ln.strip() and not ln.lstrip().startswith(b"#"))
+        first = next(lines, b"")
+        count = int(first) if first.strip().isdigit() else None
+        if count is not None:
+            first = next(lines, b"")
         f.seek(0)
         delimiter = "," if b"," in first else None
         try:
             a = np.loadtxt(f, dtype=np.float64, comments="#", delimiter=delimiter,
-                           usecols=(0, 1, 2), ndmin=2) if first else np.empty((0, 3))
+                           usecols=(0, 1, 2), ndmin=2, skiprows=_count_line(path, count)) \
+                if first else np.empty((0, 3))
         except ValueError as e:
-            raise ConfigError(f"{path}: malformed .xyz point file (lines of 'x y z ...'): {e}") \
+            raise ConfigError(f"{path}: malformed {Path(path).suffix.lower()} point file (lines of 'x y z ...'): {e}") \
                 from None
+    if count is not None and len(a) != count:
+        raise ConfigError(f"{path}: its first line says {count} points, the file holds {len(a)}")
     return a
+
+
+def _count_line(path, count):
+    """The lines loadtxt must skip to pass a .pts count line (blank and # lines before it)."""
+    if count is None:
+        return 0
+    with open(path, "rb") as f:
+        for i, ln in enumerate(f, 1):
+            if ln.strip() and not ln.lstrip().startswith(b"#"):
+                return i
+    return 0
 
 
 def read_points(path):

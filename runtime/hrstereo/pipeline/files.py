@@ -34,6 +34,22 @@ class PairSpec:
     calib: Path | None = None
 
 
+def _named_by_file(pairs):
+    """List pairs named after their left image, not their line, so that editing the list keeps
+    each pair's output folder (and its resume): the file's stem; for Middlebury's ``im0`` its
+    scene folder; where two would share a name, the path as written, ``/`` as ``__``."""
+    def name(p):
+        stem = Path(p.name).stem
+        return Path(p.name).parent.name or stem if stem == "im0" else stem
+    names = [name(p) for p in pairs]
+    out = []
+    for p, n in zip(pairs, names):
+        if names.count(n) > 1:
+            n = str(Path(p.name).with_suffix("")).replace("\\", "/").strip("/").replace("/", "__")
+        out.append(PairSpec(n, p.left, p.right, p.calib))
+    return out
+
+
 def _folder_calib(folder):
     return next((folder / n for n in _CALIB_NAMES if (folder / n).is_file()), None)
 
@@ -79,7 +95,8 @@ def find_pairs(source, calib=None):
                 raise ConfigError(f"{src}:{no}: expected 'LEFT RIGHT [CALIB]', got {excerpt(line.strip())}")
             left, right = (src.parent / p for p in parts[:2])
             c = src.parent / parts[2] if len(parts) == 3 else None
-            pairs.append(PairSpec(f"{no:05d}_{left.stem}", left, right, override or c))
+            pairs.append(PairSpec(parts[0], left, right, override or c))
+        pairs = _named_by_file(pairs)
     elif (src / "left").is_dir() and (src / "right").is_dir():
         shared = override or _folder_calib(src)
         for left in sorted((src / "left").iterdir()):
