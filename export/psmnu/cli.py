@@ -67,7 +67,9 @@ def _add_evaluate(sub):
 
 
 def build_parser():
+    from . import __version__
     parser = argparse.ArgumentParser(prog="psmnu", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"psmnu {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
