@@ -47,7 +47,7 @@ def test_demo_and_run_take_a_guide(tmp_path):
     assert main(["demo", "--out", str(tmp_path / "d"), "--size", "320x240", "--guide", "coarse",
                  "--no-ply"]) == 0
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
-    assert summary["guide"] == "coarse" and summary["valid_pct"] > 80
+    assert summary["guide"] == "coarse" and summary["valid_gt_pct"] > 80
     d = tmp_path / "d"
     rc = main(["run", str(d / "left.png"), str(d / "right.png"), "--guide", "coarse",
                "--num-disparities", "96", "--out", str(tmp_path / "r")])
