@@ -135,15 +135,29 @@ def cmd_run(args):
     return 0
 
 
+def _batch_setup(args):
+    """(pipeline, calibration, ply) of a batch: the options; with ``--config``, the service's
+    ``[pipeline]`` (guide, model, parameters, calibration, ply) with the options on top, so the
+    ground reproduces what ran on board."""
+    if args.config is None:
+        return _pipeline(args), args.calib, args.ply
+    from .pipeline import Pipeline
+    from .service.config import load_config
+    cfg = load_config(args.config).pipeline
+    pipe = Pipeline(model=args.model or cfg.model, guide=args.guide or cfg.guide,
+                    **{**cfg.params, **_pipeline_params(args)})
+    return pipe, args.calib or cfg.calibration, args.ply or cfg.ply
+
+
 def cmd_batch(args):
     from tqdm import tqdm
 
     from .pipeline.files import find_pairs, run_batch
-    pairs = find_pairs(args.input, args.calib)
-    pipe = _pipeline(args)
+    pipe, calib, ply = _batch_setup(args)
+    pairs = find_pairs(args.input, calib)
     bar = lambda items: tqdm(items, desc="pairs", unit="pair", file=sys.stderr,  # noqa: E731
                              disable=args.quiet or None)
-    summary = run_batch(pipe, pairs, args.out, ply=args.ply, resume=not args.force, progress=bar)
+    summary = run_batch(pipe, pairs, args.out, ply=ply, resume=not args.force, progress=bar)
     (_log.error if summary.failed else _log.info)("%s", summary.line())
     return 1 if summary.failed else 0
 
@@ -223,7 +237,10 @@ def build_parser():
     p.add_argument("input", help="Middlebury-style folder, folder with left/ and right/, or list file")
     p.add_argument("--out", required=True, help="output folder (one sub-folder per pair)")
     p.add_argument("--calib", help="one calibration for every pair")
-    p.add_argument("--force", action="store_true", help="redo finished pairs (default: resume)")
+    p.add_argument("--force", action="store_true", help="redo finished pairs (default: resume "
+                   "those done with the same parameters)")
+    p.add_argument("--config", help="the service's configuration: its [pipeline] section "
+                   "(guide, model, parameters, calibration, ply), the options on top")
     _add_pipeline_options(p)
     p.set_defaults(func=cmd_batch)
 

@@ -72,12 +72,21 @@ def test_batch_resumes_and_reports_the_bad_pair(tmp_path, pair_dir, model, capsy
     args = ["batch", str(pair_dir), "--out", str(tmp_path), "--model", str(model), "--threads", "1"]
     assert main(args) == 1
     err = capsys.readouterr().err
-    assert "3 pairs: 2 processed, 0 already done, 1 failed" in err and "c_broken" in err
+    assert "3 pairs: 2 processed, 0 already done with these parameters, 1 failed" in err
+    assert "c_broken" in err
     assert (tmp_path / "a_scene" / "result.json").exists() and not (tmp_path / "c_broken" / "result.json").exists()
     stamp = (tmp_path / "a_scene" / "result.json").stat().st_mtime_ns
     assert main(args) == 1
-    assert "2 already done, 1 failed" in capsys.readouterr().err
+    assert "2 already done with these parameters, 1 failed" in capsys.readouterr().err
     assert (tmp_path / "a_scene" / "result.json").stat().st_mtime_ns == stamp
+    # another guide (as after a serve run with other settings): not "already done", redone
+    assert main([*args, "--guide", "fused"]) == 1
+    err = capsys.readouterr().err
+    assert "2 processed (2 redone: done before with other parameters)" in err
+    side = json.loads((tmp_path / "a_scene" / "result.json").read_text())
+    assert side["params"]["guide"] == "fused" and len(side["params_sha256"]) == 64
+    assert main([*args, "--guide", "fused"]) == 1
+    assert "2 already done with these parameters" in capsys.readouterr().err
 
 
 def test_batch_left_right_folders_and_list(tmp_path, pair_dir, model):
@@ -245,3 +254,22 @@ def test_list_pairs_are_named_by_file_not_by_line(tmp_path):
     lst.write_text("# the survey of 17 December\n\ncam/left_0007.png cam/right_0007.png\n"
                    "flight1/Adirondack/im0.png flight1/Adirondack/im1.png\n")
     assert [p.name for p in find_pairs(lst)] == ["left_0007", "Adirondack"]
+
+
+def test_batch_with_the_services_config_reproduces_its_pipeline(tmp_path, pair_dir):
+    # a serve run configured with coarse / 64 disparities: batch --config processes the backlog
+    # with the same guide and parameters (it once used the defaults, fused / 144)
+    from pathlib import Path
+    example = Path(__file__).resolve().parents[2] / "systemd" / "config.example.toml"
+    text = example.read_text().replace('# guide = "fused"', 'guide = "coarse"')
+    text = text.replace('calibration = "/etc/hrstereo/calib.yaml"',
+                        f'calibration = "{pair_dir / "a_scene" / "calib.txt"}"')
+    text = text.replace("# num_disparities = 512", "num_disparities = 64")
+    config = tmp_path / "config.toml"
+    config.write_text(text)
+    out = tmp_path / "depth"
+    assert main(["batch", str(pair_dir), "--out", str(out), "--config", str(config)]) == 1
+    side = json.loads((out / "a_scene" / "result.json").read_text())
+    assert side["params"]["guide"] == "coarse" and side["num_disparities"] == 64
+    assert side["inputs"]["calibration"].endswith("a_scene/calib.txt")
+    assert side["depth"] is not None  # the config's calibration reached the pairs

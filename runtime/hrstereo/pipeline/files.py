@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import logging
 import os
 import shlex
@@ -16,7 +17,7 @@ from pathlib import Path
 from ..errors import ConfigError, HRStereoError, excerpt, not_text
 from ..io.atomic import ensure_writable_dir
 from .load import LoadParams, load_pair
-from .outputs import SIDECAR, write_outputs
+from .outputs import SIDECAR, params_digest, write_outputs
 
 _log = logging.getLogger(__name__)
 
@@ -182,19 +183,32 @@ class BatchSummary:
     skipped: list
     failed: list  # (name, message)
     busy: list = None  # being written by another process (the service, another batch)
+    redone: list = None  # done before with other parameters (or a model): processed again
 
     def line(self):
         busy = self.busy or []
         total = len(self.done) + len(self.skipped) + len(self.failed) + len(busy)
-        text = (f"{total} pairs: {len(self.done)} processed, {len(self.skipped)} already done, "
-                f"{len(self.failed)} failed")
+        again = f" ({len(self.redone)} redone: done before with other parameters)" \
+            if self.redone else ""
+        text = (f"{total} pairs: {len(self.done)} processed{again}, {len(self.skipped)} already "
+                f"done with these parameters, {len(self.failed)} failed")
         if busy:
             text += f", {len(busy)} being written by another process (run again later)"
         return text + "".join(f"\n  {n}: {m}" for n, m in self.failed)
 
 
+def _done_with(folder, digest):
+    """Whether the pair in ``folder`` was done with the parameters of ``digest``."""
+    try:
+        return json.loads((folder / SIDECAR).read_text()).get("params_sha256") == digest
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
-    """Process ``pairs`` into ``out/<name>/``; a bad pair is logged and skipped.
+    """Process ``pairs`` into ``out/<name>/``; a bad pair is logged and skipped. With ``resume``,
+    a pair whose ``result.json`` records the same parameters (``params_sha256``) is skipped;
+    one done with others is processed again and counted as redone.
 
     Parameters
     ----------
@@ -206,12 +220,15 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
     BatchSummary
     """
     out = Path(out)
-    summary = BatchSummary([], [], [], [])
+    summary = BatchSummary([], [], [], [], [])
+    digest = params_digest(pipeline.describe())
     for spec in (progress(pairs) if progress else pairs):
         folder = out / spec.name
         if resume and (folder / SIDECAR).is_file():
-            summary.skipped.append(spec.name)
-            continue
+            if _done_with(folder, digest):
+                summary.skipped.append(spec.name)
+                continue
+            summary.redone.append(spec.name)  # another guide, model or parameter: not "done"
         try:
             process_pair(pipeline, spec, folder, ply=ply)
         except PairBusy as e:  # the service (or another batch) is on it: not ours to redo

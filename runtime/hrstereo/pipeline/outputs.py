@@ -166,6 +166,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "write_s": None,
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},
+        "params_sha256": params_digest(params) if params else None,
         "files": {k: FILES[k] for k in written},
         **(extra or {}),
     }
@@ -179,6 +180,16 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         _undo(out, written, e)
     _remove_stale(out, written)
     return sidecar
+
+
+def params_digest(params):
+    """SHA-256 of the resolved parameters (:meth:`Pipeline.describe`, the model's hash in it),
+    without the execution providers (where it ran, not what it computed): two runs with the same
+    digest give the same outputs, which is what resuming a batch relies on."""
+    import hashlib
+    kept = {k: v for k, v in params.items() if k != "providers"}
+    text = json.dumps(_jsonable(kept), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _undo(out, written, e):
