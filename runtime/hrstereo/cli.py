@@ -92,6 +92,13 @@ def _add_pipeline_options(p, guide=True):
                    help="pixels whose confidence P(|err| <= 1 px) is below P are invalid "
                    f"(default {DEFAULT_MIN_CONFIDENCE:g}; 0 keeps every matched pixel)")
     g.add_argument("--ply", action="store_true", help="also write a coloured point cloud")
+    from .pipeline.outputs import FILES, FLOAT_FORMATS
+    g.add_argument("--outputs", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
+                   metavar="LIST", help=f"the files to write, comma-separated, of {', '.join(FILES)} "
+                   "(default: every one; result.json always)")
+    g.add_argument("--float-format", choices=FLOAT_FORMATS, default=None,
+                   help="float maps as Middlebury PFM (default) or LZW float32 TIFF (lossless, "
+                   "NaN = invalid, about a tenth of the bytes)")
     _add_matcher_options(p)
 
 
@@ -113,7 +120,7 @@ def _pipeline(args):
 def cmd_demo(args):
     from .demo import run_demo
     s = run_demo(args.out, size=args.size, seed=args.seed, model=args.model, guide=args.guide,
-                 ply=not args.no_ply, **_pipeline_params(args))
+                 ply=not args.no_ply, outputs=_output_spec(args), **_pipeline_params(args))
     for stage, sec in s["timings_s"].items():
         _log.info("  %-14s %8.3f s", stage, sec)
     dense = s["dense_errors"]
@@ -129,35 +136,45 @@ def cmd_run(args):
     from .pipeline.files import PairSpec, process_pair
     spec = PairSpec(Path(args.left).stem, Path(args.left), Path(args.right),
                     Path(args.calib) if args.calib else None)
-    side = process_pair(_pipeline(args), spec, args.out, ply=args.ply)
+    side = process_pair(_pipeline(args), spec, args.out, ply=args.ply,
+                        outputs=_output_spec(args))
     _log.info("%dx%d in %.2f s, %.1f%% valid; wrote %s", *side["size"], side["timings_s"]["total"],
               side["valid_pct"], args.out)
     return 0
 
 
+def _output_spec(args, outputs=None, float_format="pfm"):
+    """The options' OutputSpec; ``outputs`` and ``float_format``: what applies without them."""
+    from .pipeline.outputs import OutputSpec
+    return OutputSpec(args.outputs if args.outputs is not None else outputs,
+                      args.float_format or float_format)
+
+
 def _batch_setup(args):
-    """(pipeline, calibration, ply) of a batch: the options; with ``--config``, the service's
-    ``[pipeline]`` (guide, model, parameters, calibration, ply) with the options on top, so the
-    ground reproduces what ran on board."""
+    """(pipeline, calibration, ply, outputs) of a batch: the options; with ``--config``, the
+    service's ``[pipeline]`` (guide, model, parameters, calibration, ply, outputs) with the
+    options on top, so the ground reproduces what ran on board."""
     if args.config is None:
-        return _pipeline(args), args.calib, args.ply
+        return _pipeline(args), args.calib, args.ply, _output_spec(args)
     from .pipeline import Pipeline
     from .service.config import load_config
     cfg = load_config(args.config).pipeline
     pipe = Pipeline(model=args.model or cfg.model, guide=args.guide or cfg.guide,
                     **{**cfg.params, **_pipeline_params(args)})
-    return pipe, args.calib or cfg.calibration, args.ply or cfg.ply
+    return (pipe, args.calib or cfg.calibration, args.ply or cfg.ply,
+            _output_spec(args, cfg.outputs, cfg.float_format))
 
 
 def cmd_batch(args):
     from tqdm import tqdm
 
     from .pipeline.files import find_pairs, run_batch
-    pipe, calib, ply = _batch_setup(args)
+    pipe, calib, ply, outputs = _batch_setup(args)
     pairs = find_pairs(args.input, calib)
     bar = lambda items: tqdm(items, desc="pairs", unit="pair", file=sys.stderr,  # noqa: E731
                              disable=args.quiet or None)
-    summary = run_batch(pipe, pairs, args.out, ply=ply, resume=not args.force, progress=bar)
+    summary = run_batch(pipe, pairs, args.out, ply=ply, resume=not args.force, progress=bar,
+                        outputs=outputs)
     (_log.error if summary.failed else _log.info)("%s", summary.line())
     return 1 if summary.failed else 0
 

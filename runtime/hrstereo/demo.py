@@ -20,7 +20,7 @@ from .eval.figures import write_rgb_png
 from .eval.metrics import disparity_metrics
 from .guidance import DEFAULT_GUIDE, GUIDES, FixedGuide, simulated_guide
 from .io import Calibration, atomic_write, write_pfm, write_ply
-from .pipeline import Pipeline, depth, point_cloud, write_outputs
+from .pipeline import OutputSpec, Pipeline, depth, point_cloud, write_outputs
 from .synthetic import make_scene
 
 #: What ``run_demo(guide=...)`` and ``hrstereo demo --guide`` take.
@@ -51,7 +51,8 @@ def errors_against(d, gt):
             "avg_err_px": round(m["avgErr"], 4) if valid > 0 else None}
 
 
-def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=True, **params):
+def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=True,
+             outputs=None, **params):
     """Generate the scene, run the pipeline, write every output; returns the summary dict.
 
     Parameters
@@ -102,7 +103,8 @@ def run_demo(out, size=DEMO_SIZE, seed=DEMO_SEED, model=None, guide="auto", ply=
                "timings_s": {k: round(v, 4) for k, v in r.timings.items()}}
     side = write_outputs(out, r, scene.left, params=pipe.describe(), ply=ply,
                          inputs={"scene": f"make_scene({h}, {w}, seed={seed})", "guide": kind},
-                         extra={"ground_truth": summary})
+                         extra={"ground_truth": summary},
+                         spec=outputs if outputs is not None else OutputSpec())
     summary["write_s"] = side["write_s"]
     with atomic_write(out / "summary.json", "w") as f:
         json.dump(summary, f, indent=2)

@@ -174,3 +174,29 @@ def test_a_failed_rerun_keeps_the_earlier_products(tmp_path, result, monkeypatch
     assert not (tmp_path / "result.json").exists()  # the folder no longer claims completeness
     assert (tmp_path / "cloud.ply").read_bytes() == before
     monkeypatch.setattr(outputs, "write_ply", real)
+
+
+def test_chosen_outputs_in_float_tiff(tmp_path, result):
+    # the onboard choice: a few files, float maps as LZW TIFF, bit for bit what PFM holds
+    from hrstereo.errors import ConfigError
+    from hrstereo.io import read_float_tiff
+    from hrstereo.pipeline import OutputSpec
+    p, r, s = result
+    write_outputs(tmp_path, r, s.left, ply=True)  # an earlier run with every file, in PFM
+    spec = OutputSpec(("disparity", "confidence", "depth_png"), "tiff")
+    side = write_outputs(tmp_path, r, s.left, params=p.describe(), spec=spec)
+    assert side["files"] == {"disparity": "disparity.tiff", "confidence": "confidence.tiff",
+                             "depth_png": "depth.png"}
+    assert sorted(f.name for f in tmp_path.iterdir()) == [
+        "confidence.tiff", "depth.png", "disparity.tiff", "result.json"]  # nothing stale left
+    d = read_float_tiff(tmp_path / "disparity.tiff")
+    np.testing.assert_array_equal(np.isnan(d), np.isnan(r.disparity))  # NaN stored as NaN
+    np.testing.assert_array_equal(d[np.isfinite(d)], r.disparity[np.isfinite(r.disparity)])
+    c = read_float_tiff(tmp_path / "confidence.tiff")
+    np.testing.assert_array_equal(np.nan_to_num(c, nan=-1), np.nan_to_num(r.confidence, nan=-1))
+    side = write_outputs(tmp_path / "b", r, s.left, ply=True, spec=spec)  # ply adds the cloud
+    assert set(side["files"]) == {"disparity", "confidence", "depth_png", "cloud"}
+    with pytest.raises(ConfigError, match="unknown output 'disparty'"):
+        OutputSpec(("disparty",))
+    with pytest.raises(ConfigError, match="float_format"):
+        OutputSpec(float_format="exr")

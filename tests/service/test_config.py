@@ -65,6 +65,9 @@ def test_error_parse_size(text):
     ({"camera": {"left": {"backend": "gopro"}}}, r"\[camera.left\] backend must be one of"),
     ({"pipeline": {"model": "/nonexistent.onnx"}}, r"\[pipeline\] model: no such file"),
     ({"pipeline": {"params": 3}}, r"\[pipeline.params\] must be a table"),
+    ({"pipeline": {"outputs": ["disparity", "cloud.ply"]}},
+     r"\[pipeline\] outputs / float_format: unknown output 'cloud.ply'"),
+    ({"pipeline": {"float_format": "exr"}}, r"\[pipeline\] outputs / float_format: .*pfm"),
     ({"logging": {}}, r"Invalid table \[logging\]"),
 ])
 def test_error_bad_key(tables, match):

@@ -117,6 +117,28 @@ def write_png(path, img):
         f.write(buf.tobytes())
 
 
+def write_float_tiff(path, array):
+    """Write an (H, W) float map as float32 TIFF, LZW with the floating-point predictor
+    (lossless; NaN kept as NaN), atomically: a tenth of a PFM's bytes on a 4K disparity map."""
+    a = np.ascontiguousarray(array, np.float32)
+    if a.ndim != 2:
+        raise ValueError(f"write_float_tiff needs an (H, W) array, got shape {a.shape}")
+    params = [cv2.IMWRITE_TIFF_COMPRESSION, 5, cv2.IMWRITE_TIFF_PREDICTOR, 3]
+    ok, buf = cv2.imencode(".tiff", a, params)
+    if not ok:  # pragma: no cover - OpenCV encodes float32 TIFF
+        raise ValueError(f"cannot encode {path} as TIFF")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def read_float_tiff(path):
+    """An (H, W) float32 map written by :func:`write_float_tiff` (or any 1-channel float TIFF)."""
+    img = _imread(path, cv2.IMREAD_UNCHANGED)
+    if img.ndim != 2 or img.dtype != np.float32:
+        raise ValueError(f"{path}: not a 1-channel float32 TIFF (got {img.dtype} {img.shape})")
+    return img
+
+
 def write_depth_png(path, depth_m):
     """Write depth in metres as a uint16 PNG of millimetres.
 

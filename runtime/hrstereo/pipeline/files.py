@@ -17,7 +17,7 @@ from pathlib import Path
 from ..errors import ConfigError, HRStereoError, excerpt, not_text
 from ..io.atomic import ensure_writable_dir
 from .load import LoadParams, load_pair
-from .outputs import SIDECAR, params_digest, write_outputs
+from .outputs import SIDECAR, OutputSpec, params_digest, write_outputs
 
 _log = logging.getLogger(__name__)
 
@@ -142,7 +142,7 @@ def pair_lock(out):
 
 
 def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pair=None,
-                 before_write=None):
+                 before_write=None, outputs=OutputSpec()):
     """Load, process and write one pair into ``out``; returns the sidecar dict.
 
     ``pair``: the pair already loaded from ``spec`` (it is not read again). ``before_write``:
@@ -165,7 +165,7 @@ def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pa
                       "calibration": str(spec.calib) if spec.calib else None,
                       "rectified_here": pair.rectified_here}
             side = write_outputs(out, result, pair.left, params=pipeline.describe(),
-                                 inputs=inputs, ply=ply)
+                                 inputs=inputs, ply=ply, spec=outputs)
             (out / LOCK).unlink(missing_ok=True)
             return side
     except BaseException as e:
@@ -205,7 +205,8 @@ def _done_with(folder, digest):
         return False
 
 
-def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
+def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
+              outputs=OutputSpec()):
     """Process ``pairs`` into ``out/<name>/``; a bad pair is logged and skipped. With ``resume``,
     a pair whose ``result.json`` records the same parameters (``params_sha256``) is skipped;
     one done with others is processed again and counted as redone.
@@ -230,7 +231,7 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None):
                 continue
             summary.redone.append(spec.name)  # another guide, model or parameter: not "done"
         try:
-            process_pair(pipeline, spec, folder, ply=ply)
+            process_pair(pipeline, spec, folder, ply=ply, outputs=outputs)
         except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
             _log.warning("pair %s skipped: %s", spec.name, e)
             summary.busy.append(spec.name)

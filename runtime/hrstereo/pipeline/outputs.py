@@ -11,13 +11,17 @@ import json
 import logging
 import platform
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from .. import __version__
-from ..io import atomic_write, write_depth_png, write_disparity_preview, write_pfm, write_ply
+from ..checks import check_choice
+from ..errors import ConfigError
+from ..io import (atomic_write, write_depth_png, write_disparity_preview, write_float_tiff,
+                  write_pfm, write_ply)
 from ..io.atomic import discard_written
 from ..io.images import write_png
 from .depth import CLOUD_FRAME, point_cloud_pixels
@@ -35,6 +39,39 @@ FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sig
          "valid": "valid.png", "occlusion": "occlusion.png", "confidence": "confidence.pfm",
          "confidence_preview": "confidence.png", "dense": "disparity_dense.pfm",
          "depth_png": "depth.png", "depth": "depth.pfm", "cloud": "cloud.ply"}
+#: The float maps, written as PFM or as LZW float TIFF (``float_format``).
+FLOAT_MAPS = ("disparity", "sigma", "confidence", "dense", "depth")
+FLOAT_FORMATS = ("pfm", "tiff")
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """What :func:`write_outputs` writes: ``files``, keys of :data:`FILES` (None: every one
+    that applies; ``result.json`` always; the cloud whenever ``ply`` asks for it), and ``float_format``, "pfm" (Middlebury, inf =
+    invalid disparity) or "tiff" (float32 LZW, lossless, NaN = invalid, about a tenth of the
+    bytes)."""
+
+    files: tuple | None = None
+    float_format: str = "pfm"
+
+    def __post_init__(self):
+        if self.files is not None:
+            files = (self.files,) if isinstance(self.files, str) else tuple(self.files)
+            unknown = [f for f in files if f not in FILES]
+            if unknown:
+                raise ConfigError(f"unknown output {unknown[0]!r}; choose from "
+                                  f"{', '.join(FILES)}")
+            object.__setattr__(self, "files", files)
+        check_choice("OutputSpec.float_format", self.float_format, FLOAT_FORMATS)
+
+    def name(self, key):
+        """The file name of product ``key`` in this format."""
+        if key in FLOAT_MAPS and self.float_format == "tiff":
+            return FILES[key][:-len(".pfm")] + ".tiff"
+        return FILES[key]
+
+    def wants(self, key):
+        return self.files is None or key in self.files
 
 
 def _write_mask(path, mask):
@@ -53,41 +90,48 @@ def _jsonable(v):
     return v
 
 
-def _remove_stale(out, written):
-    """Remove the products of an earlier run that this one did not write again."""
-    keep = {FILES[k] for k in written}
-    for name in FILES.values():
-        if name not in keep:
-            (out / name).unlink(missing_ok=True)
+def _remove_stale(out, written, spec):
+    """Remove the products of an earlier run (in either float format) not written again."""
+    keep = {spec.name(k) for k in written}
+    every = {n for f in FLOAT_FORMATS for n in map(OutputSpec(float_format=f).name, FILES)}
+    for name in every - keep:
+        (out / name).unlink(missing_ok=True)
 
 
-def _write_products(out, result, left, ply, written):
-    """Every product file; appends each one's key to ``written`` as soon as it exists."""
+def _write_products(out, result, left, ply, written, spec):
+    """Every product file ``spec`` wants; appends each one's key to ``written`` as soon as it
+    exists."""
     d = result.disparity
     valid = np.isfinite(d)
+    tiff = spec.float_format == "tiff"
 
     def put(key, write, *args):
+        if not spec.wants(key) and key != "cloud":  # ply asks for the cloud itself
+            return
         try:
-            write(out / FILES[key], *args)
+            write(out / spec.name(key), *args)
         except OSError as e:
-            e.filename = e.filename or str(out / FILES[key])
+            e.filename = e.filename or str(out / spec.name(key))
             raise
         written.append(key)
 
-    put("disparity", write_pfm, d)
+    def put_map(key, array, invalid=np.inf):  # TIFF stores NaN as it is; PFM as ``invalid``
+        put(key, write_float_tiff, array) if tiff else put(key, write_pfm, array, invalid)
+
+    put_map("disparity", d)
     put("preview", write_disparity_preview, d, result.num_disparities)
-    put("sigma", write_pfm, result.sigma)
+    put_map("sigma", result.sigma)
     put("valid", _write_mask, valid)
     put("occlusion", _write_mask, result.occlusion)
     if result.confidence is not None:
-        put("confidence", write_pfm, result.confidence)
+        put_map("confidence", result.confidence)
         put("confidence_preview", write_disparity_preview, result.confidence, 1.0)
     dense = result.disparity_dense
     if dense is not None and np.count_nonzero(np.isfinite(dense)) > np.count_nonzero(valid):
-        put("dense", write_pfm, dense)
+        put_map("dense", dense)
     if result.depth is not None:
         put("depth_png", write_depth_png, result.depth)
-        put("depth", write_pfm, result.depth, np.nan)  # NaN = invalid (REP 117), not inf
+        put_map("depth", result.depth, np.nan)  # NaN = invalid (REP 117), not inf
         if ply:
             pts, cols, pix = point_cloud_pixels(result.depth, result.calibration, left)
             put("cloud", write_ply, pts, cols, None,
@@ -97,7 +141,8 @@ def _write_products(out, result, left, ply, written):
         _log.warning("no calibration: no depth and no point cloud for %s", out)
 
 
-def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=False, extra=None):
+def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=False, extra=None,
+                  spec=OutputSpec()):
     """Write a :class:`Result` as files in ``folder`` (created); returns the sidecar dict.
 
     Files: ``disparity.pfm`` (inf = invalid), ``disparity.png`` (preview), ``sigma.pfm``,
@@ -130,9 +175,9 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     (out / SIDECAR).unlink(missing_ok=True)
     written = []
     try:
-        _write_products(out, result, left, ply, written)
+        _write_products(out, result, left, ply, written, spec)
     except OSError as e:  # a full or read-only disk: leave nothing of this run behind
-        _undo(out, written, e)
+        _undo(out, written, e, spec)
     d = result.disparity
     valid = np.isfinite(d)
     dense = result.disparity_dense
@@ -167,7 +212,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},
         "params_sha256": params_digest(params) if params else None,
-        "files": {k: FILES[k] for k in written},
+        "files": {k: spec.name(k) for k in written},
         **(extra or {}),
     }
     sidecar["write_s"] = round(time.perf_counter() - t0, 4)
@@ -177,8 +222,8 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
             json.dump(sidecar, f, indent=2)
     except OSError as e:
         e.filename = e.filename or str(out / SIDECAR)
-        _undo(out, written, e)
-    _remove_stale(out, written)
+        _undo(out, written, e, spec)
+    _remove_stale(out, written, spec)
     return sidecar
 
 
@@ -192,5 +237,5 @@ def params_digest(params):
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _undo(out, written, e):
-    discard_written([out / FILES[key] for key in written], e, "this pair", out)
+def _undo(out, written, e, spec):
+    discard_written([out / spec.name(key) for key in written], e, "this pair", out)

@@ -190,16 +190,26 @@ class CameraSection:
 @dataclass(frozen=True)
 class PipelineSection:
     """``[pipeline]``: the guide, the model, the calibration, outputs and any stage parameter
-    (``[pipeline.params]``, names as ``hrstereo run --param``)."""
+    (``[pipeline.params]``, names as ``hrstereo run --param``). ``outputs``: the product files
+    to write (keys of ``hrstereo.pipeline.outputs.FILES``); ``float_format``: "pfm" or "tiff"."""
 
     guide: str | None = None
     model: str | None = None
     calibration: str | None = None
     ply: bool = False
+    #: the onboard default, by bench/outputs.py at 4K: 26 MB a pair (0.8x the raw pair) in about
+    #: 1.5 s, against 447 MB in 6 s for every file as PFM (the ground's default)
+    outputs: list | None = ("disparity", "dense", "confidence", "depth_png")
+    float_format: str = "tiff"
     params: dict = field(default_factory=dict)
 
     def __post_init__(self):
         t = "[pipeline]"
+        from ..pipeline.outputs import OutputSpec
+        try:
+            OutputSpec(self.outputs, self.float_format)
+        except ConfigError as e:
+            raise ConfigError(f"{t} outputs / float_format: {e}") from None
         if self.guide is not None:
             from ..guidance import GUIDES
             check_choice(f"{t} guide", self.guide, GUIDES)

@@ -14,6 +14,7 @@ import threading
 import time
 
 from ..pipeline.files import PairBusy, PairSpec, pair_lock, process_pair
+from ..pipeline.outputs import OutputSpec
 from ..pipeline.outputs import SIDECAR
 from .backlog import backlog_pair
 
@@ -64,17 +65,20 @@ class Processor:
     out_root : pathlib.Path
         ``<out_root>/<name>/`` receives each pair's outputs.
     ply : bool
+    outputs : OutputSpec, optional
+        Which files, in which float format (default: every one, PFM).
     nice : int
         How much lower than capture the processing thread runs (0: same priority).
     """
 
     def __init__(self, pipeline, work, store, backlog, disk, counters, out_root, *, ply=False,
-                 nice=10):
+                 nice=10, outputs=None):
         self.pipeline, self.work, self.store, self.backlog = pipeline, work, store, backlog
         self._ready = threading.Event()
         self._error = None
         self.disk, self.counters, self.out_root, self.ply = disk, counters, out_root, ply
         self.nice = nice
+        self.outputs = outputs if outputs is not None else OutputSpec()
         self.current = None
         self._out_bytes = None
         self._stop = threading.Event()
@@ -152,7 +156,7 @@ class Processor:
 
             spec = PairSpec(name, raw.left, raw.right, raw.calib)
             side = process_pair(self.pipeline, spec, self.out_root / name, ply=self.ply,
-                                before_write=room_check)
+                                before_write=room_check, outputs=self.outputs)
             self._out_bytes = int(1.25 * sum(f.stat().st_size
                                              for f in (self.out_root / name).iterdir()))
         except _NoRoom:

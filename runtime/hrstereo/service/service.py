@@ -20,6 +20,7 @@ from .backlog import Backlog, backlog_pair
 from .capture import Capture, Progress
 from .disk import DiskGuard
 from .notify import Notifier, watchdog_interval
+from ..pipeline.outputs import OutputSpec
 from .preflight import check_calibration, check_data_dir, check_frame_size
 from .process import Processor, clean_outputs
 from .raw_store import RawStore
@@ -100,7 +101,9 @@ class Service:
             self.processor = Processor(self.pipeline or self._make_pipeline, self.work,
                                        self.store, self.backlog, self.disk, self.counters,
                                        self.out_root, ply=cfg.pipeline.ply,
-                                       nice=cfg.service.process_nice)
+                                       nice=cfg.service.process_nice,
+                                       outputs=OutputSpec(cfg.pipeline.outputs,
+                                                          cfg.pipeline.float_format))
             self.processor.start()
             self.pipeline = self.processor.wait_ready()
             guide = self.pipeline.guide
