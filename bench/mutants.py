@@ -93,14 +93,10 @@ MUTANTS = [
        "disp12_max_diff)\n                        or 0 <= x1 < W"),
       MATCHER_TESTS),
     M("uint16-own-max", "matcher: 16-bit input",
-      "each 16-bit view scaled by its own maximum instead of the pair's common one", SGBMP_PY,
-      ("        top = max(int(left.max()), int(right.max()), 1)\n"
-       "        left = (left.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)\n"
-       "        right = (right.astype(np.float32) * (255.0 / top) + 0.5).astype(np.uint8)\n",
-       "        left = (left.astype(np.float32) * (255.0 / max(int(left.max()), 1)) + 0.5)"
-       ".astype(np.uint8)\n"
-       "        right = (right.astype(np.float32) * (255.0 / max(int(right.max()), 1)) + 0.5)"
-       ".astype(np.uint8)\n"),
+      "each 16-bit view scaled by its own maximum instead of the pair's common one (as_8bit)",
+      SGBMP_PY,
+      ("        left, right = scale_to_8bit(left, top), scale_to_8bit(right, top)\n",
+       "        left, right = scale_to_8bit(left, left.max()), scale_to_8bit(right, right.max())\n"),
       MATCHER_TESTS + ["tests/pipeline/test_confidence.py", "tests/guidance/test_coarse.py"]),
     M("pipeline-unfiltered-y", "pipeline: wiring",
       "Pipeline.process drops the guided filter's y: the ranges (and SGBMP) get the unfiltered y",
