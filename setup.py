@@ -7,7 +7,9 @@ The kernels are built for the CPU that compiles them (-march=native, or
 -mcpu=native where that is the spelling), as the appliance builds its own;
 set HRSTEREO_PORTABLE=1 to build a wheel for other machines.
 """
+import json
 import os
+import platform
 import sys
 import tempfile
 
@@ -68,6 +70,15 @@ class BuildExt(build_ext):
             ext.extra_compile_args = flags
             ext.extra_link_args = link
         super().build_extensions()
+        # what `hrstereo info` reports: how these kernels were built
+        info = {"compile_flags": flags, "link_flags": link, "compiler": self.compiler.compiler_type,
+                "machine": platform.machine(), "portable": os.environ.get("HRSTEREO_PORTABLE") == "1"}
+        # into the build and beside the sources (an in-place build copies only the extensions)
+        for folder in (os.path.join(self.build_lib, "hrstereo"),
+                       self.get_finalized_command("build_py").get_package_dir("hrstereo")):
+            os.makedirs(folder, exist_ok=True)
+            with open(os.path.join(folder, "_build.json"), "w") as f:
+                json.dump(info, f, indent=1)
 
 
 def _ext(name):

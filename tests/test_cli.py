@@ -109,3 +109,34 @@ def test_verbosity_goes_before_or_after_the_subcommand(tmp_path, capsys):
     from hrstereo.cli import build_parser
     assert build_parser().parse_args(["-v", "serve", "--config", "c.toml"]).verbose == 1
     assert build_parser().parse_args(["serve", "--config", "c.toml", "-vv"]).verbose == 2
+
+
+def test_info_reports_the_installation(capsys):
+    assert main(["info", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["hrstereo"] and "CPUExecutionProvider" in info["providers"]
+    assert info["model"]["present"] and len(info["model"]["sha256"]) == 64
+    assert info["openmp_threads"] >= 1
+
+
+def test_threads_sets_the_matcher_too(tmp_path):
+    # one --threads for onnxruntime and the kernels' OpenMP, not OMP_NUM_THREADS
+    from hrstereo import sgbmp
+    before = sgbmp.get_num_threads()
+    try:
+        assert main(["demo", "--out", str(tmp_path), "--size", "96x64", "--guide", "simulated",
+                     "--no-ply", "--threads", "1"]) == 0
+        assert sgbmp.get_num_threads() == 1
+        from hrstereo import _sgbmp
+        assert _sgbmp.parallel_threads() == 1
+    finally:
+        sgbmp.set_num_threads(before)
+
+
+def test_ply_without_calibration_is_refused_before_computing(tmp_path, capsys):
+    import cv2
+    img = tmp_path / "im.png"
+    cv2.imwrite(str(img), np.zeros((24, 32), np.uint8))
+    assert main(["run", str(img), str(img), "--out", str(tmp_path / "o"), "--ply"]) == 2
+    assert "--ply needs --calib" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -37,9 +37,17 @@ _MATCHER_OPTIONS = {
 
 
 def _add_matcher_options(p):
+    import dataclasses
+
+    from .sgbmp import SGBMP
+    fields = {f.name: f.default for f in dataclasses.fields(SGBMP)}
     g = p.add_argument_group("matcher (SGBMP; names as OpenCV StereoSGBM)")
     for name, kind in _MATCHER_OPTIONS.items():
-        g.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None)
+        default = fields.get(name)
+        shown = f"{default}; run, batch, demo: the calibration's ndisp or the guide's range" \
+            if name == "num_disparities" else default
+        g.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None,
+                       help=f"(default {shown})")
     g.add_argument("--no-prior", action="store_true", help="restrict the range only; no prior weight")
 
 
@@ -84,7 +92,8 @@ def _add_pipeline_options(p, guide=True):
                        "coarse where the built-in model is missing)")
     g.add_argument("--model", help="PSMNU ONNX model for the psmnu and fused guides (default: "
                    "the built-in one)")
-    g.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
+    g.add_argument("--threads", type=int, help="threads of the model (onnxruntime) and of the "
+                   "matcher (OpenMP) (default: every core this process may use)")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
                    help="any stage parameter, e.g. occlusion_sigma=12 (repeatable)")
     from .pipeline.confidence import DEFAULT_MIN_CONFIDENCE
@@ -117,6 +126,14 @@ def _pipeline(args):
     return Pipeline(model=args.model, guide=args.guide, **_pipeline_params(args))
 
 
+def _set_threads(args):
+    """``--threads`` sets the matcher's OpenMP threads as well as onnxruntime's (on a Jetson
+    that shares its cores with flight software, OMP_NUM_THREADS is no interface)."""
+    if getattr(args, "threads", None) is not None:
+        from .sgbmp import set_num_threads
+        set_num_threads(args.threads)
+
+
 def cmd_demo(args):
     from .demo import run_demo
     s = run_demo(args.out, size=args.size, seed=args.seed, model=args.model, guide=args.guide,
@@ -134,6 +151,8 @@ def cmd_demo(args):
 
 def cmd_run(args):
     from .pipeline.files import PairSpec, process_pair
+    if args.ply and not args.calib:  # before the computation, not a warning after it
+        raise ValueError("--ply needs --calib: a point cloud needs the rig's calibration")
     spec = PairSpec(Path(args.left).stem, Path(args.left), Path(args.right),
                     Path(args.calib) if args.calib else None)
     side = process_pair(_pipeline(args), spec, args.out, ply=args.ply,
@@ -182,13 +201,13 @@ def cmd_batch(args):
 def cmd_match(args):
     left, right = read_image(args.left), read_image(args.right)
     guide = {}
-    if (args.guide is None) != (args.sigma is None):
-        raise ValueError("--guide and --sigma must be given together")
-    if args.guide:
-        guide = dict(y=read_pfm(args.guide), sigma=read_pfm(args.sigma))
+    if (args.y is None) != (args.sigma is None):
+        raise ValueError("--y and --sigma must be given together")
+    if args.y:
+        guide = dict(y=read_pfm(args.y), sigma=read_pfm(args.sigma))
         for k, v in guide.items():
             if v.ndim != 2:
-                raise ValueError(f"--{'guide' if k == 'y' else 'sigma'} must be a 1-channel PFM")
+                raise ValueError(f"--{k} must be a 1-channel PFM")
             v[~np.isfinite(v)] = np.nan
     m = _matcher(args)
     for target in filter(None, (args.output, args.preview)):  # before the computation
@@ -204,6 +223,44 @@ def cmd_match(args):
         except OSError:
             Path(args.output).unlink(missing_ok=True)  # all of this run's files, or none
             raise
+    return 0
+
+
+def cmd_info(args):
+    """What this installation is: versions, onnxruntime providers, threads, kernels, model."""
+    import platform
+
+    import cv2
+    import onnxruntime as ort
+
+    from . import _sgbmp
+    from .guidance.onnx_guide import DEFAULT_MODEL, PREFERRED_PROVIDERS, file_sha256
+    from .sgbmp import get_num_threads
+    build = Path(__file__).resolve().parent / "_build.json"
+    info = {
+        "hrstereo": __version__, "python": platform.python_version(),
+        "machine": platform.machine(), "numpy": np.__version__, "opencv": cv2.__version__,
+        "onnxruntime": ort.__version__,
+        "providers": [p for p in PREFERRED_PROVIDERS if p in ort.get_available_providers()],
+        "matcher_threads": get_num_threads(), "openmp_threads": _sgbmp.parallel_threads(),
+        "kernels": json.loads(build.read_text()) if build.is_file() else None,
+        "model": {"path": str(DEFAULT_MODEL), "present": DEFAULT_MODEL.is_file(),
+                  "sha256": file_sha256(DEFAULT_MODEL) if DEFAULT_MODEL.is_file() else None},
+    }
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    k = info["kernels"]
+    rows = [("hrstereo", info["hrstereo"]), ("python", f"{info['python']} ({info['machine']})"),
+            ("numpy / opencv", f"{info['numpy']} / {info['opencv']}"),
+            ("onnxruntime", f"{info['onnxruntime']}, providers {', '.join(info['providers'])}"),
+            ("threads", f"matcher {info['matcher_threads']}, OpenMP {info['openmp_threads']} "
+                        "(--threads sets both)"),
+            ("kernels", " ".join(k["compile_flags"]) if k else "build flags not recorded"),
+            ("model", f"{info['model']['path']}" + (f" (sha256 {info['model']['sha256'][:12]}…)"
+                                                   if info["model"]["present"] else " (missing)"))]
+    for key, value in rows:
+        print(f"{key:<16}{value}")
     return 0
 
 
@@ -265,8 +322,9 @@ def build_parser():
     p.add_argument("left")
     p.add_argument("right")
     p.add_argument("-o", "--output", required=True, help="disparity PFM (inf = invalid)")
-    p.add_argument("--guide", help="guide disparity y (PFM, full resolution)")
-    p.add_argument("--sigma", help="guide standard deviation (PFM)")
+    p.add_argument("--y", metavar="PFM", help="guide disparity y (PFM, full resolution; "
+                   "elsewhere --guide names a guide)")
+    p.add_argument("--sigma", metavar="PFM", help="guide standard deviation (PFM)")
     p.add_argument("--preview", help="also write a colour PNG")
     _add_matcher_options(p)
     p.set_defaults(func=cmd_match)
@@ -284,6 +342,11 @@ def build_parser():
 
     from .service.command import add_parser as add_serve_parser
     add_serve_parser(sub)
+
+    p = sub.add_parser("info", help="versions, onnxruntime providers, threads, the kernels' build "
+                                    "flags and the model")
+    p.add_argument("--json", action="store_true", help="as JSON")
+    p.set_defaults(func=cmd_info)
     return ap
 
 
@@ -291,6 +354,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     setup_logging(-1 if args.quiet else args.verbose)
     try:
+        _set_threads(args)
         return args.func(args)
     except (ValueError, TypeError, OSError, HRStereoError) as e:
         _log.error("%s", e)
