@@ -292,3 +292,40 @@ def test_the_calibrations_ndisp_sets_the_range(tmp_path):
     assert Pipeline(guide=g).process(s.left, s.right).num_disparities != 80
     assert Pipeline(guide=g, num_disparities=32).process(s.left, s.right,
                                                          calib).num_disparities == 32
+
+
+def test_a_raw_pair_run_is_traceable_to_the_rig(tmp_path):
+    # raw pair + OpenCV YAML: result.json holds R1, R2, P1, P2 and Q (a cloud goes back into the
+    # raw left camera with R1^T), and the rectified left image is written when asked for
+    import json
+
+    import cv2
+
+    from hrstereo.guidance import FixedGuide
+    from hrstereo.pipeline import OutputSpec, Pipeline
+    from hrstereo.pipeline.files import PairSpec, process_pair
+    from hrstereo.pipeline.load import load_pair
+    rig = raw_rig()
+    yaml = write_yaml(tmp_path / "rig.yaml", image_width=W, image_height=H, **rig)
+    rng = np.random.default_rng(5)
+    for name in ("l.png", "r.png"):
+        cv2.imwrite(str(tmp_path / name), rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
+    spec = PairSpec("p", tmp_path / "l.png", tmp_path / "r.png", yaml)
+    g = FixedGuide(np.full((H, W), 20, np.float32), np.full((H, W), 4, np.float32))
+    outputs = OutputSpec(("disparity", "rectified_left"))
+    side = process_pair(Pipeline(guide=g, num_disparities=64), spec, tmp_path / "o",
+                        outputs=outputs)
+    rect = side["rectification"]
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(rig["K1"], rig["D1"], rig["K2"], rig["D2"],
+                                                (W, H), rig["R"], rig["T"],
+                                                flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    np.testing.assert_allclose(rect["R1"], R1, atol=1e-9)
+    np.testing.assert_allclose(rect["P2"], P2, atol=1e-6)
+    assert np.array(rect["Q"]).shape == (4, 4)
+    assert json.loads((tmp_path / "o" / "result.json").read_text())["rectification"] == rect
+    pair = load_pair(spec.left, spec.right, yaml)
+    saved = cv2.imread(str(tmp_path / "o" / "left_rectified.png"))[..., ::-1]
+    np.testing.assert_array_equal(saved, pair.left)
+    # "every file" leaves the rectified image out: it is written only when named
+    side = process_pair(Pipeline(guide=g, num_disparities=64), spec, tmp_path / "o2")
+    assert "rectified_left" not in side["files"]

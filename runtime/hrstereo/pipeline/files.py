@@ -165,7 +165,9 @@ def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pa
                       "calibration": str(spec.calib) if spec.calib else None,
                       "rectified_here": pair.rectified_here}
             side = write_outputs(out, result, pair.left, params=pipeline.describe(),
-                                 inputs=inputs, ply=ply, spec=outputs)
+                                 inputs=inputs, ply=ply, spec=outputs,
+                                 extra={"rectification": pair.rectification_record()},
+                                 rectified=pair.rectified_here)
             (out / LOCK).unlink(missing_ok=True)
             return side
     except BaseException as e:

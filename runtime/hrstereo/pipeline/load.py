@@ -36,6 +36,19 @@ class LoadedPair:
     right: np.ndarray
     calibration: Calibration | None
     rectified_here: bool
+    #: the rectification applied (raw pair + OpenCV YAML), None for a rectified pair
+    rectification: object = None
+
+    def rectification_record(self):
+        """R1, R2, P1, P2 and Q as nested lists (for result.json): what takes a cloud from the
+        rectified left camera back into the raw left camera's frame (R1 transposed), and so on
+        into the rig's or the IMU's; None when the pair came rectified."""
+        if self.rectification is None:
+            return None
+        (_, _, r1, p1), (_, _, r2, p2) = self.rectification.cameras
+        as_list = lambda a: np.asarray(a, float).tolist()  # noqa: E731
+        return {"R1": as_list(r1), "R2": as_list(r2), "P1": as_list(p1), "P2": as_list(p2),
+                "Q": as_list(self.calibration.Q)}
 
 
 def read_calibration(path):
@@ -107,4 +120,4 @@ def load_pair(left_path, right_path, calib_path=None, params=LoadParams()):
     check_calibration(calib, left.shape)
     if rect is not None:
         left, right = rect.apply(left, right, INTERPOLATION[params.rectify_interpolation])
-    return LoadedPair(left, right, calib, rect is not None)
+    return LoadedPair(left, right, calib, rect is not None, rect)

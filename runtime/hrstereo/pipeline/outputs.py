@@ -38,7 +38,10 @@ DEPTH_PNG_MAX_M = 65.535
 FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sigma.pfm",
          "valid": "valid.png", "occlusion": "occlusion.png", "confidence": "confidence.pfm",
          "confidence_preview": "confidence.png", "dense": "disparity_dense.pfm",
-         "depth_png": "depth.png", "depth": "depth.pfm", "cloud": "cloud.ply"}
+         "depth_png": "depth.png", "depth": "depth.pfm", "cloud": "cloud.ply",
+         "rectified_left": "left_rectified.png"}
+#: Written only when asked for by name (not in "every file")
+ON_REQUEST = ("rectified_left",)
 #: The float maps, written as PFM or as LZW float TIFF (``float_format``).
 FLOAT_MAPS = ("disparity", "sigma", "confidence", "dense", "depth")
 FLOAT_FORMATS = ("pfm", "tiff")
@@ -71,7 +74,7 @@ class OutputSpec:
         return FILES[key]
 
     def wants(self, key):
-        return self.files is None or key in self.files
+        return key in self.files if self.files is not None else key not in ON_REQUEST
 
 
 def _write_mask(path, mask):
@@ -98,7 +101,7 @@ def _remove_stale(out, written, spec):
         (out / name).unlink(missing_ok=True)
 
 
-def _write_products(out, result, left, ply, written, spec):
+def _write_products(out, result, left, ply, written, spec, rectified=False):
     """Every product file ``spec`` wants; appends each one's key to ``written`` as soon as it
     exists."""
     d = result.disparity
@@ -139,10 +142,13 @@ def _write_products(out, result, left, ply, written, spec):
                  "u, v: the point's pixel (column, row) in the rectified left image"), pix)
     elif ply:
         _log.warning("no calibration: no depth and no point cloud for %s", out)
+    if rectified and left is not None:  # the raw pair was rectified here: what was matched
+        put("rectified_left", write_png,
+            left if left.ndim == 2 else np.ascontiguousarray(left[..., ::-1]))
 
 
 def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=False, extra=None,
-                  spec=OutputSpec()):
+                  spec=OutputSpec(), rectified=False):
     """Write a :class:`Result` as files in ``folder`` (created); returns the sidecar dict.
 
     Files: ``disparity.pfm`` (inf = invalid), ``disparity.png`` (preview), ``sigma.pfm``,
@@ -150,7 +156,8 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     inf where none) and its preview ``confidence.png``, ``disparity_dense.pfm`` (every matched
     pixel, only when the confidence threshold removed some), and with a calibration ``depth.png``
     (uint16 mm, 0 = invalid), ``depth.pfm`` (float32 m, NaN = invalid) and, if ``ply``, ``cloud.ply`` (valid
-    pixels, coloured from ``left``); then ``result.json``.
+    pixels, coloured from ``left``); ``left_rectified.png`` when ``spec`` names it and the raw
+    pair was ``rectified`` here; then ``result.json``.
 
     Parameters
     ----------
@@ -175,7 +182,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     (out / SIDECAR).unlink(missing_ok=True)
     written = []
     try:
-        _write_products(out, result, left, ply, written, spec)
+        _write_products(out, result, left, ply, written, spec, rectified)
     except OSError as e:  # a full or read-only disk: leave nothing of this run behind
         _undo(out, written, e, spec)
     d = result.disparity
