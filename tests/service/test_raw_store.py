@@ -223,3 +223,42 @@ def test_a_failed_fsync_is_never_acknowledged(tmp_path, fsync_shim, fails):
     store = RawStore(tmp_path / "raw")
     assert store.names() == [] and store.acks() == []
     assert not (tmp_path / "raw" / "pair0").exists()
+
+
+def test_every_rename_and_the_acks_line_are_made_durable(tmp_path, monkeypatch):
+    # the order a power cut needs (bench/write_order.py shows it under strace): each file fsynced
+    # before its rename, the folder fsynced after it, meta.json's last; then the acks.log line
+    # written and fsynced. Recorded from the os calls themselves, deterministically.
+    import os
+    events = []
+    real_fsync, real_replace, real_write = os.fsync, os.replace, os.write
+
+    def where(fd):
+        return os.readlink(f"/proc/self/fd/{fd}")
+
+    def fsync(fd):
+        events.append(("fsync", where(fd)))
+        return real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("rename", str(dst)))
+        return real_replace(src, dst)
+
+    def write(fd, data):
+        events.append(("write", where(fd)))
+        return real_write(fd, data)
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    monkeypatch.setattr(os, "write", write)
+    store = RawStore(tmp_path / "raw")
+    store.save("pair0", make_frame(1), make_frame(2, "right"), make_event(7))
+    monkeypatch.undo()
+    folder = str(tmp_path / "raw" / "pair0")
+    renames = [i for i, e in enumerate(events) if e[0] == "rename"]
+    assert [events[i][1].rsplit("/", 1)[1] for i in renames] == ["im0.png", "im1.png", "meta.json"]
+    for i in renames:  # the rename follows its file's fsync and is followed by the folder's
+        assert events[i - 1][0] == "fsync" and events[i - 1][1].startswith(folder + "/.")
+        assert events[i + 1] == ("fsync", folder)
+    acks = str(tmp_path / "raw" / "acks.log")
+    tail = events[renames[-1] + 2:]
+    assert tail == [("write", acks), ("fsync", acks)]
