@@ -110,3 +110,19 @@ def test_calibration_on_held_out_scenes(size, seed):
     # and sigma ranks the errors at least a little (wider where it errs)
     err = np.abs(y - s.disparity)[ok]
     assert sigma[ok][err > 3].mean() > 1.5 * sigma[ok][err < 0.5].mean()
+
+
+def test_features_in_the_sigma_models_units_by_hand():
+    # one pixel of each kind: a right view without a winner (lr_diff -1) counts as a large
+    # disagreement (8), not as agreement; NaN evidence is 0; costs are in units of P1
+    from hrstereo.guidance.coarse import features
+    nan = np.nan
+    ev = {"curvature": np.array([[200.0, nan, 50.0]], np.float32),
+          "second_cost": np.array([[900.0, nan, 500.0]], np.float32),
+          "best_cost": np.array([[500.0, nan, 500.0]], np.float32),
+          "lr_diff": np.array([[0.0, nan, -1.0]], np.float32)}
+    curv, gap, lr, edge = features(ev, np.array([[10.0, nan, 10.0]], np.float32), p1=100.0)
+    np.testing.assert_array_equal(curv, [[2.0, 0.0, 0.5]])
+    np.testing.assert_array_equal(gap, [[4.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(lr, [[0.0, 0.0, 8.0]])
+    np.testing.assert_array_equal(edge, [[10.0, 10.0, 10.0]])  # NaN reads as 0 next to 10

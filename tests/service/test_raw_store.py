@@ -254,6 +254,9 @@ def test_every_rename_and_the_acks_line_are_made_durable(tmp_path, monkeypatch):
     store.save("pair0", make_frame(1), make_frame(2, "right"), make_event(7))
     monkeypatch.undo()
     folder = str(tmp_path / "raw" / "pair0")
+    # the pair folder's own entry is durable (raw/ fsynced) before any file goes into it
+    first_write = next(i for i, e in enumerate(events) if e[0] == "fsync" and "/." in e[1])
+    assert ("fsync", str(tmp_path / "raw")) in events[:first_write]
     renames = [i for i, e in enumerate(events) if e[0] == "rename"]
     assert [events[i][1].rsplit("/", 1)[1] for i in renames] == ["im0.png", "im1.png", "meta.json"]
     for i in renames:  # the rename follows its file's fsync and is followed by the folder's
