@@ -321,7 +321,8 @@ def build_parser():
     p = sub.add_parser("match", help="SGBMP on one rectified pair")
     p.add_argument("left")
     p.add_argument("right")
-    p.add_argument("-o", "--output", required=True, help="disparity PFM (inf = invalid)")
+    p.add_argument("--out", "-o", "--output", dest="output", required=True,
+                   help="disparity PFM (inf = invalid)")
     p.add_argument("--y", metavar="PFM", help="guide disparity y (PFM, full resolution; "
                    "elsewhere --guide names a guide)")
     p.add_argument("--sigma", metavar="PFM", help="guide standard deviation (PFM)")
@@ -355,7 +356,10 @@ def main(argv=None):
     setup_logging(-1 if args.quiet else args.verbose)
     try:
         _set_threads(args)
-        return args.func(args)
+        from tqdm.contrib.logging import logging_redirect_tqdm
+        # log lines go above a progress bar instead of tearing it
+        with logging_redirect_tqdm(loggers=[logging.getLogger("hrstereo")]):
+            return args.func(args)
     except (ValueError, TypeError, OSError, HRStereoError) as e:
         _log.error("%s", e)
         return 2

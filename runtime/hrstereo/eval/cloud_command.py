@@ -154,7 +154,8 @@ def add_arguments(p):
                    help="neighbourhood radius for the plane fits, m (default 0.05)")
     p.add_argument("--icp", action="store_true",
                    help="refine the transform by point-to-plane ICP first; reports the correction")
-    p.add_argument("--report", required=True, help="output folder")
+    p.add_argument("--out", "--report", dest="report", required=True,
+                   help="output folder (--report: the older name)")
 
 
 def main(args):

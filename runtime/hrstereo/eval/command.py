@@ -24,7 +24,8 @@ def add_arguments(p):
     p.add_argument("--methods", default=DEFAULT_METHODS,
                    help=f"comma-separated (default {DEFAULT_METHODS}); --list-methods lists them")
     p.add_argument("--list-methods", action="store_true", help="list the methods and exit")
-    p.add_argument("--report", help="report folder (created)")
+    p.add_argument("--out", "--report", dest="report", help="report folder (created; --report: "
+                   "the older name)")
     p.add_argument("--cases", help="comma-separated case names (default: all)")
     p.add_argument("--realworld", action="append", default=[], metavar="DIR",
                    help="a folder with a field pair and its calibration (no ground truth): SGBM "
