@@ -170,17 +170,20 @@ def _output_spec(args, outputs=None, float_format="pfm"):
 
 
 def _batch_setup(args):
-    """(pipeline, calibration, ply, outputs) of a batch: the options; with ``--config``, the
-    service's ``[pipeline]`` (guide, model, parameters, calibration, ply, outputs) with the
-    options on top, so the ground reproduces what ran on board."""
+    """(pipeline, calibration, fallback calibration, ply, outputs) of a batch: the options;
+    with ``--config``, the service's ``[pipeline]`` (guide, model, parameters, ply, outputs and
+    float format; its calibration for pairs without their own) with the options on top, so the
+    ground reproduces what ran on board."""
     if args.config is None:
-        return _pipeline(args), args.calib, args.ply, _output_spec(args)
+        return _pipeline(args), args.calib, None, args.ply, _output_spec(args)
     from .pipeline import Pipeline
     from .service.config import load_config
     cfg = load_config(args.config).pipeline
     pipe = Pipeline(model=args.model or cfg.model, guide=args.guide or cfg.guide,
                     **{**cfg.params, **_pipeline_params(args)})
-    return (pipe, args.calib or cfg.calibration, args.ply or cfg.ply,
+    # each raw pair keeps the calibration saved beside it at capture, as the service used it;
+    # the config's only serves pairs without one, and --calib overrides both
+    return (pipe, args.calib, cfg.calibration, args.ply or cfg.ply,
             _output_spec(args, cfg.outputs, cfg.float_format))
 
 
@@ -188,8 +191,8 @@ def cmd_batch(args):
     from tqdm import tqdm
 
     from .pipeline.files import find_pairs, run_batch
-    pipe, calib, ply, outputs = _batch_setup(args)
-    pairs = find_pairs(args.input, calib)
+    pipe, calib, fallback, ply, outputs = _batch_setup(args)
+    pairs = find_pairs(args.input, calib, fallback)
     bar = lambda items: tqdm(items, desc="pairs", unit="pair", file=sys.stderr,  # noqa: E731
                              disable=args.quiet or None)
     summary = run_batch(pipe, pairs, args.out, ply=ply, resume=not args.force, progress=bar,
@@ -314,7 +317,8 @@ def build_parser():
     p.add_argument("--force", action="store_true", help="redo finished pairs (default: resume "
                    "those done with the same parameters)")
     p.add_argument("--config", help="the service's configuration: its [pipeline] section "
-                   "(guide, model, parameters, calibration, ply), the options on top")
+                   "(guide, model, parameters, ply, outputs, float format; its calibration for "
+                   "pairs without their own), the options on top")
     _add_pipeline_options(p)
     p.set_defaults(func=cmd_batch)
 
@@ -323,8 +327,9 @@ def build_parser():
     p.add_argument("right")
     p.add_argument("--out", "-o", "--output", dest="output", required=True,
                    help="disparity PFM (inf = invalid)")
-    p.add_argument("--y", metavar="PFM", help="guide disparity y (PFM, full resolution; "
-                   "elsewhere --guide names a guide)")
+    p.add_argument("--y", "--guide", dest="y", metavar="PFM",
+                   help="guide disparity y (PFM, full resolution; --guide, its older name, "
+                   "names a guide on the other commands)")
     p.add_argument("--sigma", metavar="PFM", help="guide standard deviation (PFM)")
     p.add_argument("--preview", help="also write a colour PNG")
     _add_matcher_options(p)

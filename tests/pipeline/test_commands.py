@@ -119,7 +119,8 @@ def test_min_confidence_reaches_the_pipeline(tmp_path, pair_dir, model):
     assert strict["confidence"]["min_confidence"] == 0.9 == strict["params"]["confidence"][
         "min_confidence"]
     assert dense["confidence"] == {"min_confidence": 0, "kept_pct": 100.0,
-                                   "dense_valid_pct": dense["valid_pct"]}
+                                   "dense_valid_pct": dense["valid_pct"],
+                                   "disparity_floor_px": strict["confidence"]["disparity_floor_px"]}
     assert strict["valid_pct"] < dense["valid_pct"] == strict["confidence"]["dense_valid_pct"]
     assert "dense" in strict["files"] and "dense" not in dense["files"]
 
@@ -254,6 +255,10 @@ def test_list_pairs_are_named_by_file_not_by_line(tmp_path):
     lst.write_text("# the survey of 17 December\n\ncam/left_0007.png cam/right_0007.png\n"
                    "flight1/Adirondack/im0.png flight1/Adirondack/im1.png\n")
     assert [p.name for p in find_pairs(lst)] == ["left_0007", "Adirondack"]
+    from hrstereo.errors import ConfigError
+    lst.write_text("../im0.png ../im1.png\n")  # would name the output folder ".."
+    with pytest.raises(ConfigError, match="in no named folder"):
+        find_pairs(lst)
 
 
 def test_batch_with_the_services_config_reproduces_its_pipeline(tmp_path, pair_dir):
@@ -271,5 +276,29 @@ def test_batch_with_the_services_config_reproduces_its_pipeline(tmp_path, pair_d
     assert main(["batch", str(pair_dir), "--out", str(out), "--config", str(config)]) == 1
     side = json.loads((out / "a_scene" / "result.json").read_text())
     assert side["params"]["guide"] == "coarse" and side["num_disparities"] == 64
+    # each pair's own calibration, as the service used the copy beside each raw pair
     assert side["inputs"]["calibration"].endswith("a_scene/calib.txt")
-    assert side["depth"] is not None  # the config's calibration reached the pairs
+    b = json.loads((out / "b_scene" / "result.json").read_text())
+    assert b["inputs"]["calibration"].endswith("b_scene/calib.txt")
+    assert side["depth"] is not None
+    # the service's outputs: its default subset, float maps as TIFF
+    from hrstereo.service.config import PipelineSection
+    assert set(side["files"]) <= set(PipelineSection().outputs)
+    assert side["files"]["disparity"] == "disparity.tiff"
+    assert not (out / "a_scene" / "sigma.pfm").exists()
+
+
+def test_resume_follows_what_decides_the_files_not_how_it_ran(tmp_path, pair_dir, model, capsys):
+    args = ["batch", str(pair_dir), "--out", str(tmp_path), "--model", str(model)]
+    main([*args, "--threads", "2"])
+    capsys.readouterr()
+    main([*args, "--threads", "1"])  # threads change the speed, not the files
+    assert "2 already done with these parameters" in capsys.readouterr().err
+    main([*args, "--float-format", "tiff"])  # other files asked for: made, not skipped
+    assert "2 processed (2 redone" in capsys.readouterr().err
+    assert (tmp_path / "a_scene" / "disparity.tiff").is_file()
+    assert not (tmp_path / "a_scene" / "disparity.pfm").exists()
+    main([*args, "--float-format", "tiff", "--outputs", "disparity,depth_png"])
+    assert "2 processed (2 redone" in capsys.readouterr().err
+    assert sorted(f.name for f in (tmp_path / "a_scene").iterdir()) == [
+        "depth.png", "disparity.tiff", "result.json"]

@@ -208,3 +208,14 @@ class TestWiring:
         np.testing.assert_array_equal(m.compute(s.left, s.right, y=r.y, sigma=r.sigma),
                                       r.disparity)
         assert not np.array_equal(m.compute(s.right, s.left, y=r.y, sigma=r.sigma), r.disparity)
+
+
+def test_the_threads_parameter_sets_the_matcher_too():
+    # [pipeline.params] threads in the service: one budget for onnxruntime and OpenMP
+    from hrstereo import _sgbmp, sgbmp
+    before = sgbmp.get_num_threads()
+    try:
+        Pipeline(guide=FixedGuide(np.zeros((4, 4)), np.ones((4, 4))), threads=1)
+        assert sgbmp.get_num_threads() == 1 and _sgbmp.parallel_threads() == 1
+    finally:
+        sgbmp.set_num_threads(before)

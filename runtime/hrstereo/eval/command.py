@@ -31,7 +31,8 @@ def add_arguments(p):
                    help="a folder with a field pair and its calibration (no ground truth): SGBM "
                         "and SGBMP side by side with their valid %% (repeatable)")
     p.add_argument("--model", help="PSMNU ONNX model (default: the built-in one)")
-    p.add_argument("--threads", type=int, help="onnxruntime intra-op threads (default: all cores)")
+    p.add_argument("--threads", type=int,
+                   help="threads of onnxruntime and of the matcher (default: every core)")
     p.add_argument("--tile-width", type=int, default=256,
                    help="figure tile width, px (default 256)")
     p.add_argument("--no-warmup", action="store_true",

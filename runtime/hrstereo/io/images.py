@@ -123,7 +123,9 @@ def write_float_tiff(path, array):
     a = np.ascontiguousarray(array, np.float32)
     if a.ndim != 2:
         raise ValueError(f"write_float_tiff needs an (H, W) array, got shape {a.shape}")
-    params = [cv2.IMWRITE_TIFF_COMPRESSION, 5, cv2.IMWRITE_TIFF_PREDICTOR, 3]
+    params = [cv2.IMWRITE_TIFF_COMPRESSION, 5]  # LZW
+    if hasattr(cv2, "IMWRITE_TIFF_PREDICTOR"):  # OpenCV >= 4.10; older ones write no predictor
+        params += [cv2.IMWRITE_TIFF_PREDICTOR, 3]
     ok, buf = cv2.imencode(".tiff", a, params)
     if not ok:  # pragma: no cover - OpenCV encodes float32 TIFF
         raise ValueError(f"cannot encode {path} as TIFF")
@@ -159,10 +161,18 @@ def write_depth_png(path, depth_m):
         raise ValueError(f"depth must be a non-empty (H, W) array, got shape {d.shape}")
     if not np.issubdtype(d.dtype, np.floating):
         raise ValueError(f"depth must be float metres, got {d.dtype}; convert it to float32")
-    mm = np.rint(d.astype(np.float64) * DEPTH_PNG_SCALE)
-    bad = ~np.isfinite(mm) | (mm <= 0) | (mm > np.iinfo(np.uint16).max)
+    mm, _ = depth_png_mm(d)
+    write_png(path, mm)
+
+
+def depth_png_mm(depth_m):
+    """(uint16 millimetres as :func:`write_depth_png` stores them, the count of valid depths
+    that were too deep for 16 bits and became 0)."""
+    mm = np.rint(np.asarray(depth_m, np.float64) * DEPTH_PNG_SCALE)
+    too_deep = np.isfinite(mm) & (mm > np.iinfo(np.uint16).max)
+    bad = ~np.isfinite(mm) | (mm <= 0) | too_deep
     mm[bad] = DEPTH_PNG_INVALID
-    write_png(path, mm.astype(np.uint16))
+    return mm.astype(np.uint16), int(np.count_nonzero(too_deep))
 
 
 def read_depth_png(path):

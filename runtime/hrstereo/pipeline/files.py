@@ -43,6 +43,10 @@ def _named_by_file(pairs):
         stem = Path(p.name).stem
         return Path(p.name).parent.name or stem if stem == "im0" else stem
     names = [name(p) for p in pairs]
+    bad = [p.name for p, n in zip(pairs, names) if n in ("", ".", "..")]
+    if bad:  # an output folder named ".." would be the parent of the output folder
+        raise ConfigError(f"pair {bad[0]!r}: its left image is in no named folder; give the "
+                          "list file's paths below its own folder")
     out = []
     for p, n in zip(pairs, names):
         if names.count(n) > 1:
@@ -59,7 +63,7 @@ def _middlebury_image(folder, stem):
     return next((folder / (stem + e) for e in _IMAGE_EXT if (folder / (stem + e)).is_file()), None)
 
 
-def find_pairs(source, calib=None):
+def find_pairs(source, calib=None, fallback_calib=None):
     """The pairs in ``source``, sorted by name.
 
     Layouts: a Middlebury folder of scene folders (``im0.*``, ``im1.*``, optional ``calib.txt``
@@ -67,7 +71,8 @@ def find_pairs(source, calib=None):
     beside them applies to all); or a text file with one ``LEFT RIGHT [CALIB]`` per line (paths
     relative to the file; a line with a quote character is split as a shell would, so quoted
     paths may hold spaces; ``#`` starts a comment).
-    ``calib`` overrides every pair's calibration.
+    ``calib`` overrides every pair's calibration; ``fallback_calib`` serves the pairs that have
+    none of their own (a raw pair keeps the copy the service saved beside it at capture).
 
     Raises
     ------
@@ -96,10 +101,10 @@ def find_pairs(source, calib=None):
                 raise ConfigError(f"{src}:{no}: expected 'LEFT RIGHT [CALIB]', got {excerpt(line.strip())}")
             left, right = (src.parent / p for p in parts[:2])
             c = src.parent / parts[2] if len(parts) == 3 else None
-            pairs.append(PairSpec(parts[0], left, right, override or c))
+            pairs.append(PairSpec(parts[0], left, right, override or c or fallback_calib))
         pairs = _named_by_file(pairs)
     elif (src / "left").is_dir() and (src / "right").is_dir():
-        shared = override or _folder_calib(src)
+        shared = override or _folder_calib(src) or fallback_calib
         for left in sorted((src / "left").iterdir()):
             if left.suffix.lower() in _IMAGE_EXT:
                 pairs.append(PairSpec(left.stem, left, src / "right" / left.name, shared))
@@ -108,7 +113,8 @@ def find_pairs(source, calib=None):
             left = _middlebury_image(scene, "im0")
             if left is not None:
                 right = _middlebury_image(scene, "im1") or scene / ("im1" + left.suffix)
-                pairs.append(PairSpec(scene.name, left, right, override or _folder_calib(scene)))
+                pairs.append(PairSpec(scene.name, left, right,
+                                      override or _folder_calib(scene) or fallback_calib))
     else:
         raise ConfigError(f"batch input {src} does not exist")
     if not pairs:
@@ -224,7 +230,7 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
     """
     out = Path(out)
     summary = BatchSummary([], [], [], [], [])
-    digest = params_digest(pipeline.describe())
+    digest = params_digest(pipeline.describe(), outputs, ply)
     for spec in (progress(pairs) if progress else pairs):
         folder = out / spec.name
         if resume and (folder / SIDECAR).is_file():

@@ -10,7 +10,8 @@ from ._params import StageParams
 
 @dataclass(frozen=True)
 class GuidanceParams(StageParams):
-    """``threads``: onnxruntime intra-op threads (None: all usable cores); ``providers``: None
+    """``threads``: the threads of onnxruntime and of the matcher's kernels (the Pipeline sets
+    both; None: every usable core); ``providers``: None
     for TensorRT > CUDA > CPU, or an explicit tuple of provider names."""
 
     threads: int | None = None

@@ -23,7 +23,7 @@ from ..errors import ConfigError
 from ..io import (atomic_write, write_depth_png, write_disparity_preview, write_float_tiff,
                   write_pfm, write_ply)
 from ..io.atomic import discard_written
-from ..io.images import write_png
+from ..io.images import depth_png_mm, write_png
 from .depth import CLOUD_FRAME, point_cloud_pixels
 
 _log = logging.getLogger(__name__)
@@ -33,8 +33,6 @@ MASK_ON = 255
 SIDECAR = "result.json"
 #: result.json's layout version: 2 added created_utc, the depth entry and the resolved matcher
 SCHEMA_VERSION = 2
-#: depth.png holds uint16 millimetres: deeper valid pixels are stored as 0 (invalid)
-DEPTH_PNG_MAX_M = 65.535
 FILES = {"disparity": "disparity.pfm", "preview": "disparity.png", "sigma": "sigma.pfm",
          "valid": "valid.png", "occlusion": "occlusion.png", "confidence": "confidence.pfm",
          "confidence_preview": "confidence.png", "dense": "disparity_dense.pfm",
@@ -191,10 +189,9 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     calib = result.calibration
     z = result.depth
     depth_entry = None if z is None else {
-        "max_depth_m": result.meta.get("max_depth_m"),
-        "disparity_floor_px": result.meta.get("disparity_floor"),
+        "max_depth_m": result.meta.get("max_depth_m"),  # null: no limit
         "valid_pct": round(100.0 * float(np.isfinite(z).mean()), 3),
-        "png_clipped_pixels": int(np.count_nonzero(np.isfinite(z) & (z > DEPTH_PNG_MAX_M))),
+        "png_clipped_pixels": depth_png_mm(z)[1],
     }
     sidecar = {
         "schema_version": SCHEMA_VERSION,
@@ -206,6 +203,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "num_disparities": result.num_disparities,
         "valid_pct": round(100.0 * float(valid.mean()), 3),
         "confidence": {"min_confidence": result.meta.get("min_confidence"),
+                       "disparity_floor_px": result.meta.get("disparity_floor"),
                        "kept_pct": round(100.0 * result.meta.get("confidence_kept", 1.0), 3),
                        "dense_valid_pct": round(100.0 * float(np.isfinite(
                            d if dense is None else dense).mean()), 3)},
@@ -218,7 +216,7 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
         "write_s": None,
         "calibration": dataclasses.asdict(calib) if calib is not None else None,
         "params": params or {},
-        "params_sha256": params_digest(params) if params else None,
+        "params_sha256": params_digest(params, spec, ply) if params else None,
         "files": {k: spec.name(k) for k in written},
         **(extra or {}),
     }
@@ -234,12 +232,18 @@ def write_outputs(folder, result, left=None, *, params=None, inputs=None, ply=Fa
     return sidecar
 
 
-def params_digest(params):
-    """SHA-256 of the resolved parameters (:meth:`Pipeline.describe`, the model's hash in it),
-    without the execution providers (where it ran, not what it computed): two runs with the same
-    digest give the same outputs, which is what resuming a batch relies on."""
+def params_digest(params, spec=None, ply=False):
+    """SHA-256 of what decides a pair's files: the resolved parameters (:meth:`Pipeline.describe`)
+    and the model's hash, the files and format chosen, ``ply`` and the hrstereo version; not
+    where or how fast it ran (threads, execution providers, the model's path). Resuming a batch
+    skips a pair only when its digest is the same."""
     import hashlib
-    kept = {k: v for k, v in params.items() if k != "providers"}
+    kept = {k: v for k, v in params.items() if k not in ("providers", "guidance")}
+    kept["model"] = {"sha256": (params.get("model") or {}).get("sha256")}
+    spec = spec or OutputSpec()
+    kept["outputs"] = {"files": list(spec.files) if spec.files is not None else None,
+                       "float_format": spec.float_format, "ply": bool(ply)}
+    kept["hrstereo"] = __version__
     text = json.dumps(_jsonable(kept), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
-from ..sgbmp import SGBMP, as_8bit, check_pair
+from ..sgbmp import SGBMP, as_8bit, check_pair, set_num_threads
 from .confidence import ConfidenceParams, apply_threshold, confidence, disparity_floor
 from .depth import DepthParams, auto_max_depth, depth
 from .guidance import GuidanceParams, guidance, guide_from_params
@@ -121,6 +121,9 @@ class Pipeline:
             SGBMP(**{"num_disparities": 16, **matcher})  # validate now, not on the first pair
         except (ValueError, TypeError) as e:
             raise ConfigError(str(e)) from e
+        threads = self.params["guidance"].threads
+        if threads is not None:  # one budget for the model and the matcher (a Jetson's cores)
+            set_num_threads(threads)
         fallback = guide is None and model is None
         if guide is None:
             guide = "psmnu" if model is not None else DEFAULT_GUIDE
