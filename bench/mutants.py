@@ -14,10 +14,10 @@ Each mutant: ``killed`` (its tests failed), ``survived`` (they passed), ``error`
 or the tests timed out or collected nothing). Before the first mutant every selected mutant's tests
 run once unmutated: they must pass, or the check stops.
 
-    python bench/mutants.py                       # every mutant: about 10 minutes on 2 cores
+    python bench/mutants.py                       # every mutant: about 9 minutes on 2 cores
+    python bench/mutants.py --full-on-survive     # and the whole suite per survivor: ~18 min
     python bench/mutants.py --only lr-and-or-swapped,metrics-clip-before-pred
     python bench/mutants.py --list                # ids, targets and tests; checks the snippets
-    python bench/mutants.py --full-on-survive     # a survivor also meets the whole suite
 
 Writes ``bench/results/mutants.json`` (with ``--only``, the entries of those ids are replaced in
 the existing file and the rest kept; each entry names its commit).
@@ -536,7 +536,8 @@ def table(entries):
         if "suite_result" in e:
             res += f" (whole suite: {e['suite_result']})"
         fail = e.get("first_failure") or e.get("suite_first_failure") or ""
-        rows.append(f"| {e['id']} | {e['area']} | {e['what']} | {res} | {fail} |")
+        cells = [e["id"], e["area"], e["what"], res, fail]
+        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(rows)
 
 
