@@ -145,13 +145,13 @@ def check_data(data, source, triggered):
             "backlog": backlog}
 
 
-def finish_backlog(data):
-    """``hrstereo batch`` over the backlog, as the README says to on the ground."""
+def finish_backlog(data, config):
+    """``hrstereo batch`` over the backlog with the service's config, as the README says."""
     if not (data / "backlog").exists() or not any((data / "backlog").iterdir()):
         return 0
     r = subprocess.run([sys.executable, "-m", "hrstereo.cli", "-q", "batch",
-                        str(data / "backlog"), "--out", str(data / "depth"), "--guide", "coarse"],
-                       capture_output=True, text=True)
+                        str(data / "backlog"), "--out", str(data / "depth"), "--config",
+                        str(config)], capture_output=True, text=True)
     return r.returncode
 
 
@@ -230,7 +230,7 @@ def run_one(kind, tmp, serials, args):
         result = {"run": kind, "size": f"{size[0]}x{size[1]}", "rate_hz": rate,
                   "triggered": triggered, **check_data(data, source, triggered),
                   "alive_at_sigterm": alive, "exit_code": max(rc, rc_next), "events": events}
-        result["batch_rc"] = finish_backlog(data)
+        result["batch_rc"] = finish_backlog(data, config)
         result["depth_after_batch"] = len(list((data / "depth").glob("*/result.json")))
         text = log.read_text()
         result["tracebacks"] = text.count("Traceback")

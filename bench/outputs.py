@@ -21,13 +21,17 @@ import numpy as np
 
 from _record import commit, machine, training_paused, write_json
 
-CHOICES = {
-    "every file, PFM (the default)": dict(files=None, float_format="pfm", ply=True),
-    "every file, TIFF": dict(files=None, float_format="tiff", ply=True),
-    "every file but the cloud, TIFF": dict(files=None, float_format="tiff", ply=False),
-    "onboard: disparity + confidence TIFF, depth.png": dict(
-        files=("disparity", "confidence", "depth_png"), float_format="tiff", ply=False),
-}
+def choices():
+    from hrstereo.service.config import PipelineSection
+    onboard = PipelineSection()  # the service's default, whatever it is today
+    return {
+        "every file, PFM (run's and batch's default)": dict(files=None, float_format="pfm",
+                                                             ply=True),
+        "every file, TIFF": dict(files=None, float_format="tiff", ply=True),
+        "every file but the cloud, TIFF": dict(files=None, float_format="tiff", ply=False),
+        f"the service's default: {', '.join(onboard.outputs)} ({onboard.float_format})": dict(
+            files=tuple(onboard.outputs), float_format=onboard.float_format, ply=onboard.ply),
+    }
 
 
 def main(argv=None):
@@ -51,7 +55,7 @@ def main(argv=None):
                                                           cv2.IMWRITE_PNG_STRATEGY,
                                                           cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY])
             raw += buf.size
-        for label, c in CHOICES.items():
+        for label, c in choices().items():
             out = Path(tmp) / label.split(":")[0].replace(" ", "_").replace(",", "")
             spec = OutputSpec(c["files"], c["float_format"])
             t0 = time.perf_counter()
