@@ -219,3 +219,11 @@ def test_the_threads_parameter_sets_the_matcher_too():
         assert sgbmp.get_num_threads() == 1 and _sgbmp.parallel_threads() == 1
     finally:
         sgbmp.set_num_threads(before)
+
+
+def test_max_depth_inf_from_the_command_line_keeps_every_depth():
+    from hrstereo.pipeline import DepthParams
+    assert DepthParams(max_depth="inf").max_depth == float("inf")  # --param max_depth=inf
+    assert DepthParams().max_depth is None  # the default: derived from the rig and the guide
+    with pytest.raises(ConfigError, match="max_depth"):
+        DepthParams(max_depth="far")

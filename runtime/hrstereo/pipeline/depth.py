@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..checks import check_number
+from ..errors import ConfigError
 from ..sgbmp import scale_to_8bit
 from ._params import StageParams
 
@@ -21,8 +22,11 @@ class DepthParams(StageParams):
         v = self.max_depth
         if v is None:
             return
+        if isinstance(v, str) and v.strip().lower() in ("inf", "infinity"):  # --param, TOML text
+            object.__setattr__(self, "max_depth", float("inf"))
+            return
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-            raise ValueError(f"DepthParams.max_depth must be > 0 m, got {v!r}")
+            raise ConfigError(f"DepthParams.max_depth must be > 0 m (or \"inf\"), got {v!r}")
         if v != float("inf"):
             check_number("DepthParams.max_depth", v, 0, 1e9, lo_open=True)
 
