@@ -266,6 +266,21 @@ def test_a_left_strip_without_match_gives_no_confident_far_points():
     assert np.isfinite(r.disparity[:, :60]).mean() < 0.005
     floor = r.meta["disparity_floor"]
     assert 20 < floor < 60  # half the guide's lower bound on this scene's range
-    assert r.meta["max_depth_m"] == pytest.approx(500 * 0.2 / floor)
-    assert np.nanmax(r.depth) <= r.meta["max_depth_m"]
-    assert np.nanmax(r.depth) < 500 * 0.2 / 50  # no point beyond the scene's farthest depth
+    # the depth limit follows the floor: no point beyond the depth of 20 px (5 m) survives,
+    # where every match would give points up to f B / 1 px = 100 m
+    assert np.nanmax(r.depth) < 500 * 0.2 / 20
+    dense_z = calib.depth(r.disparity_dense)
+    assert np.nanmax(dense_z) > 500 * 0.2 / 10
+
+
+def test_a_match_whose_guide_was_never_searched_has_zero_confidence(scene, guided):
+    # every band moved above y (as when the left edge cuts it): the model may say anything, the
+    # rule says 0; with the bands as searched, the same pixels keep the model's values
+    _, r = guided
+    ev = dict(r.evidence)
+    ev["lo"] = np.ceil(np.nan_to_num(r.y)).astype(np.int32) + 2
+    ev["hi"] = np.maximum(ev["hi"], ev["lo"] + 1)
+    c = confidence(scene.left, r.disparity_dense, ev, r.y, r.sigma, r.occlusion)
+    matched = np.isfinite(r.disparity_dense) & np.isfinite(r.y)
+    assert matched.sum() > 1000 and (c[matched] == 0).all()
+    assert (r.confidence[matched] > 0.5).mean() > 0.5

@@ -71,6 +71,11 @@ def test_notify_depth_and_sigterm(rig, board, tmp_path, abstract):
     assert depth.shape == (240, 320) and np.isfinite(depth).mean() > 0.5
     # depth = f * B / d with f = 300 px, B = 0.1 m: the scene's disparities 5-40 px -> 0.75-6 m
     assert 0.5 < np.nanmedian(depth) < 7.0
+    # the service's own outputs (config default): a few files, float maps as TIFF
+    side = json.loads((rig.data / "depth" / name / "result.json").read_text())
+    assert set(side["files"]) <= {"disparity", "dense", "confidence", "depth_png"}
+    assert side["files"]["disparity"] == "disparity.tiff"
+    assert not (rig.data / "depth" / name / "sigma.pfm").exists()
     log = serve.log()
     assert "ready: data in" in log and "stopped: triggered=" in log
 
