@@ -104,7 +104,8 @@ def _add_pipeline_options(p, guide=True):
     from .pipeline.outputs import FILES, FLOAT_FORMATS
     g.add_argument("--outputs", type=lambda t: tuple(x for x in t.split(",") if x), default=None,
                    metavar="LIST", help=f"the files to write, comma-separated, of {', '.join(FILES)} "
-                   "(default: every one; result.json always)")
+                   "(default: every one but rectified_left; result.json always; cloud means "
+                   "--ply)")
     g.add_argument("--float-format", choices=FLOAT_FORMATS, default=None,
                    help="float maps as Middlebury PFM (default) or LZW float32 TIFF (lossless, "
                    "NaN = invalid, about a tenth of the bytes)")

@@ -196,6 +196,8 @@ def test_chosen_outputs_in_float_tiff(tmp_path, result):
     np.testing.assert_array_equal(np.nan_to_num(c, nan=-1), np.nan_to_num(r.confidence, nan=-1))
     side = write_outputs(tmp_path / "b", r, s.left, ply=True, spec=spec)  # ply adds the cloud
     assert set(side["files"]) == {"disparity", "confidence", "depth_png", "cloud"}
+    side = write_outputs(tmp_path / "c", r, s.left, spec=OutputSpec(("cloud",)))  # and naming it
+    assert set(side["files"]) == {"cloud"}
     with pytest.raises(ConfigError, match="unknown output 'disparty'"):
         OutputSpec(("disparty",))
     with pytest.raises(ConfigError, match="float_format"):

@@ -18,11 +18,13 @@ def _fsync_dir(directory):
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
-        return
+        if os.name == "nt":  # Windows cannot open a folder this way: nothing to sync
+            return
+        raise
     try:
         os.fsync(fd)
     except OSError as e:
-        if e.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+        if e.errno not in (errno.EINVAL, errno.ENOTSUP):
             raise OSError(e.errno, f"cannot make the rename durable in {os.fspath(directory)}: "
                                    f"{e.strerror}") from e
         _log.debug("fsync of directory %s not supported", directory)

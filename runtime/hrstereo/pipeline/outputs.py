@@ -105,6 +105,7 @@ def _write_products(out, result, left, ply, written, spec, rectified=False):
     d = result.disparity
     valid = np.isfinite(d)
     tiff = spec.float_format == "tiff"
+    ply = ply or (spec.files is not None and "cloud" in spec.files)  # named: asked for
 
     def put(key, write, *args):
         if not spec.wants(key) and key != "cloud":  # ply asks for the cloud itself
