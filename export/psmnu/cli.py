@@ -84,6 +84,12 @@ def main(argv=None):
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     logging.getLogger("onnx_ir").setLevel(logging.WARNING)  # one INFO line per folded initializer
     if opts.command == "train":
+        from .model.config import get_config
+        side = get_config(opts.config).min_input
+        h, w = opts.crop
+        if min(h, w) < side or h % 32 or w % 32:  # before torch fails deep in the network
+            raise SystemExit(f"psmnu train: --crop {h} {w}: each side must be a multiple of 32 "
+                             f"and at least {side} px for the {opts.config} config")
         from .train import train
         train(opts)
     elif opts.command == "export":

@@ -44,3 +44,13 @@ def test_steps_lower_the_loss(tmp_path):
     from psmnu.export import load_trained
     loaded, _ = load_trained(path)
     assert loaded.cfg == model.cfg and not loaded.training
+
+
+def test_a_crop_too_small_for_the_network_is_refused_up_front(tmp_path):
+    # it once died in the pyramid pooling with a torch traceback
+    from psmnu.cli import main
+    with pytest.raises(SystemExit, match="at least 128 px for the small config"):
+        main(["train", "--crop", "64", "128", "--iters", "1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="multiple of 32"):
+        main(["train", "--crop", "130", "256", "--iters", "1", "--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())

@@ -78,6 +78,11 @@ class ModelConfig:
         """Disparity levels of the 1/4-resolution cost volume."""
         return self.max_disparity // 4
 
+    @property
+    def min_input(self) -> int:
+        """Smallest input side in pixels: the widest pyramid pooling works at 1/4 resolution."""
+        return 4 * max(self.spp_pools)
+
 
 CONFIGS = {
     "paper": ModelConfig(name="paper", max_disparity=256),
