@@ -162,3 +162,12 @@ def test_inf_predictions_are_invalid_even_with_max_disparity():
     d = np.array([[5.0, np.inf, -np.inf, np.nan]])
     m = disparity_metrics(d, gt, max_disparity=10)
     assert m["invalid"] == 75.0 and m["avgErr"] == 0.0 and m["bad2"] == 0.0
+
+
+def test_kitti_d1_by_hand():
+    # D1: |err| > 3 px AND > 5% of the truth; a missing prediction counts as an error
+    gt = np.array([[10.0, 100.0, 100.0, 40.0, 50.0]])
+    d = np.array([[14.0, 104.0, 106.0, 43.5, np.nan]])
+    # errors 4 (> 3, > 0.5: bad), 4 (> 3, < 5: good), 6 (> 5: bad), 3.5 (> 3, > 2: bad), missing
+    m = disparity_metrics(d, gt)
+    assert m["D1"] == pytest.approx(100 * 4 / 5)

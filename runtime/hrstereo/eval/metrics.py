@@ -36,7 +36,7 @@ def _bad_key(t, prefix="bad"):
 
 #: Keys of :func:`disparity_metrics`' result that are percentages or pixels, in report order.
 METRIC_KEYS = tuple([_bad_key(t) for t in BAD_THRESHOLDS] + ["invalid"]
-                    + [_bad_key(t, "totbad") for t in BAD_THRESHOLDS]
+                    + [_bad_key(t, "totbad") for t in BAD_THRESHOLDS] + ["D1"]
                     + ["avgErr", "rms", "stdErr"] + [f"A{q}" for q in QUANTILES])
 
 
@@ -93,7 +93,9 @@ def disparity_metrics(disparity, gt, mask=None, which="all", *, max_disparity=No
     Returns
     -------
     dict
-        ``bad0.5``, ``bad1``, ``bad2``, ``bad4``, ``invalid``, ``totbad0.5`` .. ``totbad4`` (%),
+        ``bad0.5``, ``bad1``, ``bad2``, ``bad4``, ``invalid``, ``totbad0.5`` .. ``totbad4``,
+        ``D1`` (KITTI 2015: |err| > 3 px and > 5% of the truth, a missing prediction counted as
+        one; %),
         ``avgErr``, ``rms``, ``stdErr``, ``A50``, ``A90``, ``A99`` (px; NaN when nothing is
         predicted), ``n`` (evaluated pixels) and ``coverage`` (% of the image evaluated).
 
@@ -129,6 +131,10 @@ def disparity_metrics(disparity, gt, mask=None, which="all", *, max_disparity=No
     err = np.abs(d[pred] - g[pred])
     out = {_bad_key(t): 100.0 * int(np.count_nonzero(err > t)) / n for t in BAD_THRESHOLDS}
     out["invalid"] = 100.0 * (n - err.size) / n
+    # KITTI 2015's D1: off by more than 3 px and by more than 5% of the truth. The devkit fills
+    # missing disparities by interpolation first; here, as in totbad, a missing one is an error.
+    d1 = int(np.count_nonzero((err > 3.0) & (err > 0.05 * np.abs(g[pred]))))
+    out["D1"] = 100.0 * d1 / n + out["invalid"]
     for t in BAD_THRESHOLDS:
         out[_bad_key(t, "totbad")] = out[_bad_key(t)] + out["invalid"]
     if err.size:
