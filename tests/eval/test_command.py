@@ -129,3 +129,25 @@ def test_realworld_only(tmp_path, shared_data):
     assert 0 < v["sgbm"] < v["sgbmp"] <= 100
     assert (tmp_path / "realworld" / "ShimizuBeam08" / "sgbmp" / "depth.png").is_file()
     assert "ShimizuBeam08/side_by_side.png" in (tmp_path / "index.html").read_text()
+
+
+def test_sdk_layout_is_what_the_middlebury_tools_read(tmp_path):
+    # disp0<NAME>.pfm per case and method, scored again here from the files alone: the same
+    # numbers as the report's
+    from hrstereo.eval.datasets import open_cases
+    from hrstereo.eval.metrics import disparity_metrics
+    from hrstereo.io import read_pfm
+    assert main(["-q", "eval", "synthetic:1:128x96", "--methods", "gt-noisy,sgbm", "--out",
+                 str(tmp_path), "--sdk-layout", "--no-warmup"]) == 0
+    r = json.loads((tmp_path / "results.json").read_text())
+    (name,) = r["cases"]
+    case = open_cases("synthetic:1:128x96").load(name)
+    folder = tmp_path / "sdk" / name
+    assert sorted(f.name for f in folder.iterdir()) == [
+        "disp0gtnoisy.pfm", "disp0sgbm.pfm", "timegtnoisy.txt", "timesgbm.txt"]
+    for method, sdk in (("gt-noisy", "gtnoisy"), ("sgbm", "sgbm")):
+        d = read_pfm(folder / f"disp0{sdk}.pfm")
+        m = disparity_metrics(d, case.gt, case.mask, max_disparity=case.num_disparities)
+        row = next(x for x in r["results"] if x["method"] == method and x["mask"] == "all")
+        assert m["bad1"] == pytest.approx(row["bad1"]) and m["avgErr"] == pytest.approx(row["avgErr"])
+        assert float((folder / f"time{sdk}.txt").read_text()) == pytest.approx(row["time"], abs=1e-5)

@@ -35,6 +35,10 @@ def add_arguments(p):
                    help="threads of onnxruntime and of the matcher (default: every core)")
     p.add_argument("--tile-width", type=int, default=256,
                    help="figure tile width, px (default 256)")
+    p.add_argument("--sdk-layout", action="store_true",
+                   help="also write each method's disparity as the MiddEval3 SDK reads it: "
+                   "OUT/sdk/<case>/disp0<METHOD>.pfm and time<METHOD>.txt (METHOD without "
+                   "its dashes), so the official tools can score them")
     p.add_argument("--no-warmup", action="store_true",
                    help="time the first call too (default: one untimed call per method first)")
 
@@ -55,6 +59,24 @@ def _model_info(model):
     from ..guidance.onnx_guide import file_sha256
     path = Path(model) if model else DEFAULT_MODEL
     return {"path": str(path), "sha256": file_sha256(path) if path.is_file() else None}
+
+
+def sdk_name(method):
+    """A method's name as the MiddEval3 SDK takes an algorithm's: letters and digits only."""
+    return "".join(c for c in method if c.isalnum())
+
+
+def write_sdk_layout(folder, predictions, case_rows):
+    """``disp0<NAME>.pfm`` (inf = invalid, as the SDK reads it) and ``time<NAME>.txt`` (s) of
+    each method into the case's ``folder``."""
+    from ..io import atomic_write, write_pfm
+    folder.mkdir(parents=True, exist_ok=True)
+    seconds = {r["method"]: r["time"] for r in case_rows if r["mask"] == "all"}
+    for method, pred in predictions.items():
+        name = sdk_name(method)
+        write_pfm(folder / f"disp0{name}.pfm", pred.disparity)
+        with atomic_write(folder / f"time{name}.txt", "w") as f:
+            f.write(f"{seconds[method]:.6f}\n")
 
 
 def main(args):
@@ -94,6 +116,8 @@ def main(args):
             write_rgb_png(out / "figures" / f"{case.name}.png",
                       grid.row(case.name, case.left, case.gt, disparities, notes))
             confidence.add(case, predictions, case_rows)
+            if args.sdk_layout:
+                write_sdk_layout(out / "sdk" / case.name, predictions, case_rows)
 
         _log.info("%s: %d %s cases, methods %s", args.data, len(source), source.kind,
                   ", ".join(built))
