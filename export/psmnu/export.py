@@ -7,6 +7,8 @@ normalised as in :mod:`psmnu.normalise`; outputs are ``disparity`` and ``log_var
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import os
@@ -87,13 +89,16 @@ def export_onnx(model, path, size=(384, 512), opset=18, metadata=None):
         raise ValueError(f"opset must be >= 17, got {opset}")
     dummy = (torch.zeros(1, 3, h, w), torch.zeros(1, 3, h, w))
     wrapper = ExportWrapper(model).eval()
-    with torch.no_grad(), warnings.catch_warnings():
+    chatter = io.StringIO()  # the exporter prints its steps even with verbose=False
+    with torch.no_grad(), warnings.catch_warnings(), contextlib.redirect_stdout(chatter):
         # torch's own exporter trips its own pytree deprecation (torch 2.13); not actionable here.
         warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)", category=FutureWarning)
         program = torch.onnx.export(wrapper, dummy, dynamo=True, opset_version=opset,
                                     input_names=["left", "right"],
                                     output_names=["disparity", "log_variance"], optimize=True,
                                     verbose=False)
+    for line in chatter.getvalue().splitlines():
+        _log.debug("torch.onnx: %s", line)
     program.save(path)
     proto = onnx.load(path)
     strip_build_paths(proto)
