@@ -306,7 +306,7 @@ def build_parser():
     p = sub.add_parser("run", help="the whole pipeline on one rectified (or raw + YAML) pair")
     p.add_argument("left")
     p.add_argument("right")
-    p.add_argument("--calib", help="calib.txt, Q.dat or OpenCV YAML (raw pairs are rectified)")
+    p.add_argument("--calib", help="calib.txt, Q.dat, OpenCV YAML or a ROS camera_info left.yaml (with right.yaml beside it; raw pairs are rectified)")
     p.add_argument("--out", required=True, help="output folder")
     _add_pipeline_options(p)
     p.set_defaults(func=cmd_run)

@@ -270,14 +270,14 @@ class TestYamlFaults:
             read_calibration(p)
 
 
-def test_a_ros_camera_info_file_gets_a_clear_error(tmp_path):
+def test_a_ros_camera_info_file_without_its_partner_gets_a_clear_error(tmp_path):
     # it once failed as "Q matrix holds a non-numeric entry"
     path = tmp_path / "left.yaml"
     path.write_text("image_width: 640\nimage_height: 480\ncamera_name: left\n"
                     "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n"
                     "distortion_model: plumb_bob\n"
                     "projection_matrix:\n  rows: 3\n  cols: 4\n  data: [500, 0, 320, 0, 0, 500, 240, 0, 0, 0, 1, 0]\n")
-    with pytest.raises(ValueError, match="ROS camera_info file"):
+    with pytest.raises(ValueError, match="ROS camera_info of one camera; its partner .*right.yaml"):
         read_calibration(path)
 
 
@@ -329,3 +329,36 @@ def test_a_raw_pair_run_is_traceable_to_the_rig(tmp_path):
     # "every file" leaves the rectified image out: it is written only when named
     side = process_pair(Pipeline(guide=g, num_disparities=64), spec, tmp_path / "o2")
     assert "rectified_left" not in side["files"]
+
+
+def _camera_info(path, size, K, D, R, P):
+    fmt = lambda a: ", ".join(repr(float(v)) for v in np.ravel(a))  # noqa: E731
+    mats = {"camera_matrix": K, "distortion_coefficients": np.atleast_2d(D),
+            "rectification_matrix": R, "projection_matrix": P}
+    text = f"image_width: {size[0]}\nimage_height: {size[1]}\ncamera_name: cam\n"
+    for key, a in mats.items():
+        text += f"{key}:\n  rows: {a.shape[0]}\n  cols: {a.shape[1]}\n  data: [{fmt(a)}]\n"
+        if key == "camera_matrix":
+            text += "distortion_model: plumb_bob\n"
+    path.write_text(text)
+    return path
+
+
+def test_a_ros_camera_info_pair_is_the_same_rig_as_its_opencv_yaml(tmp_path):
+    # cameracalibrator's left.yaml + right.yaml, from the same stereoRectify as an OpenCV YAML
+    # with R1, R2, P1, P2: the same rectified calibration
+    rig = raw_rig()
+    R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(rig["K1"], rig["D1"], rig["K2"], rig["D2"], (W, H),
+                                                rig["R"], rig["T"], flags=cv2.CALIB_ZERO_DISPARITY,
+                                                alpha=0)
+    left = _camera_info(tmp_path / "left.yaml", (W, H), rig["K1"], rig["D1"], R1, P1)
+    _camera_info(tmp_path / "right.yaml", (W, H), rig["K2"], rig["D2"], R2, P2)
+    yaml = write_yaml(tmp_path / "rp.yaml", image_width=W, image_height=H, K1=rig["K1"],
+                      D1=rig["D1"], K2=rig["K2"], D2=rig["D2"], R1=R1, R2=R2, P1=P1, P2=P2)
+    ros, rect = read_calibration(left)
+    want, _ = read_calibration(yaml)
+    assert rect is not None
+    np.testing.assert_allclose([ros.f, ros.cx0, ros.cy, ros.cx1, ros.baseline],
+                               [want.f, want.cx0, want.cy, want.cx1, want.baseline], rtol=1e-9)
+    assert abs(ros.baseline - np.linalg.norm(rig["T"])) < 1e-6
+    assert (ros.width, ros.height) == (W, H)

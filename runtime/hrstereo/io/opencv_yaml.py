@@ -182,16 +182,7 @@ def _cached(path, _mtime_ns):
     K1, D1, K2, D2 = (_matrix(path, nodes, k) for k in ("K1", "D1", "K2", "D2"))
     if all(k in nodes for k in _RP):
         R1, R2, P1, P2 = (_matrix(path, nodes, k) for k in _RP)
-        _check_rotation(path, "R1", R1)
-        _check_rotation(path, "R2", R2)
-        f, tx = P2[0, 0], P2[0, 3] / P2[0, 0]
-        if not tx < 0:
-            raise ValueError(f"{path}: P2[0,3] must be -f * baseline < 0 (right camera on the "
-                             f"right), got {P2[0, 3]}")
-        if abs(P1[0, 0] - f) > 1e-6 or abs(P1[1, 2] - P2[1, 2]) > 1e-6:
-            raise ValueError(f"{path}: P1 and P2 disagree on f or cy (not a rectified pair)")
-        q = np.array([[1, 0, 0, -P1[0, 2]], [0, 1, 0, -P1[1, 2]], [0, 0, 0, f],
-                      [0, 0, -1 / tx, (P1[0, 2] - P2[0, 2]) / tx]])
+        return rectification_from_projections(path, size, (K1, D1, R1, P1), (K2, D2, R2, P2))
     elif all(k in nodes for k in _RT):
         R, T = _matrix(path, nodes, "R"), _matrix(path, nodes, "T")
         _check_rotation(path, "R", R)
@@ -205,6 +196,29 @@ def _cached(path, _mtime_ns):
                 from None
     else:
         raise ValueError(f"{path}: needs either R and T, or R1, R2, P1 and P2")
+    return _rectification(path, size, q, (K1, D1, R1, P1), (K2, D2, R2, P2))
+
+
+def rectification_from_projections(path, size, left, right):
+    """The Rectification of a rig already rectified elsewhere: ``left``, ``right`` are each
+    camera's (K, D, R, P) as ``cv2.stereoRectify`` gives R1/P1 and R2/P2 (``path`` names the
+    source in messages; ``size`` is (width, height))."""
+    (_, _, R1, P1), (_, _, R2, P2) = left, right
+    _check_rotation(path, "R1", R1)
+    _check_rotation(path, "R2", R2)
+    f, tx = P2[0, 0], P2[0, 3] / P2[0, 0]
+    if not tx < 0:
+        raise ValueError(f"{path}: P2[0,3] must be -f * baseline < 0 (right camera on the "
+                         f"right), got {P2[0, 3]}")
+    if abs(P1[0, 0] - f) > 1e-6 or abs(P1[1, 2] - P2[1, 2]) > 1e-6:
+        raise ValueError(f"{path}: P1 and P2 disagree on f or cy (not a rectified pair)")
+    q = np.array([[1, 0, 0, -P1[0, 2]], [0, 1, 0, -P1[1, 2]], [0, 0, 0, f],
+                  [0, 0, -1 / tx, (P1[0, 2] - P2[0, 2]) / tx]])
+    return _rectification(path, size, q, left, right)
+
+
+def _rectification(path, size, q, left, right):
+    P2 = right[3]
     if abs(P2[1, 3]) > 1e-9 * max(1.0, abs(P2[0, 3])):
         raise ValueError(f"{path}: the cameras are stacked vertically; only horizontal pairs are "
                          "supported")
@@ -213,4 +227,4 @@ def _cached(path, _mtime_ns):
     except ValueError as e:
         raise ValueError(f"{path}: inconsistent calibration: {e}") from e
     _log.debug("rectification of %s (%dx%d)", path, *size)
-    return Rectification(calib, ((K1, D1, R1, P1), (K2, D2, R2, P2)))
+    return Rectification(calib, (tuple(left), tuple(right)))

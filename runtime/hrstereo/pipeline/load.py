@@ -13,6 +13,7 @@ import numpy as np
 
 from ..checks import check_choice
 from ..io import Calibration, read_image, read_middlebury_calib, read_opencv_yaml, read_q_matrix
+from ..io.camera_info import is_camera_info, read_camera_info_pair
 from ..sgbmp import check_pair
 from ._params import INTERPOLATION, StageParams
 
@@ -69,11 +70,9 @@ def read_calibration(path):
             head = f.read(4096).decode("ascii", errors="replace")
     except OSError as e:
         raise ValueError(f"cannot read calibration {path}: {e.strerror}") from e
-    if "camera_matrix" in head and "projection_matrix" in head:
-        raise ValueError(f"{path} is a ROS camera_info file (one camera); hrstereo reads a "
-                         "stereo calibration: an OpenCV YAML (K1, D1, K2, D2, R, T or R1, R2, "
-                         "P1, P2), a Middlebury calib.txt or a 4x4 Q matrix. ROS camera_info "
-                         "pairs are not read yet")
+    if is_camera_info(head):  # ROS: the left camera's file, the right one beside it
+        rect = read_camera_info_pair(path)
+        return rect.calibration, rect
     if head.lstrip().startswith("%YAML"):
         rect = read_opencv_yaml(path)
         return rect.calibration, rect
