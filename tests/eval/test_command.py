@@ -63,7 +63,12 @@ def test_tables_and_csv(report):
     with open(report / "metrics.csv") as f:
         assert len(list(csv.DictReader(f))) == 16
     html = (report / "index.html").read_text()
-    assert "figures/grid.png" in html and html.count("<table>") == 2
+    assert "figures/grid.png" in html and html.count("<table>") == 4
+    # the summary (the mean over the cases) comes first; the per-case tables fold away
+    summary, rest = html.split("<h2>Table I", 1)
+    assert "Summary" in summary and summary.count("<table>") == 2
+    assert summary.count("average") == 2 * 4  # one row per method and mask, the means only
+    assert rest.count("<details>") == 2
 
 
 def test_grid_layout(report):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import html
 
-from .tables import counts_markdown, table1
+from .tables import AVERAGE, counts_markdown, table1
 
 _STYLE = """body{font-family:sans-serif;margin:1.5em;max-width:110em}
 table{border-collapse:collapse;margin:.5em 0 1.5em}
@@ -12,8 +12,10 @@ td.n{text-align:right;font-variant-numeric:tabular-nums}tr.first td{border-top:2
 b{color:#000}img{max-width:100%;border:1px solid #ccc}code{background:#f3f3f3}"""
 
 
-def _table(rows, mask, dense):
+def _table(rows, mask, dense, only=None):
     header, body = table1(rows, mask, dense)
+    if only is not None:  # the summary: the mean over the cases alone
+        body = [cells for cells in body if cells[0][0] == only]
     out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
     prev = None
     for cells in body:
@@ -60,28 +62,24 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
                  "evaluated pixels; avgErr and stdErr (standard deviation of |err|) are px over "
                  "the predicted ones; time is the wall time of one call, s. Bold: the lowest of "
                  "its case; a bracketed invalid is a dense method's, not compared.</p>")
+    if rows:  # what a reader looks for first: the mean over the cases, then the curves
+        parts.append("<h2>Summary: the mean over the cases</h2>")
+        for mask in ("all", "nonocc"):
+            parts.append(f"<p>Mask <code>{mask}</code></p>" + _table(rows, mask, dense, AVERAGE))
+    figs = meta.get("confidence_figures")
+    if figs:
+        parts.append(_confidence_section(esc, figs))
     for mask in ("all", "nonocc") if rows else ():
         parts.append(f"<h2>Table I, mask <code>{mask}</code></h2>")
-        parts.append(_table(rows, mask, dense))
         parts.append(f"<p>{esc(counts_markdown(counts.get(mask))).replace('**', '').replace('`', '')}</p>")
+        parts.append(f"<details><summary>Per case ({mask})</summary>"
+                     + _table(rows, mask, dense) + "</details>")
     if grid:
         parts.append("<h2>Disparities and errors</h2><p>One row per case: the left image, the "
                      "ground truth, then each method's disparity (the row's ground-truth range, "
                      "TURBO; black = no prediction) and error (0 to 4 px, VIRIDIS; white = no "
                      "prediction, black = no ground truth).</p>"
                      f'<a href="{esc(grid)}"><img src="{esc(grid)}" alt="figure grid"></a>')
-    figs = meta.get("confidence_figures")
-    if figs:
-        parts.append("<h2>Confidence</h2><p>Sparsification: each method's most confident "
-                     "pixels kept at a growing density (% of the pixels with ground truth), "
-                     "with the kept pixels' avgErr and bad2 (% of the kept); grey dashed: the "
-                     "oracle (pixels sorted by their true error); crosses: OpenCV's operating "
-                     "points. First row: the mean over the cases. Reliability: predicted "
-                     "P(|err| &lt;= 1 px) against the observed frequency per bin (% = the bin's "
-                     "share of the pixels), one panel per method. Areas under the curves are in "
-                     "results.json (<code>sparsification</code>).</p>"
-                     f'<img src="{esc(figs["sparsification"])}" alt="sparsification curves">'
-                     f'<p><img src="{esc(figs["reliability"])}" alt="reliability diagram"></p>')
     if realworld:
         parts.append("<h2>Real-world pairs (no ground truth)</h2>")
         for r in realworld:
@@ -93,3 +91,15 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
                          f'<img src="realworld/{esc(r["figure"])}" alt="{esc(r["name"])}">')
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+def _confidence_section(esc, figs):
+    return ("<h2>Confidence</h2><p>Sparsification: each method's most confident pixels kept at "
+            "a growing density (% of the pixels with ground truth), with the kept pixels' avgErr "
+            "and bad2 (% of the kept); grey dashed: the oracle (pixels sorted by their true "
+            "error); crosses: OpenCV's operating points. First row: the mean over the cases. "
+            "Reliability: predicted P(|err| &lt;= 1 px) against the observed frequency per bin "
+            "(% = the bin's share of the pixels), one panel per method. Areas under the curves "
+            "are in results.json (<code>sparsification</code>).</p>"
+            f'<img src="{esc(figs["sparsification"])}" alt="sparsification curves">'
+            f'<p><img src="{esc(figs["reliability"])}" alt="reliability diagram"></p>')
