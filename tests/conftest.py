@@ -71,3 +71,13 @@ def small_fs(tmp_path):
     yield make
     for path in mounted:
         subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+@pytest.fixture(autouse=True)
+def _kernel_threads_restored():
+    """A test that sets the kernels' threads (Pipeline(threads=...), set_num_threads) leaves the
+    setting as it found it: a later test may count on every core."""
+    from hrstereo import sgbmp
+    before = sgbmp.get_num_threads()
+    yield
+    sgbmp.set_num_threads(before)

@@ -121,16 +121,18 @@ def test_info_reports_the_installation(capsys):
 
 def test_threads_sets_the_matcher_too(tmp_path):
     # one --threads for onnxruntime and the kernels' OpenMP, not OMP_NUM_THREADS
-    from hrstereo import sgbmp
+    from hrstereo import _sgbmp, cli, sgbmp
     before = sgbmp.get_num_threads()
-    try:
+    seen = []
+    real = cli.cmd_demo
+    cli_demo = lambda args: (seen.append((sgbmp.get_num_threads(),  # noqa: E731
+                                          _sgbmp.parallel_threads())), real(args))[1]
+    import unittest.mock
+    with unittest.mock.patch.object(cli, "cmd_demo", cli_demo):
         assert main(["demo", "--out", str(tmp_path), "--size", "96x64", "--guide", "simulated",
                      "--no-ply", "--threads", "1"]) == 0
-        assert sgbmp.get_num_threads() == 1
-        from hrstereo import _sgbmp
-        assert _sgbmp.parallel_threads() == 1
-    finally:
-        sgbmp.set_num_threads(before)
+    assert seen == [(1, 1)]  # during the command
+    assert sgbmp.get_num_threads() == before  # and back afterwards
 
 
 def test_ply_without_calibration_is_refused_before_computing(tmp_path, capsys):

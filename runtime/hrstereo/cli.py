@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -127,12 +128,19 @@ def _pipeline(args):
     return Pipeline(model=args.model, guide=args.guide, **_pipeline_params(args))
 
 
-def _set_threads(args):
+@contextlib.contextmanager
+def _threads(args):
     """``--threads`` sets the matcher's OpenMP threads as well as onnxruntime's (on a Jetson
-    that shares its cores with flight software, OMP_NUM_THREADS is no interface)."""
-    if getattr(args, "threads", None) is not None:
-        from .sgbmp import set_num_threads
-        set_num_threads(args.threads)
+    that shares its cores with flight software, OMP_NUM_THREADS is no interface), for the
+    command; the setting before it comes back afterwards (``main`` may be called in-process)."""
+    from .sgbmp import get_num_threads, set_num_threads
+    before = get_num_threads()
+    try:
+        if getattr(args, "threads", None) is not None:
+            set_num_threads(args.threads)
+        yield
+    finally:
+        set_num_threads(before)
 
 
 def cmd_demo(args):
@@ -361,10 +369,9 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     setup_logging(-1 if args.quiet else args.verbose)
     try:
-        _set_threads(args)
         from tqdm.contrib.logging import logging_redirect_tqdm
         # log lines go above a progress bar instead of tearing it
-        with logging_redirect_tqdm(loggers=[logging.getLogger("hrstereo")]):
+        with _threads(args), logging_redirect_tqdm(loggers=[logging.getLogger("hrstereo")]):
             return args.func(args)
     except (ValueError, TypeError, OSError, HRStereoError) as e:
         _log.error("%s", e)
