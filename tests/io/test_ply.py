@@ -139,8 +139,8 @@ class TestReadPoints:
         np.testing.assert_array_equal(read_points(tmp_path / "c.ply"), PTS.astype(np.float32))
 
     def test_error_unknown_suffix(self, tmp_path):
-        with pytest.raises(ConfigError, match="unknown point cloud format '.las'"):
-            read_points(tmp_path / "scan.las")
+        with pytest.raises(ConfigError, match="unknown point cloud format '.e57'"):
+            read_points(tmp_path / "scan.e57")
 
     def test_error_npy_shape(self, tmp_path):
         np.save(tmp_path / "p.npy", np.zeros((4, 2)))
@@ -227,3 +227,27 @@ def test_leica_faro_pts_with_a_count_line(tmp_path):
         read_points(tmp_path / "short.pts")
     (tmp_path / "plain.pts").write_text(body)  # no count line: read as .xyz
     np.testing.assert_array_equal(read_points(tmp_path / "plain.pts"), pts)
+
+
+def test_las_survey_scan(tmp_path):
+    # a LAS file as a survey delivers it, at UTM offsets: read to the millimetre, as float64
+    laspy = pytest.importorskip("laspy", reason="laspy not installed (hrstereo[scans])")
+    pts = np.array([[412345.678, 5432109.876, 210.5], [412346.001, 5432110.002, 211.25]])
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.scales, header.offsets = [0.001] * 3, [412000, 5432000, 0]
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    las.write(tmp_path / "scan.las")
+    got = read_points(tmp_path / "scan.las")
+    assert got.dtype == np.float64 and np.abs(got - pts).max() < 1e-6
+    (tmp_path / "bad.las").write_bytes(b"not a las file" * 20)
+    with pytest.raises(ConfigError, match="bad.las: not a readable LAS/LAZ file"):
+        read_points(tmp_path / "bad.las")
+
+
+def test_las_without_the_extra_names_it(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "laspy", None)
+    (tmp_path / "scan.las").write_bytes(b"x")
+    with pytest.raises(ConfigError, match=r"pip install 'hrstereo\[scans\]'"):
+        read_points(tmp_path / "scan.las")

@@ -1,4 +1,5 @@
-"""Point clouds from any of the files a survey hands over: PLY, NumPy ``.npy`` or ASCII ``.xyz``."""
+"""Point clouds from any of the files a survey hands over: PLY, NumPy ``.npy``, ASCII ``.xyz``
+(``.pts``, ``.txt``), and LAS/LAZ with the ``scans`` extra."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,8 +9,23 @@ import numpy as np
 from ..errors import ConfigError
 from .ply import read_ply
 
-#: Suffixes :func:`read_points` understands (``.txt`` and ``.pts`` are read as ``.xyz``).
-SUFFIXES = (".ply", ".npy", ".xyz", ".txt", ".pts")
+#: Suffixes :func:`read_points` understands (``.txt`` and ``.pts`` are read as ``.xyz``;
+#: ``.las``/``.laz`` with the ``scans`` extra).
+SUFFIXES = (".ply", ".npy", ".xyz", ".txt", ".pts", ".las", ".laz")
+
+
+def _read_las(path):
+    try:
+        import laspy
+    except ImportError:
+        raise ConfigError(f"{path}: LAS/LAZ scans need the 'scans' extra: pip install "
+                          "'hrstereo[scans]' (laspy; LAZ also lazrs)") from None
+    try:
+        las = laspy.read(path)
+    except Exception as e:  # laspy's own error types; keep its text
+        raise ConfigError(f"{path}: not a readable LAS/LAZ file ({e})") from None
+    # scaled coordinates as float64: survey scans sit at UTM-sized offsets
+    return np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], 1)
 
 
 def _read_npy(path):
@@ -90,5 +106,7 @@ def read_points(path):
         return _read_npy(path)
     if suffix in (".xyz", ".txt", ".pts"):
         return _read_xyz(path)
+    if suffix in (".las", ".laz"):
+        return _read_las(path)
     raise ConfigError(f"{path}: unknown point cloud format {suffix or '(no suffix)'!r}; "
                       f"use one of {', '.join(SUFFIXES)}")
