@@ -3,6 +3,7 @@ import csv
 import json
 
 import cv2
+import numpy as np
 import pytest
 
 from hrstereo import __version__
@@ -69,13 +70,22 @@ def test_tables_and_csv(report):
     assert "Summary" in summary and summary.count("<table>") == 2
     assert summary.count("average") == 2 * 4  # one row per method and mask, the means only
     assert rest.count("<details>") == 2
+    assert 'href="figures/scene000.png"' in html and 'href="figures/scene001.png"' in html
 
 
 def test_grid_layout(report):
+    from hrstereo.eval.figures import colour_bar
     grid = cv2.imread(str(report / "figures/grid.png"))
     row = cv2.imread(str(report / "figures/scene000.png"))
-    assert grid.shape[1] == row.shape[1] == 64 * (2 + 2 * 4)
-    assert grid.shape[0] == 28 + 2 * row.shape[0] + 2  # header, two rows, one separator
+    assert row.shape[1] == 64 * (2 + 2 * 4)
+    assert grid.shape[1] == max(row.shape[1], 1100)  # padded to the key's width
+    # header, two rows, one separator, and the key under them
+    assert grid.shape[0] == 28 + 2 * row.shape[0] + 2 + 44
+    np.testing.assert_array_equal(grid[:28 + row.shape[0], row.shape[1]:], 255)  # white padding
+    key = grid[-44:, :, ::-1]  # the key, RGB: both colour bars as colour_error/_disparity use
+    np.testing.assert_array_equal(key[6:18, 6:166], colour_bar(cv2.COLORMAP_TURBO, 160))
+    assert any(np.array_equal(key[6:18, x:x + 160], colour_bar(cv2.COLORMAP_VIRIDIS, 160))
+               for x in range(166, 600))
 
 
 @pytest.mark.slow

@@ -14,13 +14,47 @@ import numpy as np
 
 from ..io.images import write_png as write_bgr_png
 
-__all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_disparity", "colour_error", "fit_width",
-           "label_tile", "write_rgb_png"]
+__all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_bar", "colour_disparity", "colour_error",
+           "fit_width", "label_tile", "legend", "write_rgb_png"]
 
 #: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
 ERROR_TOP = 4.0
 _HEADER_H = 28
+_LEGEND_H = 44
+#: The key's own width: a narrower grid is padded with white to it
+_LEGEND_W = 1100
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def colour_bar(colormap, width, height=12):
+    """(height, width, 3) uint8 RGB: ``colormap`` from its low end (left) to its high end."""
+    ramp = np.linspace(0, 255, width).round().astype(np.uint8)[None].repeat(height, 0)
+    return np.ascontiguousarray(cv2.applyColorMap(ramp, colormap)[..., ::-1])
+
+
+def legend(width):
+    """The grid's key, (44, width, 3) uint8 RGB on white: the disparity colour bar (each row's
+    ground-truth range), the error colour bar (0 to ERROR_TOP px), and boxed swatches for the
+    colours that are no value: black (no ground truth; no prediction in a disparity tile) and
+    white (no prediction, in an error tile)."""
+    band = np.full((_LEGEND_H, width, 3), 255, np.uint8)
+    bar_w = 160
+    x = 6
+
+    def text(t, at):
+        cv2.putText(band, t, at, _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        return cv2.getTextSize(t, _FONT, 0.4, 1)[0][0]
+
+    for cmap, lo, hi in ((cv2.COLORMAP_TURBO, "low", "high disparity (row's GT range)"),
+                         (cv2.COLORMAP_VIRIDIS, "0", f"{ERROR_TOP:g} px error")):
+        band[6:18, x:x + bar_w] = colour_bar(cmap, bar_w)
+        text(lo, (x, 34))
+        x += max(bar_w, text(hi, (x + bar_w // 2, 34)) + bar_w // 2) + 24
+    for value, label in ((0, "no ground truth / no prediction"), (255, "no prediction (error)")):
+        cv2.rectangle(band, (x, 6), (x + 12, 18), (value,) * 3, -1)
+        cv2.rectangle(band, (x, 6), (x + 12, 18), (128, 128, 128), 1)  # white on white: boxed
+        x += 18 + text(label, (x + 18, 17)) + 18
+    return band
 
 
 def colour_disparity(d, lo, hi):
@@ -136,14 +170,18 @@ class GridFigure:
         return band
 
     def image(self):
-        """The header and every row so far, (H, W, 3) uint8 RGB; rows split by a white line."""
+        """The header, every row so far and the key (:func:`legend`), (H, W, 3) uint8 RGB;
+        rows split by a white line."""
         if not self.rows:
             raise ValueError("no rows yet")
-        sep = np.full((2, self.rows[0].shape[1], 3), 255, np.uint8)
-        parts = [self.header()]
+        width = max(self.rows[0].shape[1], _LEGEND_W)
+        pad = lambda a: np.pad(a, ((0, 0), (0, width - a.shape[1]), (0, 0)),  # noqa: E731
+                               constant_values=255)
+        sep = np.full((2, width, 3), 255, np.uint8)
+        parts = [pad(self.header())]
         for r in self.rows:
-            parts += [r, sep]
-        return np.concatenate(parts[:-1], axis=0)
+            parts += [pad(r), sep]
+        return np.concatenate(parts[:-1] + [legend(width)], axis=0)
 
 
 def write_rgb_png(path, rgb):

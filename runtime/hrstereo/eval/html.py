@@ -78,8 +78,11 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
         parts.append("<h2>Disparities and errors</h2><p>One row per case: the left image, the "
                      "ground truth, then each method's disparity (the row's ground-truth range, "
                      "TURBO; black = no prediction) and error (0 to 4 px, VIRIDIS; white = no "
-                     "prediction, black = no ground truth).</p>"
-                     f'<a href="{esc(grid)}"><img src="{esc(grid)}" alt="figure grid"></a>')
+                     "prediction, black = no ground truth); the key is under the grid.</p>"
+                     f'<a href="{esc(grid)}"><img src="{esc(grid)}" alt="figure grid"></a>'
+                     "<p>Each case's row on its own, readable at its own size: " + ", ".join(
+                         f'<a href="figures/{esc(c)}.png">{esc(c)}</a>'
+                         for c in meta.get("cases", [])) + ".</p>")
     if realworld:
         parts.append("<h2>Real-world pairs (no ground truth)</h2>")
         for r in realworld:
