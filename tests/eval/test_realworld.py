@@ -45,6 +45,11 @@ def test_run_realworld(field, tmp_path):
     assert 0 < r["valid_pct"]["sgbm"] < r["valid_pct"]["sgbmp"] <= 100
     fig = cv2.imread(str(tmp_path / r["figure"]))
     assert fig.shape[1] == 3 * 80
+    # the key under the tiles: the TURBO bar the tiles use, over the figure's scale
+    from hrstereo.eval.figures import colour_bar
+    key = fig[-28:, :, ::-1]
+    bar_w = min(240, max(32, 3 * 80 - 200))
+    np.testing.assert_array_equal(key[4:14, 6:6 + bar_w], colour_bar(cv2.COLORMAP_TURBO, bar_w, 10))
     assert r["num_disparities"] == side["num_disparities"]
 
 

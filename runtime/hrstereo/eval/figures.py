@@ -15,7 +15,7 @@ import numpy as np
 from ..io.images import write_png as write_bgr_png
 
 __all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_bar", "colour_disparity", "colour_error",
-           "fit_width", "label_tile", "legend", "write_rgb_png"]
+           "disparity_key", "fit_width", "label_tile", "legend", "write_rgb_png"]
 
 #: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
 ERROR_TOP = 4.0
@@ -30,6 +30,19 @@ def colour_bar(colormap, width, height=12):
     """(height, width, 3) uint8 RGB: ``colormap`` from its low end (left) to its high end."""
     ramp = np.linspace(0, 255, width).round().astype(np.uint8)[None].repeat(height, 0)
     return np.ascontiguousarray(cv2.applyColorMap(ramp, colormap)[..., ::-1])
+
+
+def disparity_key(width, lo, hi):
+    """(28, width, 3) uint8 RGB on white: the TURBO bar from ``lo`` to ``hi`` px, and black =
+    no prediction (a figure without error tiles)."""
+    band = np.full((28, width, 3), 255, np.uint8)
+    bar_w = min(240, max(32, width - 200))
+    band[4:14, 6:6 + bar_w] = colour_bar(cv2.COLORMAP_TURBO, bar_w, 10)
+    for t, x in ((f"{lo:.0f} px", 6), (f"{hi:.0f} px", 6 + bar_w - 40)):
+        cv2.putText(band, t, (x, 25), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.rectangle(band, (bar_w + 20, 4), (bar_w + 30, 14), (0, 0, 0), -1)
+    cv2.putText(band, "no prediction", (bar_w + 36, 14), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return band
 
 
 def legend(width):

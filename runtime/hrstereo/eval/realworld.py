@@ -18,7 +18,8 @@ from ..errors import ConfigError
 from ..io import read_pfm, write_disparity_preview, write_pfm
 from ..pipeline.files import _IMAGE_EXT, PairSpec, _folder_calib, process_pair
 from ..pipeline.load import load_pair
-from .figures import as_rgb, colour_disparity, fit_width, label_tile, write_rgb_png
+from .figures import (as_rgb, colour_disparity, disparity_key, fit_width, label_tile,
+                      write_rgb_png)
 from .methods import sgbm_disparity
 
 _log = logging.getLogger(__name__)
@@ -86,7 +87,9 @@ def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
         t = fit_width(img, tile_width)
         label_tile(t, text, 0.6)
         tiles.append(t)
-    write_rgb_png(base / "side_by_side.png", np.concatenate(tiles, axis=1))
+    row = np.concatenate(tiles, axis=1)
+    write_rgb_png(base / "side_by_side.png",
+                  np.concatenate([row, disparity_key(row.shape[1], lo, hi)], axis=0))
     _log.info("%s: SGBM %.1f%% valid in %.2f s, SGBMP %.1f%% valid in %.2f s (whole pipeline)",
               spec.name, valid["sgbm"], t_sgbm, valid["sgbmp"], t_sgbmp)
     return {"name": spec.name, "left": str(spec.left), "right": str(spec.right),
