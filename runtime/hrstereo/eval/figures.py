@@ -178,7 +178,11 @@ class GridFigure:
     def header(self):
         band = np.full((_HEADER_H, self.tile_width * len(self.columns), 3), 255, np.uint8)
         for i, text in enumerate(self.columns):
-            cv2.putText(band, text, (i * self.tile_width + 6, _HEADER_H - 9), _FONT, 0.5,
+            scale = 0.5  # shrunk until the name fits its tile, not into the next column
+            while scale > 0.25 and cv2.getTextSize(text, _FONT, scale, 1)[0][0] > \
+                    self.tile_width - 10:
+                scale -= 0.05
+            cv2.putText(band, text, (i * self.tile_width + 6, _HEADER_H - 9), _FONT, scale,
                         (0, 0, 0), 1, cv2.LINE_AA)
         return band
 
