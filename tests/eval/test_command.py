@@ -23,7 +23,8 @@ def report(tmp_path_factory):
 
 def test_every_file(report):
     for f in ("results.json", "table1.md", "metrics.csv", "table1_all.csv", "table1_nonocc.csv",
-              "index.html", "figures/grid.png", "figures/scene000.png", "figures/scene001.png"):
+              "index.html", "figures/grid.png", "figures/scene000.png", "figures/scene001.png",
+              "figures/bad_vs_threshold.png"):
         assert (report / f).is_file(), f
 
 
@@ -166,3 +167,19 @@ def test_sdk_layout_is_what_the_middlebury_tools_read(tmp_path):
         row = next(x for x in r["results"] if x["method"] == method and x["mask"] == "all")
         assert m["bad1"] == pytest.approx(row["bad1"]) and m["avgErr"] == pytest.approx(row["avgErr"])
         assert float((folder / f"time{sdk}.txt").read_text()) == pytest.approx(row["time"], abs=1e-5)
+
+
+def test_bad_chart_draws_the_reports_own_means(report):
+    # the chart from results.json's rows, recomputed here: pixel for pixel what the report holds
+    import numpy as np
+
+    from hrstereo.eval.figures import plot_bad_against_threshold
+    r = json.loads((report / "results.json").read_text())
+    methods = list(dict.fromkeys(x["method"] for x in r["results"]))
+    keys = ("bad0.5", "bad1", "bad2", "bad4")
+    means = {m: [float(np.mean([x[k] for x in r["results"] if x["method"] == m
+                                and x["mask"] == "all"])) for k in keys] for m in methods}
+    want = plot_bad_against_threshold(means, [0.5, 1.0, 2.0, 4.0])
+    got = cv2.imread(str(report / "figures" / "bad_vs_threshold.png"))[..., ::-1]
+    np.testing.assert_array_equal(got, want)
+    assert "figures/bad_vs_threshold.png" in (report / "index.html").read_text()

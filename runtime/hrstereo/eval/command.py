@@ -9,6 +9,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import ConfigError
 
 _log = logging.getLogger(__name__)
@@ -59,6 +61,17 @@ def _model_info(model):
     from ..guidance.onnx_guide import file_sha256
     path = Path(model) if model else DEFAULT_MODEL
     return {"path": str(path), "sha256": file_sha256(path) if path.is_file() else None}
+
+
+def bad_chart(rows):
+    """The report's bad-T chart from its rows: each method's mean bad % at every threshold."""
+    from .figures import plot_bad_against_threshold
+    from .metrics import BAD_THRESHOLDS, bad_key
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    means = {m: [float(np.mean([r[bad_key(t)] for r in rows
+                                if r["method"] == m and r["mask"] == "all"]))
+                 for t in BAD_THRESHOLDS] for m in methods}
+    return plot_bad_against_threshold(means, list(BAD_THRESHOLDS))
 
 
 def sdk_name(method):
@@ -131,6 +144,7 @@ def main(args):
                         on_error=failed)
         if rows:
             write_rgb_png(out / FILES["grid"], grid.image())
+            write_rgb_png(out / FILES["bad_chart"], bad_chart(rows))
         curves = confidence.write(out)
     realworld = []
     if args.realworld:

@@ -14,8 +14,9 @@ import numpy as np
 
 from ..io.images import write_png as write_bgr_png
 
-__all__ = ["ERROR_TOP", "GridFigure", "as_rgb", "colour_bar", "colour_disparity", "colour_error",
-           "disparity_key", "fit_width", "label_tile", "legend", "write_rgb_png"]
+__all__ = ["Axes", "COLOURS", "ERROR_TOP", "FONT", "GridFigure", "as_rgb", "colour_bar", "colour_disparity", "colour_error",
+           "disparity_key", "fit_width", "label_tile", "legend", "plot_bad_against_threshold",
+           "write_rgb_png"]
 
 #: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
 ERROR_TOP = 4.0
@@ -23,7 +24,7 @@ _HEADER_H = 28
 _LEGEND_H = 44
 #: The key's own width: a narrower grid is padded with white to it
 _LEGEND_W = 1100
-_FONT = cv2.FONT_HERSHEY_SIMPLEX
+FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
 def colour_bar(colormap, width, height=12):
@@ -39,9 +40,9 @@ def disparity_key(width, lo, hi):
     bar_w = min(240, max(32, width - 200))
     band[4:14, 6:6 + bar_w] = colour_bar(cv2.COLORMAP_TURBO, bar_w, 10)
     for t, x in ((f"{lo:.0f} px", 6), (f"{hi:.0f} px", 6 + bar_w - 40)):
-        cv2.putText(band, t, (x, 25), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(band, t, (x, 25), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(band, (bar_w + 20, 4), (bar_w + 30, 14), (0, 0, 0), -1)
-    cv2.putText(band, "no prediction", (bar_w + 36, 14), _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(band, "no prediction", (bar_w + 36, 14), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     return band
 
 
@@ -55,8 +56,8 @@ def legend(width):
     x = 6
 
     def text(t, at):
-        cv2.putText(band, t, at, _FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        return cv2.getTextSize(t, _FONT, 0.4, 1)[0][0]
+        cv2.putText(band, t, at, FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        return cv2.getTextSize(t, FONT, 0.4, 1)[0][0]
 
     for cmap, lo, hi in ((cv2.COLORMAP_TURBO, "low", "high disparity (row's GT range)"),
                          (cv2.COLORMAP_VIRIDIS, "0", f"{ERROR_TOP:g} px error")):
@@ -105,9 +106,9 @@ def as_rgb(img):
 
 def label_tile(tile, text, scale=0.45):
     """Write ``text`` at the top left of ``tile`` on a dark band (in place)."""
-    (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
+    (w, h), base = cv2.getTextSize(text, FONT, scale, 1)
     tile[:h + base + 6, :min(w + 8, tile.shape[1])] //= 3
-    cv2.putText(tile, text, (4, h + 3), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(tile, text, (4, h + 3), FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
 
 
 def fit_width(img, width):
@@ -179,10 +180,10 @@ class GridFigure:
         band = np.full((_HEADER_H, self.tile_width * len(self.columns), 3), 255, np.uint8)
         for i, text in enumerate(self.columns):
             scale = 0.5  # shrunk until the name fits its tile, not into the next column
-            while scale > 0.25 and cv2.getTextSize(text, _FONT, scale, 1)[0][0] > \
+            while scale > 0.25 and cv2.getTextSize(text, FONT, scale, 1)[0][0] > \
                     self.tile_width - 10:
                 scale -= 0.05
-            cv2.putText(band, text, (i * self.tile_width + 6, _HEADER_H - 9), _FONT, scale,
+            cv2.putText(band, text, (i * self.tile_width + 6, _HEADER_H - 9), FONT, scale,
                         (0, 0, 0), 1, cv2.LINE_AA)
         return band
 
@@ -204,3 +205,70 @@ class GridFigure:
 def write_rgb_png(path, rgb):
     """Write an RGB uint8 image as PNG, atomically."""
     write_bgr_png(path, np.ascontiguousarray(rgb[..., ::-1]))
+
+
+# -- charts ---------------------------------------------------------------------------------
+
+COLOURS = [(31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14)]
+
+
+class Axes:
+    """A panel of ``size`` with data ranges mapped onto it, and simple drawing helpers."""
+
+    def __init__(self, img, x0, y0, w, h, xr, yr):
+        self.img, self.x0, self.y0, self.w, self.h, self.xr, self.yr = img, x0, y0, w, h, xr, yr
+        cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), (0, 0, 0), 1)
+
+    def px(self, x, y):
+        fx = (x - self.xr[0]) / max(self.xr[1] - self.xr[0], 1e-9)
+        fy = (y - self.yr[0]) / max(self.yr[1] - self.yr[0], 1e-9)
+        return (int(round(self.x0 + fx * self.w)),
+                int(round(self.y0 + self.h - min(max(fy, 0), 1) * self.h)))
+
+    def line(self, xs, ys, colour, dashed=False):
+        pts = [self.px(x, y) for x, y in zip(xs, ys) if np.isfinite(y)]
+        for i, (a, b) in enumerate(zip(pts, pts[1:])):
+            if not dashed or i % 2 == 0:
+                cv2.line(self.img, a, b, colour, 2, cv2.LINE_AA)
+
+    def marker(self, x, y, colour, label):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            return
+        p = self.px(x, y)
+        cv2.drawMarker(self.img, p, colour, cv2.MARKER_TILTED_CROSS, 12, 2)
+        cv2.putText(self.img, label, (p[0] + 6, p[1] - 6), FONT, 0.4, colour, 1, cv2.LINE_AA)
+
+    def text(self, s, x, y, colour=(0, 0, 0), scale=0.45):
+        cv2.putText(self.img, s, (x, y), FONT, scale, colour, 1, cv2.LINE_AA)
+
+    def ticks(self, xlabel, ylabel):
+        for v in np.linspace(*self.xr, 5):
+            p = self.px(v, self.yr[0])
+            self.text(f"{v:g}", p[0] - 10, p[1] + 14, scale=0.35)
+        for v in np.linspace(*self.yr, 5):
+            p = self.px(self.xr[0], v)
+            self.text(f"{v:.2g}", p[0] - 34, p[1] + 4, scale=0.35)
+        self.text(xlabel, self.x0 + self.w // 2 - 40, self.y0 + self.h + 28, scale=0.4)
+        self.text(ylabel, self.x0 + 4, self.y0 + 14, scale=0.4)
+
+
+def plot_bad_against_threshold(means, thresholds, *, size=(420, 260)):
+    """One RGB chart: each method's mean ``badT`` (% of the evaluated pixels, ``all``) against
+    the threshold T, so a method that is only close (bad4 low, bad0.5 high) reads apart from one
+    that is often far off. ``means``: {method: [bad % at each of ``thresholds``]}."""
+    w, h = size
+    mx, my = 60, 40
+    img = np.full((h + 2 * my, w + mx + 20, 3), 255, np.uint8)
+    top = max([v for vs in means.values() for v in vs if np.isfinite(v)] + [1.0]) * 1.1
+    ax = Axes(img, mx, my, w, h, (0, max(thresholds)), (0, top))
+    ax.ticks("threshold T px", "bad T % (mask all, mean over the cases)")
+    x = mx
+    for i, (name, values) in enumerate(means.items()):
+        colour = COLOURS[i % len(COLOURS)]
+        ax.line(thresholds, values, colour)
+        for t, v in zip(thresholds, values):
+            if np.isfinite(v):
+                cv2.circle(img, ax.px(t, v), 3, colour, -1)
+        cv2.putText(img, name, (x, 20), FONT, 0.45, colour, 1, cv2.LINE_AA)
+        x += cv2.getTextSize(name, FONT, 0.45, 1)[0][0] + 16
+    return img

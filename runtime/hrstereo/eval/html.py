@@ -66,6 +66,9 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
         parts.append("<h2>Summary: the mean over the cases</h2>")
         for mask in ("all", "nonocc"):
             parts.append(f"<p>Mask <code>{mask}</code></p>" + _table(rows, mask, dense, AVERAGE))
+        if grid:  # drawn with the grid, from the same rows
+            parts.append('<p><img src="figures/bad_vs_threshold.png" alt="bad against the '
+                         'threshold"></p>')
     figs = meta.get("confidence_figures")
     if figs:
         parts.append(_confidence_section(esc, figs))

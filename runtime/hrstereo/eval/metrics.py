@@ -30,13 +30,13 @@ NONOCC = 255
 QUANTILES = (50, 90, 99)
 
 
-def _bad_key(t, prefix="bad"):
+def bad_key(t, prefix="bad"):
     return f"{prefix}{t:g}"  # bad0.5, bad1, bad2, bad4 (the SDK's bad1.0 is "bad1")
 
 
 #: Keys of :func:`disparity_metrics`' result that are percentages or pixels, in report order.
-METRIC_KEYS = tuple([_bad_key(t) for t in BAD_THRESHOLDS] + ["invalid"]
-                    + [_bad_key(t, "totbad") for t in BAD_THRESHOLDS] + ["D1"]
+METRIC_KEYS = tuple([bad_key(t) for t in BAD_THRESHOLDS] + ["invalid"]
+                    + [bad_key(t, "totbad") for t in BAD_THRESHOLDS] + ["D1"]
                     + ["avgErr", "rms", "stdErr"] + [f"A{q}" for q in QUANTILES])
 
 
@@ -129,14 +129,14 @@ def disparity_metrics(disparity, gt, mask=None, which="all", *, max_disparity=No
     if max_disparity is not None:
         d = np.clip(d, 0.0, float(max_disparity))
     err = np.abs(d[pred] - g[pred])
-    out = {_bad_key(t): 100.0 * int(np.count_nonzero(err > t)) / n for t in BAD_THRESHOLDS}
+    out = {bad_key(t): 100.0 * int(np.count_nonzero(err > t)) / n for t in BAD_THRESHOLDS}
     out["invalid"] = 100.0 * (n - err.size) / n
     # KITTI 2015's D1: off by more than 3 px and by more than 5% of the truth. The devkit fills
     # missing disparities by interpolation first; here, as in totbad, a missing one is an error.
     d1 = int(np.count_nonzero((err > 3.0) & (err > 0.05 * np.abs(g[pred]))))
     out["D1"] = 100.0 * d1 / n + out["invalid"]
     for t in BAD_THRESHOLDS:
-        out[_bad_key(t, "totbad")] = out[_bad_key(t)] + out["invalid"]
+        out[bad_key(t, "totbad")] = out[bad_key(t)] + out["invalid"]
     if err.size:
         out.update(avgErr=float(err.mean()), rms=float(np.sqrt(np.mean(err * err))),
                    stdErr=float(err.std()))

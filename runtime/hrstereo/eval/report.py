@@ -21,7 +21,8 @@ __all__ = ["FILES", "software", "write_report"]
 #: Files of a report folder, by role.
 FILES = {"results": "results.json", "markdown": "table1.md", "metrics_csv": "metrics.csv",
          "table1_all": "table1_all.csv", "table1_nonocc": "table1_nonocc.csv",
-         "grid": "figures/grid.png", "html": "index.html"}
+         "grid": "figures/grid.png", "bad_chart": "figures/bad_vs_threshold.png",
+         "html": "index.html"}
 
 
 def software():

@@ -16,6 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .figures import COLOURS, FONT, Axes
 from .metrics import evaluation_mask
 
 __all__ = ["DENSITIES", "auc", "curve", "curve_of", "matched_errors", "mean_curve", "plot_curves",
@@ -139,49 +140,8 @@ def reliability(confidence, ok, bins=_BINS):
 
 # -- plots --------------------------------------------------------------------------------------
 
-_FONT = cv2.FONT_HERSHEY_SIMPLEX
-_COLOURS = [(31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14)]
+
 _ORACLE = (120, 120, 120)
-
-
-class _Axes:
-    """A panel of ``size`` with data ranges mapped onto it, and simple drawing helpers."""
-
-    def __init__(self, img, x0, y0, w, h, xr, yr):
-        self.img, self.x0, self.y0, self.w, self.h, self.xr, self.yr = img, x0, y0, w, h, xr, yr
-        cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), (0, 0, 0), 1)
-
-    def px(self, x, y):
-        fx = (x - self.xr[0]) / max(self.xr[1] - self.xr[0], 1e-9)
-        fy = (y - self.yr[0]) / max(self.yr[1] - self.yr[0], 1e-9)
-        return (int(round(self.x0 + fx * self.w)),
-                int(round(self.y0 + self.h - min(max(fy, 0), 1) * self.h)))
-
-    def line(self, xs, ys, colour, dashed=False):
-        pts = [self.px(x, y) for x, y in zip(xs, ys) if np.isfinite(y)]
-        for i, (a, b) in enumerate(zip(pts, pts[1:])):
-            if not dashed or i % 2 == 0:
-                cv2.line(self.img, a, b, colour, 2, cv2.LINE_AA)
-
-    def marker(self, x, y, colour, label):
-        if not (np.isfinite(x) and np.isfinite(y)):
-            return
-        p = self.px(x, y)
-        cv2.drawMarker(self.img, p, colour, cv2.MARKER_TILTED_CROSS, 12, 2)
-        cv2.putText(self.img, label, (p[0] + 6, p[1] - 6), _FONT, 0.4, colour, 1, cv2.LINE_AA)
-
-    def text(self, s, x, y, colour=(0, 0, 0), scale=0.45):
-        cv2.putText(self.img, s, (x, y), _FONT, scale, colour, 1, cv2.LINE_AA)
-
-    def ticks(self, xlabel, ylabel):
-        for v in np.linspace(*self.xr, 5):
-            p = self.px(v, self.yr[0])
-            self.text(f"{v:g}", p[0] - 10, p[1] + 14, scale=0.35)
-        for v in np.linspace(*self.yr, 5):
-            p = self.px(self.xr[0], v)
-            self.text(f"{v:.2g}", p[0] - 34, p[1] + 4, scale=0.35)
-        self.text(xlabel, self.x0 + self.w // 2 - 40, self.y0 + self.h + 28, scale=0.4)
-        self.text(ylabel, self.x0 + 4, self.y0 + 14, scale=0.4)
 
 
 def plot_curves(rows, *, panel=(360, 220)):
@@ -200,21 +160,21 @@ def plot_curves(rows, *, panel=(360, 220)):
             values = [v for c in curves.values() for v in c[key]] + \
                      [m[1 + k] for m in markers.values() if np.isfinite(m[1 + k])]
             top = max(values) * 1.1 if values else 1.0
-            ax = _Axes(img, mx + k * (pw + mx), y0, pw, ph, (0, 100), (0, max(top, 1e-3)))
+            ax = Axes(img, mx + k * (pw + mx), y0, pw, ph, (0, 100), (0, max(top, 1e-3)))
             ax.ticks("density % of pixels with ground truth", f"{title}: {label}")
             first = next(iter(curves.values()), None)
             if first is not None:
                 ax.line(first["density"], first["oracle_" + key], _ORACLE, dashed=True)
             for i, (name, c) in enumerate(curves.items()):
-                ax.line(c["density"], c[key], _COLOURS[i % len(_COLOURS)])
+                ax.line(c["density"], c[key], COLOURS[i % len(COLOURS)])
             for label_m, m in markers.items():
                 ax.marker(m[0], m[1 + k], (0, 0, 0), label_m)
     x = 10
     names = list(rows[0][1]) if rows else []
     for i, name in enumerate(names):
-        cv2.putText(img, name, (x, 20), _FONT, 0.45, _COLOURS[i % len(_COLOURS)], 1, cv2.LINE_AA)
-        x += cv2.getTextSize(name, _FONT, 0.45, 1)[0][0] + 16
-    cv2.putText(img, "grey dashed: oracle   x: OpenCV operating points", (x, 20), _FONT, 0.45,
+        cv2.putText(img, name, (x, 20), FONT, 0.45, COLOURS[i % len(COLOURS)], 1, cv2.LINE_AA)
+        x += cv2.getTextSize(name, FONT, 0.45, 1)[0][0] + 16
+    cv2.putText(img, "grey dashed: oracle   x: OpenCV operating points", (x, 20), FONT, 0.45,
                 (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
@@ -224,14 +184,14 @@ def plot_reliability(bins, title="", *, size=320):
     of the pixels above its bar), with the diagonal."""
     m = 50
     img = np.full((size + 2 * m, size + 2 * m, 3), 255, np.uint8)
-    cv2.putText(img, title, (m, 30), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    ax = _Axes(img, m, m, size, size, (0, 1), (0, 1))
+    cv2.putText(img, title, (m, 30), FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    ax = Axes(img, m, m, size, size, (0, 1), (0, 1))
     ax.ticks("predicted P(|err| <= 1 px)", "observed")
     ax.line([0, 1], [0, 1], _ORACLE, dashed=True)
     for b in bins:
         a = ax.px(b["lo"], 0)
         t = ax.px(b["hi"], b["observed"])
         cv2.rectangle(img, (a[0] + 2, t[1]), (t[0] - 2, a[1]), (180, 200, 230), -1)
-        cv2.circle(img, ax.px(b["predicted"], b["observed"]), 4, _COLOURS[0], -1)
+        cv2.circle(img, ax.px(b["predicted"], b["observed"]), 4, COLOURS[0], -1)
         ax.text(f"{100 * b['share']:.0f}%", a[0] + 3, t[1] - 4, scale=0.3)
     return img
