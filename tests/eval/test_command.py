@@ -24,7 +24,7 @@ def report(tmp_path_factory):
 def test_every_file(report):
     for f in ("results.json", "table1.md", "metrics.csv", "table1_all.csv", "table1_nonocc.csv",
               "index.html", "figures/grid.png", "figures/scene000.png", "figures/scene001.png",
-              "figures/bad_vs_threshold.png"):
+              "figures/bad_vs_threshold.png", "figures/error_histogram.png"):
         assert (report / f).is_file(), f
 
 
@@ -183,3 +183,18 @@ def test_bad_chart_draws_the_reports_own_means(report):
     got = cv2.imread(str(report / "figures" / "bad_vs_threshold.png"))[..., ::-1]
     np.testing.assert_array_equal(got, want)
     assert "figures/bad_vs_threshold.png" in (report / "index.html").read_text()
+
+
+def test_error_histogram_counts_the_predicted_pixels():
+    # the chart's shares: 100 % in the first bin for exact predictions, nothing else
+    import numpy as np
+
+    from hrstereo.eval.figures import ERROR_BINS, plot_error_histogram
+    exact = np.zeros(len(ERROR_BINS) - 1, int)
+    exact[0] = 500
+    far = np.zeros(len(ERROR_BINS) - 1, int)
+    far[-1] = 10  # everything beyond 8 px
+    img = plot_error_histogram({"exact": exact, "far": far})
+    assert img.shape == (340, 500, 3)
+    blue, red = (31, 119, 180), (214, 39, 40)
+    assert (img == blue).all(axis=2).sum() > 50 and (img == red).all(axis=2).sum() > 50

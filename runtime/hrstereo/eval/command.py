@@ -106,7 +106,7 @@ def main(args):
     from tqdm import tqdm
 
     from .datasets import open_cases
-    from .figures import GridFigure, write_rgb_png
+    from .figures import ERROR_BINS, GridFigure, plot_error_histogram, write_rgb_png
     from .report import FILES, write_report
     from .confidence_report import ConfidenceSummary
     from .runner import evaluate
@@ -121,6 +121,7 @@ def main(args):
         (out / "figures").mkdir(parents=True, exist_ok=True)
 
         confidence = ConfidenceSummary()
+        histograms = {}  # method -> |err| counts per ERROR_BINS bin, over every case
 
         def draw(case, predictions, case_rows):
             notes = {r["method"]: f"{r['method']} b1 {r['bad1']:.1f} inv {r['invalid']:.1f}"
@@ -129,6 +130,11 @@ def main(args):
             write_rgb_png(out / "figures" / f"{case.name}.png",
                       grid.row(case.name, case.left, case.gt, disparities, notes))
             confidence.add(case, predictions, case_rows)
+            for n, p in predictions.items():
+                ok = np.isfinite(case.gt) & np.isfinite(p.disparity)
+                err = np.abs(np.clip(p.disparity[ok], 0, case.num_disparities) - case.gt[ok])
+                counts = np.histogram(err, ERROR_BINS)[0]
+                histograms[n] = histograms.get(n, 0) + counts
             if args.sdk_layout:
                 write_sdk_layout(out / "sdk" / case.name, predictions, case_rows)
 
@@ -145,6 +151,7 @@ def main(args):
         if rows:
             write_rgb_png(out / FILES["grid"], grid.image())
             write_rgb_png(out / FILES["bad_chart"], bad_chart(rows))
+            write_rgb_png(out / FILES["error_histogram"], plot_error_histogram(histograms))
         curves = confidence.write(out)
     realworld = []
     if args.realworld:

@@ -16,7 +16,7 @@ from ..io.images import write_png as write_bgr_png
 
 __all__ = ["Axes", "COLOURS", "ERROR_TOP", "FONT", "GridFigure", "as_rgb", "colour_bar", "colour_disparity", "colour_error",
            "disparity_key", "fit_width", "label_tile", "legend", "plot_bad_against_threshold",
-           "write_rgb_png"]
+           "plot_error_histogram", "ERROR_BINS", "write_rgb_png"]
 
 #: Error (px) at the top of the error colour map: the largest ``badT`` threshold.
 ERROR_TOP = 4.0
@@ -269,6 +269,30 @@ def plot_bad_against_threshold(means, thresholds, *, size=(420, 260)):
         for t, v in zip(thresholds, values):
             if np.isfinite(v):
                 cv2.circle(img, ax.px(t, v), 3, colour, -1)
+        cv2.putText(img, name, (x, 20), FONT, 0.45, colour, 1, cv2.LINE_AA)
+        x += cv2.getTextSize(name, FONT, 0.45, 1)[0][0] + 16
+    return img
+
+
+#: |err| bins of the error histogram, px: 0.25 px wide up to 8 px, then one bin for the rest
+ERROR_BINS = np.concatenate([np.arange(0, 8.01, 0.25), [np.inf]])
+
+
+def plot_error_histogram(counts, *, size=(420, 260)):
+    """One RGB chart: each method's share of predicted pixels per |err| bin (:data:`ERROR_BINS`;
+    the last point holds everything beyond 8 px). ``counts``: {method: counts per bin}."""
+    w, h = size
+    mx, my = 60, 40
+    img = np.full((h + 2 * my, w + mx + 20, 3), 255, np.uint8)
+    centres = list((ERROR_BINS[:-2] + ERROR_BINS[1:-1]) / 2) + [8.25]
+    shares = {m: 100.0 * np.asarray(c, float) / max(1, int(np.sum(c))) for m, c in counts.items()}
+    top = max([float(v.max()) for v in shares.values()] + [1.0]) * 1.1
+    ax = Axes(img, mx, my, w, h, (0, 8.5), (0, top))
+    ax.ticks("|err| px (last: beyond 8)", "% of predicted pixels, all cases")
+    x = mx
+    for i, (name, v) in enumerate(shares.items()):
+        colour = COLOURS[i % len(COLOURS)]
+        ax.line(centres, v, colour)
         cv2.putText(img, name, (x, 20), FONT, 0.45, colour, 1, cv2.LINE_AA)
         x += cv2.getTextSize(name, FONT, 0.45, 1)[0][0] + 16
     return img

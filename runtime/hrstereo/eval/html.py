@@ -68,7 +68,8 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
             parts.append(f"<p>Mask <code>{mask}</code></p>" + _table(rows, mask, dense, AVERAGE))
         if grid:  # drawn with the grid, from the same rows
             parts.append('<p><img src="figures/bad_vs_threshold.png" alt="bad against the '
-                         'threshold"></p>')
+                         'threshold"> <img src="figures/error_histogram.png" alt="error '
+                         'histogram"></p>')
     figs = meta.get("confidence_figures")
     if figs:
         parts.append(_confidence_section(esc, figs))

@@ -22,6 +22,7 @@ __all__ = ["FILES", "software", "write_report"]
 FILES = {"results": "results.json", "markdown": "table1.md", "metrics_csv": "metrics.csv",
          "table1_all": "table1_all.csv", "table1_nonocc": "table1_nonocc.csv",
          "grid": "figures/grid.png", "bad_chart": "figures/bad_vs_threshold.png",
+         "error_histogram": "figures/error_histogram.png",
          "html": "index.html"}
 
 
