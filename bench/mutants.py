@@ -273,7 +273,7 @@ MUTANTS = [
     M("depth-png-no-overflow-guard", "depth: 16-bit mm PNG",
       "depths above 65.535 m no longer stored as 0 (they wrap in the uint16 cast)",
       "runtime/hrstereo/io/images.py",
-      ("bad = ~np.isfinite(mm) | (mm <= 0) | (mm > np.iinfo(np.uint16).max)",
+      ("bad = ~np.isfinite(mm) | (mm <= 0) | too_deep",
        "bad = ~np.isfinite(mm) | (mm <= 0)"),
       ["tests/io/test_images.py", "tests/pipeline/test_outputs.py"]),
     M("pfm-write-top-row-first", "files: PFM",
