@@ -268,3 +268,13 @@ def test_check_warns_when_the_rate_is_more_than_the_raw_store_sustains(rig, boar
         assert len(lines) == 1 and f" {level} " in lines[0], lines
         assert "320x240 colour png raw pair" in lines[0]
     assert not rig.data.exists()  # --check creates nothing
+
+
+def test_check_times_a_12_bit_mono_camera_as_such(rig, board, capsys):
+    # Mono12 frames are uint16: timed as 8-bit frames the warning would come too late
+    nodes = dict(rig.tables(board.port)["camera.left"]["nodes"], PixelFormat="Mono12")
+    config = rig.write_config(board.port, camera__left={"nodes": nodes})
+    capsys.readouterr()
+    cli_main(["serve", "--config", str(config), "--check"])
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "rate_hz" in ln]
+    assert len(lines) == 1 and "320x240 12-bit mono png raw pair" in lines[0], lines

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from pathlib import Path
 
 from ..errors import ConfigError, HRStereoError
@@ -83,15 +84,18 @@ def check_pipeline(config):
 
 
 def _frame_format(config, calib):
-    """(width, height, channels) the cameras will deliver, as far as the files say; None where
-    they do not (no calibration size and no Width/Height nodes)."""
+    """(width, height, channels, bits) the cameras will deliver, as far as the files say (bits
+    from a Mono PixelFormat such as Mono12); None where they do not (no calibration size and
+    no Width/Height nodes)."""
     nodes = config.camera.left.get("nodes") or {}
     pixels = str(nodes.get("PixelFormat", ""))
     channels = 1 if pixels.startswith("Mono") else 3  # colour and Bayer arrive as BGR
+    depth = re.search(r"(\d+)p?$", pixels)
+    bits = int(depth.group(1)) if channels == 1 and depth and int(depth.group(1)) > 8 else 8
     if calib is not None and calib.width and calib.height:
-        return calib.width, calib.height, channels
+        return calib.width, calib.height, channels, bits
     if isinstance(nodes.get("Width"), int) and isinstance(nodes.get("Height"), int):
-        return nodes["Width"], nodes["Height"], channels
+        return nodes["Width"], nodes["Height"], channels, bits
     return None
 
 
@@ -105,12 +109,13 @@ def check_rate(config, calib):
                   "nodes), raw write rate not checked", rate)
         return None
     from .raw_store import time_save
-    w, h, c = fmt
+    w, h, c, bits = fmt
     svc = config.service
     probe = next(p for p in (config.data_dir, *config.data_dir.parents) if p.exists())
-    seconds = time_save(probe, w, h, c, svc.raw_format, svc.png_compression)
+    seconds = time_save(probe, w, h, c, svc.raw_format, svc.png_compression, bits=bits)
     limit = RATE_HEADROOM / seconds
-    what = f"{w}x{h} {'mono' if c == 1 else 'colour'} {svc.raw_format}"
+    kind = "colour" if c == 3 else "mono" if bits == 8 else f"{bits}-bit mono"
+    what = f"{w}x{h} {kind} {svc.raw_format}"
     if rate > limit:
         _log.warning("[trigger] rate_hz %g is more than this machine sustains: one %s raw pair "
                      "takes %.0f ms to write on %s, so at most %.1f Hz (%.0f%% of %.1f); pairs "

@@ -285,25 +285,30 @@ class RawStore:
         return added
 
 
-def _camera_like(width, height, channels, seed):
+def _camera_like(width, height, channels, seed, bits=8):
     # a smooth scene plus sensor noise: PNG codes it about as fast as a camera frame (pure noise
     # or a flat image would time the encoder far from what the service sees)
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
     base = 128 + 60 * np.sin(xx / 37.0) * np.cos(yy / 23.0)
-    img = np.clip(base + rng.normal(0, 6, (height, width)), 0, 255).astype(np.uint8)
+    img = np.clip(base + rng.normal(0, 6, (height, width)), 0, 255)
+    if bits > 8:  # a 10-16 bit mono camera: the same scene at its depth, stored as uint16
+        return (img * (2 ** (bits - 8))).astype(np.uint16)
+    img = img.astype(np.uint8)
     return img if channels == 1 else np.ascontiguousarray(
         np.stack([img, np.roll(img, 3, 1), np.roll(img, 5, 0)], axis=2))
 
 
-def time_save(folder, width, height, channels=3, fmt="png", png_compression=1, repeat=3):
+def time_save(folder, width, height, channels=3, fmt="png", png_compression=1, repeat=3,
+              bits=8):
     """Median seconds that :meth:`RawStore.save` takes per pair of this size and format, in a
     temporary folder under ``folder`` (removed after): what bounds the sustainable trigger rate,
-    since raw pairs are written one at a time before anything else."""
+    since raw pairs are written one at a time before anything else. ``bits`` > 8: a mono
+    camera's 10-16 bit frames (uint16)."""
     from ..camera import Frame
     tmp = Path(folder) / f".hrstereo-rate-probe-{os.getpid()}"
     store = RawStore(tmp / "raw", fmt=fmt, png_compression=png_compression)
-    left = _camera_like(width, height, channels, 1)
+    left = _camera_like(width, height, channels, 1, bits)
     right = np.ascontiguousarray(np.roll(left, -8, axis=1))
     times = []
     try:
