@@ -4,6 +4,7 @@ import json
 import logging
 
 import numpy as np
+import pytest
 
 from hrstereo.cli import main
 from hrstereo.io import read_pfm
@@ -142,3 +143,20 @@ def test_ply_without_calibration_is_refused_before_computing(tmp_path, capsys):
     assert main(["run", str(img), str(img), "--out", str(tmp_path / "o"), "--ply"]) == 2
     assert "--ply needs --calib" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_bash_completion_completes_commands_and_options(tmp_path, capsys):
+    # sourced into a real bash: the subcommand, then its own options
+    import shutil
+    import subprocess
+    if shutil.which("bash") is None:
+        pytest.skip("no bash")
+    assert main(["completion"]) == 0
+    script = tmp_path / "hrstereo.bash"
+    script.write_text(capsys.readouterr().out)
+    probe = (f'source {script}; COMP_WORDS=(hrstereo ser); COMP_CWORD=1; _hrstereo; '
+             'echo "${COMPREPLY[@]}"; COMP_WORDS=(hrstereo serve --pr); COMP_CWORD=2; _hrstereo; '
+             'echo "${COMPREPLY[@]}"')
+    out = subprocess.run(["bash", "-c", probe], capture_output=True, text=True, cwd=tmp_path,
+                         check=True).stdout.splitlines()
+    assert out[0] == "serve" and out[1].split() == ["--probe"]

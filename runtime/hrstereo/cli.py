@@ -276,6 +276,28 @@ def cmd_info(args):
     return 0
 
 
+def bash_completion(parser):
+    """A bash completion script for ``parser``: the subcommands, then each one's options (files
+    complete as bash does for everything else)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    top = [o for a in parser._actions for o in a.option_strings]
+    lines = ["_hrstereo() {", '    local cur="${COMP_WORDS[COMP_CWORD]}"',
+             '    if [ "$COMP_CWORD" -eq 1 ]; then',
+             f'        COMPREPLY=($(compgen -W "{" ".join(list(sub.choices) + top)}" -- "$cur"))',
+             "        return", "    fi", '    case "${COMP_WORDS[1]}" in']
+    for name, p in sub.choices.items():
+        opts = " ".join(o for a in p._actions for o in a.option_strings)
+        lines.append(f'        {name}) COMPREPLY=($(compgen -W "{opts}" -- "$cur") '
+                     '$(compgen -f -- "$cur"));;')
+    lines += ["    esac", "}", "complete -F _hrstereo hrstereo"]
+    return "\n".join(lines) + "\n"
+
+
+def cmd_completion(args):
+    print(bash_completion(build_parser()), end="")
+    return 0
+
+
 def cmd_eval(args):
     from .eval.command import main as eval_main
     return eval_main(args)
@@ -357,6 +379,10 @@ def build_parser():
 
     from .service.command import add_parser as add_serve_parser
     add_serve_parser(sub)
+
+    p = sub.add_parser("completion", help="a bash completion script: "
+                                          "source <(hrstereo completion)")
+    p.set_defaults(func=cmd_completion)
 
     p = sub.add_parser("info", help="versions, onnxruntime providers, threads, the kernels' build "
                                     "flags and the model")
