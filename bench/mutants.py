@@ -66,6 +66,27 @@ def M(id, area, what, file, edits, tests, k=None):
             "tests": tests, "k": k}
 
 
+#: RawStore.save's two steps, as the source has them (the write-order mutant swaps them)
+_RAW_WRITE = """        try:
+            nbytes, calib = self._write_files(folder, bufs)
+        except OSError:
+            # not acknowledged: leave no partial pair behind (a full disk gets its space back)
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+"""
+_RAW_META = """        meta = {"name": name, "trigger": _event_meta(event), "left": _frame_meta(left),
+                "right": _frame_meta(right), "files": {"left": "im0" + self.ext,
+                                                        "right": "im1" + self.ext,
+                                                        "calibration": self._calib_name},
+                "written": time.time(), **(extra or {})}
+        try:
+            with atomic_write(folder / META, "w") as f:
+                json.dump(meta, f, indent=1)
+        except OSError:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+"""
+
 MUTANTS = [
     # --- the ten asked for -----------------------------------------------------------------
     M("p1-p2-swapped", "matcher", "P1 and P2 swapped where SGBMP calls the aggregation kernel",
@@ -111,41 +132,7 @@ MUTANTS = [
       ["tests/pipeline/test_pipeline.py"]),
     M("rawstore-meta-first", "raw store: write order",
       "meta.json written before the images and the calibration", RAW_STORE_PY,
-      ("""        try:
-            nbytes, calib = self._write_files(folder, bufs)
-        except OSError:
-            # not acknowledged: leave no partial pair behind (a full disk gets its space back)
-            shutil.rmtree(folder, ignore_errors=True)
-            raise
-        meta = {"name": name, "trigger": _event_meta(event), "left": _frame_meta(left),
-                "right": _frame_meta(right), "files": {"left": "im0" + self.ext,
-                                                        "right": "im1" + self.ext,
-                                                        "calibration": self._calib_name},
-                "written": time.time(), **(extra or {})}
-        try:
-            with atomic_write(folder / META, "w") as f:
-                json.dump(meta, f, indent=1)
-        except OSError:
-            shutil.rmtree(folder, ignore_errors=True)
-            raise
-""", """        meta = {"name": name, "trigger": _event_meta(event), "left": _frame_meta(left),
-                "right": _frame_meta(right), "files": {"left": "im0" + self.ext,
-                                                        "right": "im1" + self.ext,
-                                                        "calibration": self._calib_name},
-                "written": time.time(), **(extra or {})}
-        try:
-            with atomic_write(folder / META, "w") as f:
-                json.dump(meta, f, indent=1)
-        except OSError:
-            shutil.rmtree(folder, ignore_errors=True)
-            raise
-        try:
-            nbytes, calib = self._write_files(folder, bufs)
-        except OSError:
-            # not acknowledged: leave no partial pair behind (a full disk gets its space back)
-            shutil.rmtree(folder, ignore_errors=True)
-            raise
-"""),
+      (_RAW_WRITE + _RAW_META, _RAW_META + _RAW_WRITE),  # the two blocks swapped
       ["tests/service/test_raw_store.py"]),
     M("metrics-clip-before-pred", "metrics",
       "predictions clipped to [0, max_disparity] before testing which are finite (inf counts "
