@@ -9,7 +9,7 @@ that the compiler vectorises (the logs are a polynomial, not libm calls), and th
 weighted sum of the feature rows.
 """
 from cython.parallel import parallel, prange
-from libc.math cimport NAN, expf, fabs, fabsf, isnan, sqrt
+from libc.math cimport INFINITY, NAN, expf, fabs, fabsf, isnan, sqrt
 from libc.stdint cimport int16_t, int32_t, int64_t, uint8_t
 from libc.stdlib cimport free, malloc
 
@@ -130,10 +130,13 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
                const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
                const float[:, ::1] y, const float[:, ::1] sigma, const uint8_t[:, ::1] occ,
                const int16_t[:, ::1] gx, const float[::1] weights, float[:, ::1] out,
-               float[:, ::1] X, const int64_t[::1] row_start, int num_threads):
+               float[:, ::1] X, const int64_t[::1] row_start, int num_threads,
+               float floor=-INFINITY):
     """For every pixel with a finite ``d``: its features into ``X`` (rows from ``row_start[r]``
     on, in column order) when ``X`` has rows, else ``P = 1 / (1 + exp(-(f . w[:-1] + w[-1])))``
-    into ``out`` (NaN elsewhere). ``gx``: |x-gradient| of the grey left view."""
+    into ``out`` (NaN elsewhere), and 0 where the guide's y (finite) lay outside the band
+    searched (the ``y_cut`` feature) or ``d < floor``. ``gx``: |x-gradient| of the grey left
+    view."""
     # allocation failures are not checked: W floats a thread (26 W for the features) are far
     # below what the pipeline has already allocated for SGBMP
     cdef int H = d.shape[0], W = d.shape[1]
@@ -254,6 +257,11 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
                     t = t if t < 30 else 30
                     t = t if t > -30 else -30
                     out[r, x] = 1.0 / (1.0 + expf(-t)) if d[r, x] - d[r, x] == 0 else NAN
+                    # the rules over the model: y never searched (the image edge or the range
+                    # cut the band), or a match below anything the guide believes
+                    if (d[r, x] - d[r, x] == 0) & (((F[7 * W + x] > 0) & (y[r, x] == y[r, x]))
+                                                   | (d[r, x] < floor)):
+                        out[r, x] = 0.0
         free(cv)
         free(cs)
         free(cq)

@@ -89,11 +89,16 @@ cdef inline int _clamp(int v, int a, int b) noexcept nogil:
     return a if v < a else (b if v > b else v)
 
 
-cdef inline int _argmin(const float* a, int n) noexcept nogil:
+ctypedef fused band_t:
+    float      # select's prior-weighted band
+    cost_t     # cost_evidence reads the aggregated cost as it is
+
+
+cdef inline int _argmin(const band_t* a, int n) noexcept nogil:
     # first index of the lowest value, as OpenCV's winner-take-all breaks ties (the caller
     # reads a[best] itself: a value written through a pointer would be shared by the threads)
     cdef int i, best = 0
-    cdef float m = a[0]
+    cdef band_t m = a[0]
     for i in range(1, n):
         if a[i] < m:
             m = a[i]
@@ -580,17 +585,10 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
     cdef int y, x, n, i, best, lo_p, xr, dr
     cdef float minS, sec, v
     cdef float *d2cost
-    cdef float *Sw
     cdef int32_t *d2
     cdef const cost_t *Sp
     cdef float nan = float("nan")
-    cdef int max_w = 1
-    for y in range(H):
-        for x in range(W):
-            if hi[y, x] - lo[y, x] > max_w:
-                max_w = hi[y, x] - lo[y, x]
     with nogil, parallel(num_threads=_num_threads):
-        Sw = <float*>malloc(max_w * sizeof(float))
         d2cost = <float*>malloc(W * sizeof(float))
         d2 = <int32_t*>malloc(W * sizeof(int32_t))
         for y in prange(H, schedule='dynamic'):
@@ -607,14 +605,12 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     continue
                 lo_p = lo[y, x]
                 Sp = &S[off[y * W + x]]
-                for i in range(n):
-                    Sw[i] = Sp[i]
-                best = _argmin(Sw, n)
-                minS = Sw[best]
+                best = _argmin(Sp, n)
+                minS = Sp[best]
                 sec = 3.0e38
                 for i in range(n):
-                    if (i - best > 1 or best - i > 1) and Sw[i] < sec:
-                        sec = Sw[i]
+                    if (i - best > 1 or best - i > 1) and Sp[i] < sec:
+                        sec = Sp[i]
                 best_d[y, x] = best + lo_p
                 best_cost[y, x] = minS
                 second_cost[y, x] = sec if sec < 1.0e38 else minS
@@ -634,6 +630,5 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     lr_diff[y, x] = <float>(dr if dr >= 0 else -dr)
                 else:
                     lr_diff[y, x] = -1
-        free(Sw)
         free(d2cost)
         free(d2)

@@ -76,7 +76,7 @@ class ConfidenceParams(StageParams):
 _EVIDENCE = ("best", "best_cost", "second_cost", "curvature", "lr_diff", "lo", "hi")
 
 
-def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start):
+def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start, floor=-np.inf):
     if y.shape != d.shape or sigma.shape != d.shape or occlusion.shape != d.shape:
         raise ValueError(f"y, sigma and occlusion must be {d.shape} as the disparity, got "
                          f"{y.shape}, {sigma.shape}, {occlusion.shape}")
@@ -104,7 +104,7 @@ def _run(left, d, evidence, y, sigma, occlusion, weights, X, row_start):
                            f32(ev["second_cost"]), f32(ev["curvature"]), f32(ev["lr_diff"]),
                            i32(ev["lo"]), i32(ev["hi"]), f32(y), f32(sigma),
                            np.ascontiguousarray(occlusion, bool).view(np.uint8), gx, w, out, X,
-                           row_start, get_num_threads())
+                           row_start, get_num_threads(), float(floor))
     return out
 
 
@@ -174,18 +174,13 @@ def confidence(left, d, evidence, y, sigma, occlusion, weights=None, floor=-np.i
 
     Arguments as :func:`features`; ``weights`` None: :data:`WEIGHTS`. One pass of the kernel:
     ``logistic(features(...)[0], weights)`` without the feature matrix; then 0 wherever the
-    guide's y (rounded) lies outside the band SGBMP searched, and where ``d < floor``
-    (:func:`disparity_floor`).
+    guide's y lies outside the band SGBMP searched (the ``y_cut`` feature), and where
+    ``d < floor`` (:func:`disparity_floor`).
     """
-    c = _run(left, d, evidence, y, sigma, occlusion, weights,
-             np.empty((0, len(FEATURES)), np.float32), np.zeros(d.shape[0], np.int64))
-    # the guide's own disparity was never searched (the image edge or the range cut the band):
-    # the true match may lie off the right image, so whatever won is no confident match
-    guess = np.round(np.asarray(y, np.float32))
-    unsearched = np.isfinite(guess) & ((guess < evidence["lo"]) | (guess >= evidence["hi"]))
-    c[unsearched & np.isfinite(c)] = 0
-    c[d < floor] = 0  # NaN compares False: unmatched pixels stay NaN
-    return c
+    # the kernel applies both rules: where the guide's own disparity was never searched (the
+    # image edge or the range cut the band) the true match may lie off the right image
+    return _run(left, d, evidence, y, sigma, occlusion, weights,
+                np.empty((0, len(FEATURES)), np.float32), np.zeros(d.shape[0], np.int64), floor)
 
 
 def apply_threshold(d, conf, min_confidence):
