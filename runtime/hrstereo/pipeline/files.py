@@ -5,6 +5,7 @@ that is stopped and started again skips finished pairs and redoes at most the in
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import fcntl
 import json
@@ -47,9 +48,10 @@ def _named_by_file(pairs):
     if bad:  # an output folder named ".." would be the parent of the output folder
         raise ConfigError(f"pair {bad[0]!r}: its left image is in no named folder; give the "
                           "list file's paths below its own folder")
+    seen = collections.Counter(names)  # a campaign list holds thousands of pairs
     out = []
     for p, n in zip(pairs, names):
-        if names.count(n) > 1:
+        if seen[n] > 1:
             n = str(Path(p.name).with_suffix("")).replace("\\", "/").strip("/").replace("/", "__")
         out.append(PairSpec(n, p.left, p.right, p.calib))
     return out
