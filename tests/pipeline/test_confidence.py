@@ -265,10 +265,10 @@ def test_a_left_strip_without_match_gives_no_confident_far_points():
     assert impossible(r.disparity).sum() <= 5
     assert np.isfinite(r.disparity[:, :60]).mean() < 0.005
     floor = r.meta["disparity_floor"]
-    assert 20 < floor < 60  # half the guide's lower bound on this scene's range
-    # the depth limit follows the floor: no point beyond the depth of 20 px (5 m) survives,
-    # where every match would give points up to f B / 1 px = 100 m
-    assert np.nanmax(r.depth) < 500 * 0.2 / 20
+    assert 18 < floor < 30  # half the guide's lower bound on this scene's range: 21.8 measured
+    # no point beyond the scene's farthest surface (60 px: 1.67 m) survives, where every match
+    # gives points up to f B / 1 px = 100 m
+    assert np.nanmax(r.depth) < 500 * 0.2 / 55
     dense_z = calib.depth(r.disparity_dense)
     assert np.nanmax(dense_z) > 500 * 0.2 / 10
 

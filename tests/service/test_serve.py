@@ -258,7 +258,7 @@ def test_a_calibration_for_another_frame_size_is_refused_before_ready(rig, board
 def test_check_warns_when_the_rate_is_more_than_the_raw_store_sustains(rig, board, capsys):
     from hrstereo.service.raw_store import time_save
     seconds = time_save(rig.root, WIDTH, HEIGHT, 3, "png")
-    assert 0 < seconds < 0.5  # a 320x240 pair; its files are gone again
+    assert 0 < seconds < 0.06  # a 320x240 pair: 14-15 ms measured here; its files are gone again
     assert not list(rig.root.glob(".hrstereo-rate-probe-*"))
     for rate, level in ((2.0, "INFO"), (1000.0, "WARNING")):
         capsys.readouterr()
