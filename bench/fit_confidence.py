@@ -11,7 +11,12 @@ The fitting pairs, never MiddEval3 (the evaluation):
   (texture per pixel, slopes, cost levels): fitted at 640x480 alone, a confidence of 0.45 on the
   4K demo scene kept pixels of which 0.41% were off by more than 2 px.
 
-Every pair goes through the whole pipeline with the default guide and ``min_confidence`` 0. Each
+Every pair goes through the whole pipeline with the default guide and ``min_confidence`` 0; the
+ETH3D and 640x480 pairs go through it a second time with that guide spoiled (:class:`Spoiled`):
+blobs over a tenth of the image moved by a few to a few tens of pixels while sigma stays as
+confident as it was. Without them the fitting data hardly holds a guide that is sure and wrong,
+which is what the fused guide is on much of MiddEval3 (there its two halves agree and both err),
+and the confidence learnt to trust sigma and |d - y| / sigma too far. Each
 matched pixel with ground truth is a sample: the features of :func:`confidence.features`, labelled
 ``|d - gt| <= 1`` ("all" pixels, the evaluation's). Each pair gives the same number of samples,
 so that large pairs do not outweigh small ones. A logistic regression (Newton's method, a small
@@ -24,7 +29,7 @@ confidence in ``[t, t + 0.05)`` are observed within 1 px at least half the time.
 Prints WEIGHTS to paste into runtime/hrstereo/pipeline/confidence.py, the reliability table and the
 rule's grid; writes bench/results/confidence_fit.json.
 
-    python bench/fit_confidence.py                  # about 8 minutes
+    python bench/fit_confidence.py                  # about 14 minutes
     python bench/fit_confidence.py --scenes 4 --no-eth3d   # quick
 """
 from __future__ import annotations
@@ -35,12 +40,14 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from hrstereo.eval.datasets import NONOCC, OCCLUDED, Case, open_cases
 from hrstereo.eval.methods import search_range
 from hrstereo.eval.metrics import evaluation_mask
 from hrstereo.eval.sparsification import reliability
+from hrstereo.guidance.base import LowResGuide
 from hrstereo.pipeline import Pipeline
 from hrstereo.pipeline import confidence as stage
 from hrstereo.pipeline.confidence import FEATURES, features, logistic
@@ -82,11 +89,37 @@ def large(sizes=((1028, 752, 4), (2056, 1504, 2)), first_seed=1100):
             seed += 1
 
 
-def collect(case, num_disparities):
-    """Features and |err| of one pair's matched pixels with ground truth, and its pixel count."""
+class Spoiled:
+    """A guide that is confidently wrong in places: the default guide's y moved in blobs that
+    cover ``fraction`` of the image by 2-24 px at its own resolution, its sigma unchanged."""
+
+    def __init__(self, guide, seed, fraction=0.1):
+        self.guide, self.seed, self.fraction = guide, seed, fraction
+
+    def __getattr__(self, name):
+        return getattr(self.guide, name)
+
+    def predict(self, left, right):
+        low = self.guide.predict(left, right)
+        rng = np.random.default_rng(self.seed)
+        h, w = low.y.shape
+        blobs = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), max(2, w / 80))
+        inside = blobs > np.quantile(blobs, 1 - self.fraction)
+        n, labels = cv2.connectedComponents(inside.astype(np.uint8))
+        offset = (rng.uniform(2, 24, n) * rng.choice([-1, 1], n)).astype(np.float32)
+        offset[0] = 0
+        y = np.clip(low.y + offset[labels], 0, low.max_disparity / low.scale).astype(np.float32)
+        return LowResGuide(y, low.sigma, low.scale, low.max_disparity)
+
+
+def collect(case, num_disparities, spoil=None):
+    """Features and |err| of one pair's matched pixels with ground truth, and its pixel count;
+    ``spoil``: a seed for :class:`Spoiled`, None for the default guide as it is."""
     num = search_range(num_disparities)
-    r = Pipeline(num_disparities=num, min_confidence=0).process(case.left, case.right,
-                                                                keep_evidence=True)
+    pipeline = Pipeline(num_disparities=num, min_confidence=0)
+    if spoil is not None:
+        pipeline.guide = Spoiled(pipeline.guide, spoil)
+    r = pipeline.process(case.left, case.right, keep_evidence=True)
     d = r.disparity_dense
     X, keep = features(as_8bit(case.left, case.right)[0], d, r.evidence, r.y, r.sigma,
                        r.occlusion)
@@ -118,6 +151,8 @@ def main(argv=None):
     ap.add_argument("--no-eth3d", action="store_true", help="generated scenes only")
     ap.add_argument("--no-large", action="store_true",
                     help="leave out the 1028x752 and 2056x1504 scenes")
+    ap.add_argument("--no-spoiled", action="store_true",
+                    help="leave out the second pass with a spoiled guide")
     ap.add_argument("--eth3d", default=str(ETH3D))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -128,15 +163,19 @@ def main(argv=None):
     if not a.no_eth3d:
         if not Path(a.eth3d).is_dir():
             sys.exit(f"no ETH3D at {a.eth3d} (give --eth3d PATH or --no-eth3d)")
-        pairs += [(c, min(c.num_disparities, ETH3D_NUM_DISPARITIES)) for c in open_cases(a.eth3d)]
-    pairs = list(pairs) + [(c, c.num_disparities) for c in generated(a.scenes)]
+        pairs += [(c, min(c.num_disparities, ETH3D_NUM_DISPARITIES), None)
+                  for c in open_cases(a.eth3d)]
+    pairs += [(c, c.num_disparities, None) for c in generated(a.scenes)]
+    if not a.no_spoiled:
+        pairs += [(c, num, i) for i, (c, num, _) in enumerate(list(pairs))]
     if not a.no_large:
-        pairs += [(c, c.num_disparities) for c in large()]
+        pairs += [(c, c.num_disparities, None) for c in large()]
     data, rng = [], np.random.default_rng(0)
-    for case, num in pairs:
-        X, err, n = collect(case, num)
-        data.append((case.name, X, err, n))
-        print(f"{case.name:24s} {len(err):7d} matched, {100 * np.mean(err <= 1):5.1f}% within 1 px",
+    for case, num, spoil in pairs:
+        X, err, n = collect(case, num, spoil)
+        name = case.name if spoil is None else f"{case.name}+spoiled"
+        data.append((name, X, err, n))
+        print(f"{name:32s} {len(err):7d} matched, {100 * np.mean(err <= 1):5.1f}% within 1 px",
               file=sys.stderr, flush=True)
     Xs, ys, ws = [], [], []
     for _, X, err, _ in data:

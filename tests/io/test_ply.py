@@ -251,3 +251,32 @@ def test_las_without_the_extra_names_it(tmp_path, monkeypatch):
     (tmp_path / "scan.las").write_bytes(b"x")
     with pytest.raises(ConfigError, match=r"pip install 'hrstereo\[scans\]'"):
         read_points(tmp_path / "scan.las")
+
+
+def test_e57_scans_are_read_in_the_files_frame(tmp_path):
+    # two scans as a terrestrial scanner writes them, each with its own pose: the second turned
+    # 90 degrees about z and moved to UTM-sized coordinates; both come back in the file's frame
+    pye57 = pytest.importorskip("pye57", reason="pye57 not installed (hrstereo[e57])")
+    a = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    b = np.array([[1.0, 0.0, 0.5], [0.0, 2.0, 1.5], [3.0, 1.0, 2.5]])
+    t = np.array([412345.678, 5432109.876, 210.5])
+    e57 = pye57.E57(str(tmp_path / "scan.e57"), mode="w")
+    for pts, rot, tr in ((a, None, None), (b, np.array([np.sqrt(0.5), 0, 0, np.sqrt(0.5)]), t)):
+        data = {f"cartesian{k}": pts[:, i].copy() for i, k in enumerate("XYZ")}
+        e57.write_scan_raw(data, rotation=rot, translation=tr)
+    e57.close()
+    got = read_points(tmp_path / "scan.e57")
+    turned = np.stack([-b[:, 1], b[:, 0], b[:, 2]], 1) + t  # x -> y, y -> -x
+    assert got.dtype == np.float64 and got.shape == (5, 3)
+    np.testing.assert_allclose(got, np.vstack([a, turned]), atol=1e-6)
+    (tmp_path / "bad.e57").write_bytes(b"not an e57 file" * 100)
+    with pytest.raises(ConfigError, match="bad.e57: not a readable E57 file"):
+        read_points(tmp_path / "bad.e57")
+
+
+def test_e57_without_the_extra_names_it(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "pye57", None)
+    (tmp_path / "scan.e57").write_bytes(b"x")
+    with pytest.raises(ConfigError, match=r"pip install 'hrstereo\[e57\]'"):
+        read_points(tmp_path / "scan.e57")

@@ -1,5 +1,5 @@
 """Point clouds from any of the files a survey hands over: PLY, NumPy ``.npy``, ASCII ``.xyz``
-(``.pts``, ``.txt``), and LAS/LAZ with the ``scans`` extra."""
+(``.pts``, ``.txt``), LAS/LAZ with the ``scans`` extra and E57 with the ``e57`` extra."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,8 +10,31 @@ from ..errors import ConfigError
 from .ply import read_ply
 
 #: Suffixes :func:`read_points` understands (``.txt`` and ``.pts`` are read as ``.xyz``;
-#: ``.las``/``.laz`` with the ``scans`` extra).
-SUFFIXES = (".ply", ".npy", ".xyz", ".txt", ".pts", ".las", ".laz")
+#: ``.las``/``.laz`` with the ``scans`` extra, ``.e57`` with the ``e57`` extra).
+SUFFIXES = (".ply", ".npy", ".xyz", ".txt", ".pts", ".las", ".laz", ".e57")
+
+
+def _read_e57(path):
+    try:
+        import pye57
+    except ImportError:
+        raise ConfigError(f"{path}: E57 scans need the 'e57' extra: pip install 'hrstereo[e57]' "
+                          "(pye57, which has wheels for x86-64, macOS and Windows: read E57 on "
+                          "the ground station)") from None
+    try:
+        e57 = pye57.E57(str(path))
+        try:
+            # every scan of the file in the file's one frame: each scan's pose applied
+            scans = [e57.read_scan(i, transform=True, ignore_missing_fields=True)
+                     for i in range(e57.scan_count)]
+        finally:
+            e57.close()
+    except Exception as e:  # libE57Format's own error types; keep its text
+        raise ConfigError(f"{path}: not a readable E57 file ({e})") from None
+    if not scans:
+        return np.empty((0, 3))
+    return np.concatenate([np.stack([np.asarray(s[f"cartesian{k}"], np.float64) for k in "XYZ"], 1)
+                           for s in scans])
 
 
 def _read_las(path):
@@ -85,7 +108,8 @@ def read_points(path):
         ``.ply`` (binary or ASCII, see :func:`read_ply`), ``.npy`` ((N, 3) or wider numeric
         array, or a structured array with ``x, y, z`` fields) or ``.xyz`` / ``.txt`` / ``.pts``
         (one point per line, whitespace or comma separated, ``#`` comments, extra columns
-        ignored).
+        ignored), ``.las`` / ``.laz`` (``scans`` extra) or ``.e57`` (``e57`` extra; all of its
+        scans, each moved by its pose into the file's frame).
 
     Returns
     -------
@@ -108,5 +132,7 @@ def read_points(path):
         return _read_xyz(path)
     if suffix in (".las", ".laz"):
         return _read_las(path)
+    if suffix == ".e57":
+        return _read_e57(path)
     raise ConfigError(f"{path}: unknown point cloud format {suffix or '(no suffix)'!r}; "
                       f"use one of {', '.join(SUFFIXES)}")
