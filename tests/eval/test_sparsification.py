@@ -6,8 +6,9 @@ import pytest
 
 from hrstereo.cli import main
 from hrstereo.eval import methods as reg
-from hrstereo.eval.sparsification import (DENSITIES, auc, curve, mean_curve, plot_curves,
-                                          plot_reliability, reliability)
+from hrstereo.eval.sparsification import (COVERAGE_K, DENSITIES, auc, coverage_counts, curve,
+                                          gaussian_coverage, mean_curve, plot_coverage,
+                                          plot_curves, plot_reliability, reliability)
 
 
 def _case(n=400, seed=0):
@@ -66,6 +67,19 @@ def test_reliability_bins():
     assert bins[1]["predicted"] == pytest.approx(0.95) and bins[1]["share"] == pytest.approx(4 / 6)
 
 
+def test_coverage_by_hand_and_a_gaussian_error_matches_erf():
+    gt = np.array([[10.0, 10.0, 10.0, np.nan]], np.float32)
+    y = np.array([[10.4, 11.0, 20.0, 10.0]], np.float32)   # 0.4, 1 and 10 px off; no gt
+    sigma = np.array([[1.0, 1.0, np.nan, 1.0]], np.float32)
+    counts, n = coverage_counts(y, sigma, gt, ks=(0.5, 1.0, 50.0))
+    assert n == 3 and counts.tolist() == [1, 2, 2]  # k is inclusive; NaN sigma never covers
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(10, 50, (200, 200))
+    sigma = rng.uniform(0.5, 4, gt.shape)
+    counts, n = coverage_counts(gt + rng.normal(0, 1, gt.shape) * sigma, sigma, gt)
+    np.testing.assert_allclose(counts / n, gaussian_coverage(), atol=0.006)
+
+
 def test_plots_are_images():
     gt, d, err = _case()
     c = curve(d, -err, gt)
@@ -73,12 +87,15 @@ def test_plots_are_images():
     assert img.ndim == 3 and img.dtype == np.uint8 and (img < 255).any()
     rel = plot_reliability(reliability(np.clip(1 - err / 4, 0, 1), err <= 1))
     assert rel.shape[2] == 3 and (rel < 255).any()
+    cov = plot_coverage({"m": [50.0] * len(COVERAGE_K)})
+    assert cov.shape[2] == 3 and (cov < 255).any()
 
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
-    assert main(["-q", "eval", "synthetic:2:160x120", "--methods", "sgbm,sgbmp-fused,sgbmp-dense",
+    assert main(["-q", "eval", "synthetic:2:160x120", "--methods",
+                 "sgbm,psmnu,sgbmp-fused,sgbmp-dense",
                  "--report", str(out), "--tile-width", "64", "--no-warmup"]) == 0
     return out
 
@@ -104,6 +121,26 @@ def test_report_has_curves_reliability_and_areas(report):
     for s in ("scene000", "scene001"):
         dense, kept = rows[(s, "sgbmp-dense", "all")], rows[(s, "sgbmp-fused", "all")]
         assert kept["invalid"] > dense["invalid"] and kept["avgErr"] < dense["avgErr"]
+
+
+def test_report_has_each_guides_sigma_coverage(report):
+    from hrstereo.eval.datasets import open_cases
+    r = json.loads((report / "results.json").read_text())
+    cov = r["sigma_coverage"]
+    assert cov["k"] == list(COVERAGE_K) and (report / r["sigma_coverage_figure"]).is_file()
+    assert set(cov["percent"]) == {"psmnu", "sgbmp-fused", "sgbmp-dense"}  # sgbm has no guide
+    # one fused run with and without the threshold: the same guide
+    assert cov["percent"]["sgbmp-fused"] == cov["percent"]["sgbmp-dense"]
+    # the psmnu method's own up-sampled guide, recomputed: the report pools the pixels
+    run = reg.build("psmnu")["psmnu"][1]
+    counts, total = np.zeros(len(COVERAGE_K)), 0
+    for case in open_cases("synthetic:2:160x120"):
+        p = run(case.left, case.right, case.num_disparities)
+        c, n = coverage_counts(p.y, p.sigma, case.gt, case.mask)
+        counts, total = counts + c, total + n
+    np.testing.assert_allclose(cov["percent"]["psmnu"], 100 * counts / total)
+    assert all(np.diff(cov["percent"]["psmnu"]) >= 0)
+    assert "figures/sigma_coverage.png" in (report / "index.html").read_text()
 
 
 def test_a_method_returning_a_bad_confidence_is_refused():

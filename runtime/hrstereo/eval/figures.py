@@ -247,7 +247,7 @@ class Axes:
             self.text(f"{v:g}", p[0] - 10, p[1] + 14, scale=0.35)
         for v in np.linspace(*self.yr, 5):
             p = self.px(self.xr[0], v)
-            self.text(f"{v:.2g}", p[0] - 34, p[1] + 4, scale=0.35)
+            self.text(f"{v:.3g}", p[0] - 34, p[1] + 4, scale=0.35)
         self.text(xlabel, self.x0 + self.w // 2 - 40, self.y0 + self.h + 28, scale=0.4)
         self.text(ylabel, self.x0 + 4, self.y0 + 14, scale=0.4)
 

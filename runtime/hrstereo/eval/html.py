@@ -73,6 +73,14 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
     figs = meta.get("confidence_figures")
     if figs:
         parts.append(_confidence_section(esc, figs))
+    if meta.get("sigma_coverage_figure"):
+        parts.append("<h2>Sigma coverage</h2><p>Each guide's share of the pixels with ground "
+                     "truth whose true disparity lies within y &plusmn; k sigma (the y and sigma "
+                     "the matcher searched around, after the occlusion proposal and the guided "
+                     "filter); grey dashed: what a Gaussian error of that sigma would give; "
+                     "PPSR searches k = 3. Below the Gaussian: sigma is too small. Figures in "
+                     "results.json (<code>sigma_coverage</code>).</p>"
+                     f'<img src="{esc(meta["sigma_coverage_figure"])}" alt="sigma coverage">')
     for mask in ("all", "nonocc") if rows else ():
         parts.append(f"<h2>Table I, mask <code>{mask}</code></h2>")
         parts.append(f"<p>{esc(counts_markdown(counts.get(mask))).replace('**', '').replace('`', '')}</p>")

@@ -48,11 +48,15 @@ class Method:
 @dataclass(frozen=True)
 class Prediction:
     """What a method with a confidence returns: the disparity it is scored on, the confidence of
-    every matched pixel and the matched pixels' disparities (``dense``)."""
+    every matched pixel and the matched pixels' disparities (``dense``); a guided method also
+    gives the guide at full resolution (``y``, ``sigma``: as the matcher searched around them),
+    for the sigma coverage."""
 
     disparity: np.ndarray
     confidence: np.ndarray | None = None
     dense: np.ndarray | None = None
+    y: np.ndarray | None = None
+    sigma: np.ndarray | None = None
 
 
 #: Every registered method, by name, in registration order.
@@ -171,8 +175,8 @@ def _psmnu(model=None, threads=None, guide=None, **_):
 
     def run(left, right, num_disparities):
         low = guidance(guide, left, right)
-        y, _ = upsample(low.y, low.sigma, left.shape[:2], low.scale)
-        return y
+        y, sigma = upsample(low.y, low.sigma, left.shape[:2], low.scale)
+        return Prediction(y, y=y, sigma=sigma)
     return run
 
 
@@ -185,7 +189,7 @@ def _pipeline_run(guide_for, **params):
     def run(left, right, num_disparities):
         num = search_range(num_disparities)
         r = Pipeline(guide=guide_for(num), num_disparities=num, **params).process(left, right)
-        return Prediction(r.disparity, r.confidence, r.disparity_dense)
+        return Prediction(r.disparity, r.confidence, r.disparity_dense, r.y, r.sigma)
     return run
 
 

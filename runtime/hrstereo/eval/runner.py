@@ -1,6 +1,7 @@
 """Run every method on every case and score it: one row per (case, method, mask)."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -35,7 +36,7 @@ def run_method(method, run, case):
     out = _run(method, run, case)
     seconds = time.perf_counter() - t0
     pred = out if isinstance(out, Prediction) else Prediction(out)
-    for name in ("disparity", "confidence", "dense"):
+    for name in ("disparity", "confidence", "dense", "y", "sigma"):
         a = getattr(pred, name)
         if a is None and name != "disparity":
             continue
@@ -43,8 +44,8 @@ def run_method(method, run, case):
             raise ValueError(f"method {method.name} returned a {name} of {type(a).__name__} "
                              f"{getattr(a, 'shape', '')} {getattr(a, 'dtype', '')} for "
                              f"{case.name}; expected an {case.gt.shape} float array")
-    return Prediction(pred.disparity.astype(np.float32, copy=False), pred.confidence,
-                      pred.dense), seconds
+    return dataclasses.replace(pred, disparity=pred.disparity.astype(np.float32, copy=False)), \
+        seconds
 
 
 def score(case, method_name, disparity, seconds):

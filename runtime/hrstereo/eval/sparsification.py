@@ -7,7 +7,9 @@ error: no confidence can do better at any density. The area under a curve, as th
 over the densities from 0 to the method's own, summarises it (lower is better).
 
 The *reliability* of a confidence: predicted P(|err| <= 1 px), in bins, against the frequency
-observed in each bin.
+observed in each bin. The *sigma coverage* of a guide: the share of the pixels with ground truth
+whose true disparity lies within ``y ± k sigma``, against k; a Gaussian error with that sigma
+would give ``erf(k / sqrt 2)``, and PPSR searches k = 3.
 
 Plots are drawn with OpenCV (no matplotlib on the drone).
 """
@@ -19,12 +21,15 @@ import numpy as np
 from .figures import COLOURS, FONT, Axes
 from .metrics import evaluation_mask
 
-__all__ = ["DENSITIES", "auc", "curve", "curve_of", "matched_errors", "mean_curve", "plot_curves",
+__all__ = ["COVERAGE_K", "DENSITIES", "auc", "coverage_counts", "curve", "curve_of",
+           "gaussian_coverage", "matched_errors", "mean_curve", "plot_coverage", "plot_curves",
            "plot_reliability", "reliability"]
 
 #: Densities (% of the pixels with ground truth) at which the curves are read.
 DENSITIES = np.round(np.arange(2.5, 100.01, 2.5), 1)
 _BINS = 10
+#: Multiples of sigma at which the sigma coverage is read.
+COVERAGE_K = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
 
 
 def _stats(err_sorted, counts):
@@ -138,6 +143,24 @@ def reliability(confidence, ok, bins=_BINS):
     return out
 
 
+def coverage_counts(y, sigma, gt, mask=None, ks=COVERAGE_K):
+    """``(counts, n)``: how many of the ``n`` pixels with ground truth ("all") have
+    ``|gt - y| <= k sigma``, for each k of ``ks`` (a pixel without a finite y or sigma is not
+    covered)."""
+    ev = evaluation_mask(gt, mask, "all")
+    dist = np.abs(np.asarray(gt, np.float64)[ev] - np.asarray(y, np.float64)[ev])
+    s = np.asarray(sigma, np.float64)[ev]
+    with np.errstate(invalid="ignore"):
+        counts = [int(np.count_nonzero(dist <= k * s)) for k in ks]
+    return np.asarray(counts, np.int64), int(ev.sum())
+
+
+def gaussian_coverage(ks=COVERAGE_K):
+    """The coverage an unbiased Gaussian error with standard deviation sigma would give."""
+    from math import erf, sqrt
+    return [erf(k / sqrt(2)) for k in ks]
+
+
 # -- plots --------------------------------------------------------------------------------------
 
 
@@ -194,4 +217,29 @@ def plot_reliability(bins, title="", *, size=320):
         cv2.rectangle(img, (a[0] + 2, t[1]), (t[0] - 2, a[1]), (180, 200, 230), -1)
         cv2.circle(img, ax.px(b["predicted"], b["observed"]), 4, COLOURS[0], -1)
         ax.text(f"{100 * b['share']:.0f}%", a[0] + 3, t[1] - 4, scale=0.3)
+    return img
+
+
+def plot_coverage(coverage, ks=COVERAGE_K, *, size=(420, 260)):
+    """One RGB chart of each guide's sigma coverage (% of the pixels with ground truth within
+    ``y ± k sigma``) against k, with the Gaussian's as a grey dashed line and PPSR's k = 3
+    marked. ``coverage``: {method: % at each of ``ks``}."""
+    w, h = size
+    mx, my = 60, 40
+    img = np.full((h + 2 * my, w + mx + 20, 3), 255, np.uint8)
+    ax = Axes(img, mx, my, w, h, (0, max(ks)), (0, 100))
+    ax.ticks("k (multiples of sigma)", "% within y +- k sigma (all pixels)")
+    fine = np.linspace(0, max(ks), 41)  # fine enough for the dashes to read as a curve
+    ax.line(fine, [100 * g for g in gaussian_coverage(fine)], _ORACLE, dashed=True)
+    x3 = ax.px(3, 0)[0]
+    cv2.line(img, (x3, my), (x3, my + h), (200, 200, 200), 1)
+    x = mx
+    for i, (name, values) in enumerate(coverage.items()):
+        colour = COLOURS[i % len(COLOURS)]
+        ax.line(ks, values, colour)
+        for k, v in zip(ks, values):
+            cv2.circle(img, ax.px(k, v), 3, colour, -1)
+        cv2.putText(img, name, (x, 20), FONT, 0.45, colour, 1, cv2.LINE_AA)
+        x += cv2.getTextSize(name, FONT, 0.45, 1)[0][0] + 16
+    ax.text("grey dashed: Gaussian; line: k = 3 (PPSR)", mx + 4, my + h - 8, scale=0.35)
     return img
