@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hrstereo.errors import ConfigError
+from hrstereo.io import read_pfm
 from hrstereo.eval.methods import make_pipeline
 from hrstereo.eval.realworld import find_pair, run_realworld
 from hrstereo.guidance import FixedGuide, simulated_guide
@@ -44,12 +45,27 @@ def test_run_realworld(field, tmp_path):
     assert (tmp_path / "Beam" / "sgbmp" / "depth.png").is_file()  # the Q matrix gave depth
     assert 0 < r["valid_pct"]["sgbm"] < r["valid_pct"]["sgbmp"] <= 100
     fig = cv2.imread(str(tmp_path / r["figure"]))
-    assert fig.shape[1] == 3 * 80
-    # the key under the tiles: the TURBO bar the tiles use, over the figure's scale
+    assert fig.shape[1] == 4 * 80  # left, SGBM, SGBMP and, with the Q matrix, SGBMP's depth
+    # the keys under the tiles: the TURBO bar the tiles use, over the figure's scale, and the
+    # depth tile's own
     from hrstereo.eval.figures import colour_bar
     key = fig[-28:, :, ::-1]
     bar_w = min(240, max(32, 3 * 80 - 200))
     np.testing.assert_array_equal(key[4:14, 6:6 + bar_w], colour_bar(cv2.COLORMAP_TURBO, bar_w, 10))
+    bar_d = min(240, max(32, 80 - 200))
+    np.testing.assert_array_equal(key[4:14, 240 + 6:240 + 6 + bar_d],
+                                  colour_bar(cv2.COLORMAP_TURBO, bar_d, 10))
+    # the depth scale is the pipeline's depth (f B / d, Q's f = 300, B = 0.1) of its valid pixels
+    d_valid = s.disparity_visible  # near 8-40 px: 0.75-3.75 m
+    near, far = r["depth_scale_m"]
+    assert 30 / d_valid.max() - 0.05 < near < far < 30 / d_valid.min() + 0.2
+    # the depth tile: the nearest pixels red-ish (TURBO's high end), the farthest blue-ish
+    tile = fig[:-28, 240:, ::-1].astype(int)
+    z = 30 / np.where(np.isfinite(read_pfm(tmp_path / "Beam" / "sgbmp" / "disparity.pfm")),
+                      read_pfm(tmp_path / "Beam" / "sgbmp" / "disparity.pfm"), np.nan)
+    zs = cv2.resize(z.astype(np.float32), (80, tile.shape[0]), interpolation=cv2.INTER_NEAREST)
+    near_px, far_px = tile[zs < np.nanpercentile(zs, 5)], tile[zs > np.nanpercentile(zs, 95)]
+    assert near_px[:, 0].mean() > near_px[:, 2].mean() and far_px[:, 2].mean() > far_px[:, 0].mean()
     assert r["num_disparities"] == side["num_disparities"]
 
 

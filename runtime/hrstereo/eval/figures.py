@@ -33,13 +33,13 @@ def colour_bar(colormap, width, height=12):
     return np.ascontiguousarray(cv2.applyColorMap(ramp, colormap)[..., ::-1])
 
 
-def disparity_key(width, lo, hi):
-    """(28, width, 3) uint8 RGB on white: the TURBO bar from ``lo`` to ``hi`` px, and black =
-    no prediction (a figure without error tiles)."""
+def disparity_key(width, lo, hi, unit="px"):
+    """(28, width, 3) uint8 RGB on white: the TURBO bar from ``lo`` (left) to ``hi`` (right),
+    in ``unit``, and black = no prediction (a figure without error tiles)."""
     band = np.full((28, width, 3), 255, np.uint8)
     bar_w = min(240, max(32, width - 200))
     band[4:14, 6:6 + bar_w] = colour_bar(cv2.COLORMAP_TURBO, bar_w, 10)
-    for t, x in ((f"{lo:.0f} px", 6), (f"{hi:.0f} px", 6 + bar_w - 40)):
+    for t, x in ((f"{lo:.3g} {unit}", 6), (f"{hi:.3g} {unit}", 6 + bar_w - 40)):
         cv2.putText(band, t, (x, 25), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(band, (bar_w + 20, 4), (bar_w + 30, 14), (0, 0, 0), -1)
     cv2.putText(band, "no prediction", (bar_w + 36, 14), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)

@@ -3,7 +3,8 @@
 The pair goes through exactly what ``hrstereo run`` does (:func:`hrstereo.pipeline.files.
 process_pair`, with the folder's calibration), into ``OUT/realworld/<name>/sgbmp/``; SGBM then
 runs on the same rectified views over the same range (the pipeline's ``num_disparities``). The
-paper's field figures give each method's share of valid pixels, and so does this.
+paper's field figures give each method's share of valid pixels, and so does this. Where the
+folder has a calibration, SGBMP's depth is drawn beside them.
 """
 from __future__ import annotations
 
@@ -55,7 +56,9 @@ def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
     """Process the pair in ``folder`` with the pipeline and with SGBM; returns a summary dict.
 
     Writes ``OUT/<name>/sgbmp/`` (``hrstereo run``'s files), ``OUT/<name>/sgbm/disparity.pfm``
-    (+ preview) and ``OUT/<name>/side_by_side.png`` (left, SGBM, SGBMP on one colour scale).
+    (+ preview) and ``OUT/<name>/side_by_side.png`` (left, SGBM, SGBMP on one colour scale,
+    and with a calibration SGBMP's depth on its own log scale, near in red as a large disparity
+    is).
     With ``warmup``, the pipeline runs once untimed first, so the model session's start-up
     stays out of its time (as in the Middlebury table).
     """
@@ -87,14 +90,31 @@ def run_realworld(folder, out, pipeline, tile_width=512, warmup=True):
         t = fit_width(img, tile_width)
         label_tile(t, text, 0.6)
         tiles.append(t)
+    keys = [disparity_key(sum(t.shape[1] for t in tiles), lo, hi)]
+    depth_scale = None
+    if pair.calibration is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = pair.calibration.depth(np.where(np.isfinite(d_sgbmp), d_sgbmp, np.nan))
+        finite = z[np.isfinite(z) & (z > 0)]
+        if finite.size:
+            near, far = (float(v) for v in np.percentile(finite, (1, 99)))
+            # colours by -log z: near red and far blue, as in the disparity tiles, and a log
+            # scale, since a linear one spends its colours on the few far pixels
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = fit_width(colour_disparity(-np.log(z), -np.log(far), -np.log(near)),
+                              tile_width)
+            label_tile(t, "SGBMP depth", 0.6)
+            tiles.append(t)
+            keys.append(disparity_key(t.shape[1], far, near, "m (log)"))
+            depth_scale = [near, far]
     row = np.concatenate(tiles, axis=1)
     write_rgb_png(base / "side_by_side.png",
-                  np.concatenate([row, disparity_key(row.shape[1], lo, hi)], axis=0))
+                  np.concatenate([row, np.concatenate(keys, axis=1)], axis=0))
     _log.info("%s: SGBM %.1f%% valid in %.2f s, SGBMP %.1f%% valid in %.2f s (whole pipeline)",
               spec.name, valid["sgbm"], t_sgbm, valid["sgbmp"], t_sgbmp)
     return {"name": spec.name, "left": str(spec.left), "right": str(spec.right),
             "calibration": str(spec.calib) if spec.calib else None,
             "size": side["size"], "num_disparities": num,
             "valid_pct": valid, "time": {"sgbm": t_sgbm, "sgbmp": t_sgbmp},
-            "scale": [float(lo), float(hi)],
+            "scale": [float(lo), float(hi)], "depth_scale_m": depth_scale,
             "figure": f"{spec.name}/side_by_side.png"}
