@@ -11,12 +11,11 @@ The fitting pairs, never MiddEval3 (the evaluation):
   (texture per pixel, slopes, cost levels): fitted at 640x480 alone, a confidence of 0.45 on the
   4K demo scene kept pixels of which 0.41% were off by more than 2 px.
 
-Every pair goes through the whole pipeline with the default guide and ``min_confidence`` 0; the
-ETH3D and 640x480 pairs go through it a second time with that guide spoiled (:class:`Spoiled`):
-blobs over a tenth of the image moved by a few to a few tens of pixels while sigma stays as
-confident as it was. Without them the fitting data hardly holds a guide that is sure and wrong,
-which is what the fused guide is on much of MiddEval3 (there its two halves agree and both err),
-and the confidence learnt to trust sigma and |d - y| / sigma too far. Each
+Every pair goes through the whole pipeline with the default guide and ``min_confidence`` 0. With
+``--spoiled`` the ETH3D and 640x480 pairs go through it a second time with that guide spoiled
+(:class:`Spoiled`): blobs over a tenth of the image moved by a few to a few tens of pixels while
+sigma stays as confident as it was, since the fitting data hardly holds a guide that is sure and
+wrong. It was tried and not kept (docs/confidence.md). Each
 matched pixel with ground truth is a sample: the features of :func:`confidence.features`, labelled
 ``|d - gt| <= 1`` ("all" pixels, the evaluation's). Each pair gives the same number of samples,
 so that large pairs do not outweigh small ones. A logistic regression (Newton's method, a small
@@ -29,7 +28,7 @@ confidence in ``[t, t + 0.05)`` are observed within 1 px at least half the time.
 Prints WEIGHTS to paste into runtime/hrstereo/pipeline/confidence.py, the reliability table and the
 rule's grid; writes bench/results/confidence_fit.json.
 
-    python bench/fit_confidence.py                  # about 14 minutes
+    python bench/fit_confidence.py                  # about 8 minutes
     python bench/fit_confidence.py --scenes 4 --no-eth3d   # quick
 """
 from __future__ import annotations
@@ -151,8 +150,8 @@ def main(argv=None):
     ap.add_argument("--no-eth3d", action="store_true", help="generated scenes only")
     ap.add_argument("--no-large", action="store_true",
                     help="leave out the 1028x752 and 2056x1504 scenes")
-    ap.add_argument("--no-spoiled", action="store_true",
-                    help="leave out the second pass with a spoiled guide")
+    ap.add_argument("--spoiled", action="store_true",
+                    help="add a second pass of the ETH3D and 640x480 pairs with a spoiled guide")
     ap.add_argument("--eth3d", default=str(ETH3D))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -166,7 +165,7 @@ def main(argv=None):
         pairs += [(c, min(c.num_disparities, ETH3D_NUM_DISPARITIES), None)
                   for c in open_cases(a.eth3d)]
     pairs += [(c, c.num_disparities, None) for c in generated(a.scenes)]
-    if not a.no_spoiled:
+    if a.spoiled:
         pairs += [(c, num, i) for i, (c, num, _) in enumerate(list(pairs))]
     if not a.no_large:
         pairs += [(c, c.num_disparities, None) for c in large()]
