@@ -1,4 +1,4 @@
-"""``psmnu`` command line: ``train``, ``export``, ``evaluate``. Options are defined once, here."""
+"""``psmnu`` command line: ``train``, ``export``, ``evaluate``, ``adapt``. Options are defined once, here."""
 from __future__ import annotations
 
 import argparse
@@ -66,6 +66,34 @@ def _add_evaluate(sub):
     p.add_argument("--threads", type=int, default=2)
 
 
+def _add_adapt(sub):
+    from .proxy import DEFAULT_LABEL_CONFIDENCE
+    p = sub.add_parser("adapt", help="self-supervised fine-tuning on rectified pairs without "
+                       "ground truth (proxy labels of the classical matcher + photometric loss)")
+    p.add_argument("--pairs", nargs="+", required=True, metavar="DIR",
+                   help="pair folders, or folders of pair folders (im0/im1, left/right, _L_/_R_)")
+    p.add_argument("--from", dest="source", required=True, metavar="MODEL",
+                   help="the model to adapt: an ONNX file psmnu export wrote (e.g. the built-in "
+                        "one) or a psmnu train/adapt checkpoint")
+    p.add_argument("--out", required=True, help="run folder (last.pt, adapt.csv)")
+    p.add_argument("--iters", type=int, default=1200,
+                   help="iterations (default 1200: under an hour on 2 cores)")
+    p.add_argument("--crop", type=int, nargs=2, default=(256, 320), metavar=("H", "W"),
+                   help="crop at the network's scale (default 256 320)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    p.add_argument("--weights", type=float, nargs=3, default=(1.0, 1.0, 0.1),
+                   metavar=("PROXY", "PHOTO", "SMOOTH"),
+                   help="weights of Eq. 2 on the proxy labels, the photometric loss and the "
+                        "smoothness (default 1 1 0.1)")
+    p.add_argument("--label-confidence", type=float, default=DEFAULT_LABEL_CONFIDENCE,
+                   help="the matcher's confidence a proxy label needs (default %(default)s)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ckpt-minutes", type=float, default=5.0,
+                   help="minutes between checkpoints (default 5)")
+    p.add_argument("--threads", type=int, default=2, help="intra-op threads (default 2)")
+
+
 def build_parser():
     from . import __version__
     parser = argparse.ArgumentParser(prog="psmnu", description=__doc__)
@@ -75,6 +103,7 @@ def build_parser():
     _add_train(sub)
     _add_export(sub)
     _add_evaluate(sub)
+    _add_adapt(sub)
     return parser
 
 
@@ -92,6 +121,20 @@ def main(argv=None):
                              f"and at least {side} px for the {opts.config} config")
         from .train import train
         train(opts)
+    elif opts.command == "adapt":
+        from .adapt import adapt
+        h, w = opts.crop
+        if min(h, w) < 64 or h % 32 or w % 32:
+            raise SystemExit(f"psmnu adapt: --crop {h} {w}: each side must be a multiple of 32 "
+                             "and at least 64 px")
+        if opts.iters < 1 or opts.lr <= 0 or not 0 < opts.label_confidence <= 1:
+            raise SystemExit("psmnu adapt: --iters must be >= 1, --lr > 0 and "
+                             "--label-confidence in (0, 1]")
+        opts.progress = True
+        try:
+            adapt(opts)
+        except (ValueError, FileNotFoundError) as e:
+            raise SystemExit(f"psmnu adapt: {e}") from None
     elif opts.command == "export":
         from .export import export_cli
         export_cli(opts)

@@ -36,11 +36,13 @@ def pick_device(name="auto"):
     return torch.device(name)
 
 
-def save_checkpoint(path, model, optimizer, scaler, iteration, meta):
+def save_checkpoint(path, model, optimizer, scaler, iteration, meta, **extra):
+    """Write a checkpoint atomically; ``extra`` entries are stored beside the standard ones
+    (``sigma_scale``, ``adapt_iteration``)."""
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
              "scaler": scaler.state_dict() if scaler is not None else None,
              "iteration": int(iteration), "config": model.cfg.name,
-             "model_config": dataclasses.asdict(model.cfg), "meta": dict(meta)}
+             "model_config": dataclasses.asdict(model.cfg), "meta": dict(meta), **extra}
     tmp = f"{path}.tmp"
     torch.save(state, tmp)
     os.replace(tmp, path)  # a SIGKILL mid-write never leaves a truncated checkpoint behind
