@@ -11,7 +11,7 @@ __all__ = ["main", "build_parser"]
 def _add_train(sub):
     p = sub.add_parser("train", help="train PSMNU (CPU or CUDA, AMP on CUDA); never downloads")
     p.add_argument("--data", default="synth",
-                   help="synth | sceneflow:PATH | middlebury:PATH | kitti:PATH, joined by '+'; "
+                   help="synth | sceneflow:PATH | middlebury:PATH | eth3d:PATH | kitti:PATH, joined by '+'; "
                         "'@w' sets a mixture weight, '%%s' a resize factor (e.g. synth@9+sceneflow:D%%0.5)")
     p.add_argument("--config", default="small", help="model configuration (small, paper)")
     p.add_argument("--iters", type=int, default=3000)

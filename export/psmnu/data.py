@@ -22,8 +22,8 @@ from hrstereo.io import read_image, read_kitti_disparity, read_pfm
 from .normalise import normalise
 from .synth import training_scene
 
-__all__ = ["StereoDataset", "SceneFlow", "Middlebury", "KITTI2015", "Synthetic", "Mixture",
-           "parse_data_spec"]
+__all__ = ["StereoDataset", "SceneFlow", "Middlebury", "ETH3D", "KITTI2015", "Synthetic",
+           "Mixture", "parse_data_spec"]
 
 _log = logging.getLogger(__name__)
 
@@ -130,6 +130,13 @@ class Middlebury(StereoDataset):
         return [os.path.basename(os.path.dirname(s[0])) for s in self.samples]
 
 
+class ETH3D(Middlebury):
+    """ETH3D two-view (``<root>/<scene>/im0.png, im1.png, disp0GT.pfm``, the Middlebury layout;
+    grey views stored as RGB, ground truth where the laser scan saw the surface)."""
+
+    name = "eth3d"
+
+
 class KITTI2015(StereoDataset):
     """KITTI 2015 training (``image_2``/``image_3``/``disp_occ_0``, uint16 PNG / 256, 0 = none)."""
 
@@ -193,7 +200,8 @@ class Mixture(torch.utils.data.Dataset):
 
 
 def parse_data_spec(spec, augment=None, crop=(256, 320), max_disparity=120.0, seed=0):
-    """Datasets from ``synth``, ``sceneflow:PATH``, ``middlebury:PATH``, ``kitti:PATH``, joined by
+    """Datasets from ``synth``, ``sceneflow:PATH``, ``middlebury:PATH``, ``eth3d:PATH``,
+    ``kitti:PATH``, joined by
     ``+``, each with an optional ``@weight`` and (for files) ``%scale``: ``synth@0.9+sceneflow:/d%0.5@0.1``.
     """
     parts, weights = [], []
@@ -206,11 +214,12 @@ def parse_data_spec(spec, augment=None, crop=(256, 320), max_disparity=120.0, se
             # Generated a little larger than the crop so cropping also shifts the image borders.
             size = (crop[0] + 32, crop[1] + 64) if crop else (384, 512)
             parts.append(Synthetic(size=size, max_disparity=max_disparity, **kw))
-        elif kind in ("sceneflow", "middlebury", "kitti") and path:
-            cls = {"sceneflow": SceneFlow, "middlebury": Middlebury, "kitti": KITTI2015}[kind]
+        elif kind in ("sceneflow", "middlebury", "eth3d", "kitti") and path:
+            cls = {"sceneflow": SceneFlow, "middlebury": Middlebury, "eth3d": ETH3D,
+                   "kitti": KITTI2015}[kind]
             parts.append(cls(path, **kw))
         else:
             raise ValueError(f"unknown data source {item!r}; use synth, sceneflow:PATH, "
-                             "middlebury:PATH or kitti:PATH")
+                             "middlebury:PATH, eth3d:PATH or kitti:PATH")
         weights.append(float(weight or 1.0))
     return parts[0] if len(parts) == 1 else Mixture(parts, weights, seed)

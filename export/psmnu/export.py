@@ -182,6 +182,9 @@ def model_metadata(model, state, size, sigma_scale=None):
            "value_range": "0..1 before normalisation", "outputs": "disparity (px at input), log_variance",
            "training_data": _data_spec_by_name(meta.get("data", "unknown")), "training_iterations": state.get("iteration", 0),
            "training_loss": meta.get("loss", "unknown")}
+    if meta.get("adapted_on"):  # psmnu adapt: the unlabeled sets by name, and for how long
+        out["adapted_on"] = ",".join(meta["adapted_on"])
+        out["adapt_iterations"] = int(state.get("adapt_iteration", 0))
     scale = sigma_scale if sigma_scale is not None else state.get("sigma_scale")
     if scale is not None:
         out["sigma_scale"] = f"{float(scale):.6g}"

@@ -50,6 +50,20 @@ def test_middlebury_inf_is_nan(shared_data):
     assert np.isnan(disp).any() and not np.isinf(disp).any()
 
 
+def test_eth3d_by_its_own_name_in_a_mixture(shared_data):
+    from psmnu.data import ETH3D, Mixture
+    if not (shared_data / "eth3d").is_dir():
+        pytest.skip("no ../shared/data/eth3d")
+    ds = parse_data_spec(f"synth@3+eth3d:{shared_data / 'eth3d'}", crop=(128, 160))
+    assert isinstance(ds, Mixture) and isinstance(ds.datasets[1], ETH3D)
+    eth = ds.datasets[1]
+    assert len(eth) == 27 and "delivery_area_1l" in eth.scene_names()
+    _, _, disp = eth.read(0)
+    known = disp[np.isfinite(disp)]
+    # ETH3D's ground truth: sparse (30-89% known) and within 0.6-61 px
+    assert 0.3 < np.isfinite(disp).mean() < 0.9 and 0 < known.min() and known.max() < 62
+
+
 def test_kitti_zero_is_nan(shared_data):
     ds = KITTI2015(shared_data / "kitti2015")
     assert len(ds) == 2
