@@ -26,6 +26,11 @@ def _add_train(sub):
                    help="largest disparity of generated scenes and validation scenes (px)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, CSV logs)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
+    p.add_argument("--init", default=None, metavar="MODEL",
+                   help="start from this model's weights (an ONNX file psmnu export wrote, or a "
+                        "checkpoint) instead of random ones, unless OUT/last.pt is resumed")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (with a checkpoint) after this many minutes of wall time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--val-scenes", type=int, default=12)

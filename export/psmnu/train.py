@@ -146,9 +146,23 @@ def train(opts):
     scaler = torch.amp.GradScaler("cuda") if amp else None
     start = 0
     last = os.path.join(opts.out, "last.pt")
+    frozen_bn = False
+    if getattr(opts, "init", None) and not (opts.resume and os.path.exists(last)):
+        # a trained model to start from (weights only; a fresh optimizer); one read back from
+        # ONNX has its batch norms folded and trains with them frozen (psmnu.from_onnx)
+        from .adapt import load_source
+        init, init_state = load_source(opts.init)
+        if init.cfg != model.cfg:
+            raise ValueError(f"--init {opts.init} is a {init.cfg.name} model with max disparity "
+                             f"{init.cfg.max_disparity}, not --config {opts.config}'s")
+        model.load_state_dict(init.state_dict())
+        frozen_bn = str(opts.init).endswith(".onnx") or init_state.get("meta", {}).get(
+            "batch_norm_frozen", False)
+        _log.info("initialised from %s%s", opts.init, " (batch norms frozen)" if frozen_bn else "")
     if opts.resume and os.path.exists(last):
         state = load_checkpoint(last, device)
         model.load_state_dict(state["model"])
+        frozen_bn = state.get("meta", {}).get("batch_norm_frozen", False)
         optimizer.load_state_dict(state["optimizer"])
         if scaler is not None and state.get("scaler"):
             scaler.load_state_dict(state["scaler"])
@@ -163,13 +177,22 @@ def train(opts):
                               max_disparity=data_max, seed=opts.seed)
     val = validation_set(opts.val_scenes, max_disparity=data_max)
     meta = {"data": opts.data, "crop": list(opts.crop), "batch": opts.batch, "loss": opts.loss,
-            "warmup_iters": opts.warmup_iters, "seed": opts.seed, "command": " ".join(sys.argv)}
+            "warmup_iters": opts.warmup_iters, "seed": opts.seed, "command": " ".join(sys.argv),
+            "batch_norm_frozen": frozen_bn}
+    deadline = (time.monotonic() + 60 * opts.max_minutes
+                if getattr(opts, "max_minutes", None) is not None else None)
+
+    def train_mode():
+        model.train()
+        if frozen_bn:
+            from .from_onnx import freeze_batch_norm
+            freeze_batch_norm(model)
     tf, tw = _csv_writer(os.path.join(opts.out, "train.csv"),
                          ["iteration", "loss_kind", "loss", "epe", "delta", "lr", "s_per_it", "wall"])
     vf, vw = _csv_writer(os.path.join(opts.out, "val.csv"),
                          ["iteration", "epe", "bad2", "cov3", "spearman", "wall"])
     stop = _StopFlag()
-    model.train()
+    train_mode()
     t_ckpt = time.monotonic()
     t0 = time.time()
     bar = tqdm(range(start, opts.iters), initial=start, total=opts.iters, file=sys.stderr,
@@ -217,16 +240,20 @@ def train(opts):
             tf.flush()
         if opts.val_every > 0 and (it + 1) % opts.val_every == 0:
             m = validate(model, val, device, max_disp)
+            train_mode()
             vw.writerow({"iteration": it + 1, "epe": f"{m['epe']:.4f}", "bad2": f"{m['bad2']:.2f}",
                          "cov3": f"{m['cov3_pooled']:.2f}", "spearman": f"{m['spearman_pooled']:.4f}",
                          "wall": f"{time.time() - t0:.1f}"})
             vf.flush()
             _log.info("val @%d: epe %.3f bad2 %.1f%% cov3 %.1f%% spearman %.3f", it + 1, m["epe"],
                       m["bad2"], m["cov3_pooled"], m["spearman_pooled"])
-        if stop.set or time.monotonic() - t_ckpt > 60 * opts.ckpt_minutes:
+        out_of_time = deadline is not None and time.monotonic() > deadline
+        if stop.set or out_of_time or time.monotonic() - t_ckpt > 60 * opts.ckpt_minutes:
             save_checkpoint(last, model, optimizer, scaler, it + 1, meta)
             t_ckpt = time.monotonic()
-            if stop.set:
+            if stop.set or out_of_time:
+                if out_of_time:
+                    _log.info("--max-minutes %g reached", opts.max_minutes)
                 break
     else:
         it = opts.iters - 1

@@ -54,3 +54,27 @@ def test_a_crop_too_small_for_the_network_is_refused_up_front(tmp_path):
     with pytest.raises(SystemExit, match="multiple of 32"):
         main(["train", "--crop", "130", "256", "--iters", "1", "--out", str(tmp_path)])
     assert not any(tmp_path.iterdir())
+
+
+def test_training_from_the_shipped_onnx_model_keeps_its_folded_batch_norms(tmp_path):
+    # the shipped model, read back from ONNX, trains on with its batch norms frozen: in train
+    # mode they would re-normalise by the batch and move their running statistics
+    pytest.importorskip("onnx")
+    from pathlib import Path
+
+    from psmnu.cli import main
+    from psmnu.from_onnx import load_onnx_model
+    shipped = Path(__file__).resolve().parents[2] / "runtime/hrstereo/models/psmnu_small.onnx"
+    torch.set_num_threads(1)
+    main(["train", "--init", str(shipped), "--iters", "5", "--max-minutes", "0", "--crop", "128",
+          "128", "--batch", "1", "--out", str(tmp_path), "--val-every", "0", "--threads", "1"])
+    state = load_checkpoint(tmp_path / "last.pt")
+    assert state["iteration"] == 1  # --max-minutes 0: one step, then a checkpoint
+    assert state["meta"]["batch_norm_frozen"] is True
+    init, _ = load_onnx_model(shipped)
+    before = init.state_dict()
+    moved = [k for k, v in state["model"].items() if not torch.equal(v, before[k])]
+    assert moved and all(k.endswith("weight") or k.endswith("bias") for k in moved)
+    bn = [k for k in before if "running_" in k]
+    assert bn and not any(k in moved for k in bn)
+    assert not any(k.rpartition(".")[0] + ".running_mean" in bn for k in moved)  # BN affine fixed
