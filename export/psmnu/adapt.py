@@ -183,7 +183,9 @@ def adapt(opts):
     names = sorted({n.split("/")[0] for n, *_ in found})
     meta = {**source_meta, "adapted_on": names, "adapt_source": Path(str(opts.source)).name,
             "label_confidence": opts.label_confidence, "adapt_weights": list(opts.weights),
-            "crop": list(opts.crop), "seed": opts.seed}
+            "crop": list(opts.crop), "seed": opts.seed,
+            # adapt trains with frozen batch norms; psmnu train --init keeps them frozen
+            "batch_norm_frozen": True}
     base_iteration = int(state.get("iteration", 0)) - (start if resumed else 0)
     f, w = _csv_writer(os.path.join(opts.out, "adapt.csv"),
                        ["iteration", "loss", "proxy", "photometric", "smoothness", "s_per_it"])

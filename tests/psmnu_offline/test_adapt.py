@@ -1,6 +1,7 @@
 """psmnu adapt: the photometric terms, the proxy labels, the ONNX weights read back, and a few
 real iterations with resume."""
 import argparse
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -9,6 +10,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from psmnu.photometric import photometric_loss, smoothness_loss, warp_right_to_left  # noqa: E402
+
+SHIPPED = Path(__file__).resolve().parents[2] / "runtime" / "hrstereo" / "models" / "psmnu_small.onnx"
 
 
 def _texture(h=48, w=96, seed=0):
@@ -159,6 +162,7 @@ def test_adapt_lowers_its_loss_and_writes_an_exportable_checkpoint(tiny_run, tmp
     after, state = load_trained(str(tmp_path / "run" / "last.pt"))
     assert state["iteration"] == 5 + 12 and state["adapt_iteration"] == 12
     assert state["sigma_scale"] == 1.5 and state["meta"]["adapted_on"] == ["pairs"]
+    assert state["meta"]["batch_norm_frozen"] is True  # so that psmnu train --init keeps them
     pairs = prepare_pairs(find_pairs([tiny_run / "pairs"]), 32)
     assert [p.name for p in pairs] == ["pairs/scene21", "pairs/scene22"]
     # the pairs at the network's scale: 192x256 fits 384x512 at twice the size
@@ -200,7 +204,7 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path):
               "--crop", "100", "128"])
     with pytest.raises(SystemExit, match=r"--pairs .*nope: no such folder"):
         main(["adapt", "--pairs", str(tmp_path / "nope"), "--from",
-              "runtime/hrstereo/models/psmnu_small.onnx", "--out", str(tmp_path / "o")])
+              str(SHIPPED), "--out", str(tmp_path / "o")])
     with pytest.raises(SystemExit, match="no stereo pair"):
         main(["adapt", "--pairs", str(tmp_path), "--from",
-              "runtime/hrstereo/models/psmnu_small.onnx", "--out", str(tmp_path / "o")])
+              str(SHIPPED), "--out", str(tmp_path / "o")])
