@@ -1,8 +1,10 @@
 """``psmnu adapt``: self-supervised fine-tuning of a trained PSMNU on rectified pairs that have
 no ground truth (a user's own flights).
 
-Each iteration takes one crop of one pair, at the scale the runtime feeds the network (the pair
-resized with its aspect kept to fit the model's input), and adds:
+Each pair is read as ``hrstereo run`` reads it (rectified when its folder holds a rig
+calibration, 16-bit views scaled by their common maximum) and brought to the scale the runtime
+feeds the network (shrunk with its aspect kept to fit the model's input, never enlarged). Each
+iteration takes one crop of one pair and adds:
 - the paper's Eq. 2 on proxy labels (:mod:`psmnu.proxy`: the confident, left-right consistent
   pixels of the classical matcher), over the three hourglass outputs, so the uncertainty head
   keeps learning;
@@ -30,7 +32,7 @@ import torch
 from tqdm import tqdm
 
 from .loss import psmnu_loss
-from .normalise import normalise
+from .normalise import denormalise, normalise
 from .photometric import photometric_loss, smoothness_loss
 from .proxy import DEFAULT_LABEL_CONFIDENCE, proxy_labels
 from .train import _csv_writer, _StopFlag, save_checkpoint
@@ -53,8 +55,8 @@ class AdaptPair:
 
 
 def find_pairs(dirs):
-    """``[(name, left path, right path)]`` of every stereo pair in ``dirs``: each DIR is a pair
-    folder itself (im0/im1, left/right or _L_/_R_ names) or holds pair folders.
+    """``[(name, PairSpec)]`` of every stereo pair in ``dirs``: each DIR is a pair folder itself
+    (im0/im1, left/right or _L_/_R_ names, its calibration file if any) or holds pair folders.
 
     Raises
     ------
@@ -74,7 +76,7 @@ def find_pairs(dirs):
                 spec = find_pair(f)
             except ConfigError:
                 continue
-            found.append((f"{d.name}/{spec.name}" if f != d else spec.name, spec.left, spec.right))
+            found.append((f"{d.name}/{spec.name}" if f != d else spec.name, spec))
             if f == d:
                 break
         if not found:
@@ -84,25 +86,27 @@ def find_pairs(dirs):
 
 
 def fit_input(img, size=INPUT_SIZE):
-    """``img`` resized with its aspect kept to fit ``size`` (H, W), as the runtime does."""
+    """``img`` shrunk with its aspect kept to fit ``size`` (H, W), never enlarged: the size the
+    runtime's guide gives the network (:meth:`hrstereo.guidance.onnx_guide.OnnxGuide.
+    working_size`)."""
     h, w = img.shape[:2]
-    s = min(size[0] / h, size[1] / w)
-    nh, nw = min(size[0], round(h * s)), min(size[1], round(w * s))
-    return cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    s = min(size[0] / h, size[1] / w, 1.0)
+    nh, nw = max(1, min(size[0], round(h * s))), max(1, min(size[1], round(w * s)))
+    return img if (nh, nw) == (h, w) else cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
 
 
-def prepare_pairs(found, num_disparities, min_confidence=DEFAULT_LABEL_CONFIDENCE, progress=None):
-    """:class:`AdaptPair` of each found pair: read, fitted to the input size, labelled."""
-    from hrstereo.io import read_image
+def prepare_pairs(found, num_disparities, min_confidence=DEFAULT_LABEL_CONFIDENCE,
+                  size=INPUT_SIZE, progress=None):
+    """:class:`AdaptPair` of each found pair: read, fitted to the input ``size``, labelled."""
+    from hrstereo.pipeline.load import load_pair
+    from hrstereo.sgbmp import as_8bit
     pairs = []
     items = progress(found) if progress is not None else found
-    for name, lp, rp in items:
+    for name, spec in items:
+        pair = load_pair(spec.left, spec.right, spec.calib)
         views = []
-        for p in (lp, rp):
-            img = np.asarray(read_image(p))
-            if img.dtype != np.uint8:
-                img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
-            views.append(fit_input(np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img))
+        for img in as_8bit(pair.left, pair.right):
+            views.append(fit_input(np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img, size))
         labels = proxy_labels(views[0], views[1], num_disparities, min_confidence)
         _log.debug("%s: %dx%d, %.1f%% labelled", name, views[0].shape[1], views[0].shape[0],
                    100 * np.isfinite(labels).mean())
@@ -137,7 +141,9 @@ def load_source(path):
         model, meta = load_onnx_model(path)
         state = {"iteration": int(meta.get("training_iterations", 0)),
                  "meta": {"data": meta.get("training_data", "unknown"),
-                          "loss": meta.get("training_loss", "unknown")}}
+                          "loss": meta.get("training_loss", "unknown"),
+                          "input_size": [int(meta.get("input_height", INPUT_SIZE[0])),
+                                         int(meta.get("input_width", INPUT_SIZE[1]))]}}
         if "sigma_scale" in meta:
             state["sigma_scale"] = float(meta["sigma_scale"])
         return model, state
@@ -150,8 +156,9 @@ def _step_loss(model, left, right, labels, weights):
     freeze_batch_norm(model)
     disps, deltas = model(left, right)
     proxy = psmnu_loss(disps, deltas, labels, model.cfg.max_disparity, "gaussian")
-    photo = photometric_loss(left, right, disps[-1])
-    smooth = smoothness_loss(disps[-1], left)
+    left01, right01 = denormalise(left), denormalise(right)  # the range SSIM is defined for
+    photo = photometric_loss(left01, right01, disps[-1])
+    smooth = smoothness_loss(disps[-1], left01)
     total = weights[0] * proxy + weights[1] * photo + weights[2] * smooth
     return total, (float(proxy.detach()), float(photo.detach()), float(smooth.detach()))
 
@@ -161,14 +168,26 @@ def adapt(opts):
     torch.manual_seed(opts.seed)
     torch.set_num_threads(opts.threads)
     torch.set_flush_denormal(True)
-    os.makedirs(opts.out, exist_ok=True)
     last = os.path.join(opts.out, "last.pt")
     resumed = opts.resume and os.path.exists(last)
     model, state = load_source(last if resumed else opts.source)
+    side = model.cfg.min_input
+    if min(opts.crop) < side or any(c % 32 for c in opts.crop):
+        raise ValueError(f"--crop {opts.crop[0]} {opts.crop[1]}: each side must be a multiple of "
+                         f"32 and at least {side} px for the {model.cfg.name} config")
     params = [p for p in model.parameters()]
     optimizer = torch.optim.Adam(params, lr=opts.lr)
     start = 0
     if resumed:
+        if "adapt_iteration" not in state:
+            raise ValueError(f"{last} is not a psmnu adapt checkpoint (a psmnu train one?): "
+                             "give another --out, or --from it without --resume")
+        saved = state.get("meta", {})
+        for key, now in (("crop", list(opts.crop)), ("seed", opts.seed),
+                         ("label_confidence", opts.label_confidence)):
+            if key in saved and saved[key] != now:
+                raise ValueError(f"--resume: {last} was run with {key} {saved[key]}, not {now}; "
+                                 "the sample stream would change (give the same options)")
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["adapt_iteration"])
         _log.info("resumed %s at adaptation iteration %d", last, start)
@@ -176,12 +195,18 @@ def adapt(opts):
         g["lr"] = opts.lr
     found = find_pairs(opts.pairs)
     _log.info("labelling %d pairs with the classical matcher", len(found))
-    pairs = prepare_pairs(found, model.cfg.max_disparity, opts.label_confidence,
+    source_meta = state.get("meta", {})
+    size = tuple(source_meta.get("input_size", INPUT_SIZE))
+    pairs = prepare_pairs(found, model.cfg.max_disparity, opts.label_confidence, size,
                           progress=lambda it: tqdm(it, desc="labels", file=sys.stderr,
                                                    disable=not opts.progress))
-    source_meta = state.get("meta", {})
-    names = sorted({n.split("/")[0] for n, *_ in found})
-    meta = {**source_meta, "adapted_on": names, "adapt_source": Path(str(opts.source)).name,
+    names = sorted({n.split("/")[0] for n, _ in found})
+    if resumed and source_meta.get("pairs") not in (None, [n for n, _ in found]):
+        raise ValueError(f"--resume: {last} was run on other pairs than --pairs gives now; the "
+                         "sample stream would change")
+    os.makedirs(opts.out, exist_ok=True)
+    meta = {**source_meta, "adapted_on": names, "pairs": [n for n, _ in found],
+            "adapt_source": Path(str(opts.source)).name,
             "label_confidence": opts.label_confidence, "adapt_weights": list(opts.weights),
             "crop": list(opts.crop), "seed": opts.seed,
             # adapt trains with frozen batch norms; psmnu train --init keeps them frozen

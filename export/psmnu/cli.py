@@ -125,13 +125,12 @@ def main(argv=None):
             raise SystemExit(f"psmnu train: --crop {h} {w}: each side must be a multiple of 32 "
                              f"and at least {side} px for the {opts.config} config")
         from .train import train
-        train(opts)
+        try:
+            train(opts)
+        except ValueError as e:  # a model --init cannot start this run from
+            raise SystemExit(f"psmnu train: {e}") from None
     elif opts.command == "adapt":
         from .adapt import adapt
-        h, w = opts.crop
-        if min(h, w) < 64 or h % 32 or w % 32:
-            raise SystemExit(f"psmnu adapt: --crop {h} {w}: each side must be a multiple of 32 "
-                             "and at least 64 px")
         if opts.iters < 1 or opts.lr <= 0 or not 0 < opts.label_confidence <= 1:
             raise SystemExit("psmnu adapt: --iters must be >= 1, --lr > 0 and "
                              "--label-confidence in (0, 1]")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["MEAN", "STD", "CHANNEL_ORDER", "normalise", "to_input"]
+__all__ = ["MEAN", "STD", "CHANNEL_ORDER", "denormalise", "normalise", "to_input"]
 
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
@@ -29,3 +29,10 @@ def normalise(image: np.ndarray) -> np.ndarray:
 def to_input(image: np.ndarray) -> torch.Tensor:
     """Normalised (1, 3, H, W) tensor from one RGB image."""
     return torch.from_numpy(normalise(image))[None]
+
+
+def denormalise(t: torch.Tensor) -> torch.Tensor:
+    """(N, 3, H, W) network inputs back to RGB in [0, 1] (differentiable; no clipping)."""
+    mean = torch.tensor(MEAN, dtype=t.dtype, device=t.device).view(1, 3, 1, 1)
+    std = torch.tensor(STD, dtype=t.dtype, device=t.device).view(1, 3, 1, 1)
+    return t * std + mean

@@ -1,8 +1,8 @@
 """Self-supervised loss terms (Godard et al., CVPR 2017): the left view rebuilt from the right
 one by the predicted disparity, compared by SSIM and L1, and an edge-aware smoothness.
 
-Images here are the network's normalised inputs; both terms are invariant to that affine map up
-to a constant factor, so no un-normalising is needed.
+Images here are RGB in [0, 1] (:func:`psmnu.normalise.denormalise` of the network's inputs):
+SSIM's constants and the smoothness's edge weights are set for that range.
 """
 from __future__ import annotations
 
@@ -40,11 +40,7 @@ def warp_right_to_left(right, disparity):
 
 
 def ssim(a, b, c1=0.01 ** 2, c2=0.03 ** 2):
-    """Per-pixel SSIM over 3x3 windows (mean over channels), (N, H, W); values as in [0, 1]
-    images (the constants are scaled by the inputs' own range)."""
-    scale = torch.clamp(torch.maximum(a.detach().amax() - a.detach().amin(),
-                                      b.detach().amax() - b.detach().amin()), min=1e-6)
-    c1, c2 = c1 * scale ** 2, c2 * scale ** 2
+    """Per-pixel SSIM over 3x3 windows (mean over channels), (N, H, W), of [0, 1] images."""
     pool = lambda t: F.avg_pool2d(F.pad(t, (1, 1, 1, 1), mode="reflect"), 3, 1)  # noqa: E731
     mu_a, mu_b = pool(a), pool(b)
     var_a = pool(a * a) - mu_a ** 2

@@ -146,7 +146,7 @@ def train(opts):
     scaler = torch.amp.GradScaler("cuda") if amp else None
     start = 0
     last = os.path.join(opts.out, "last.pt")
-    frozen_bn = False
+    frozen_bn, init_record = False, {}
     if getattr(opts, "init", None) and not (opts.resume and os.path.exists(last)):
         # a trained model to start from (weights only; a fresh optimizer); one read back from
         # ONNX has its batch norms folded and trains with them frozen (psmnu.from_onnx)
@@ -158,11 +158,19 @@ def train(opts):
         model.load_state_dict(init.state_dict())
         frozen_bn = str(opts.init).endswith(".onnx") or init_state.get("meta", {}).get(
             "batch_norm_frozen", False)
+        init_record = {"init": os.path.basename(str(opts.init)),
+                       "init_iterations": int(init_state.get("iteration", 0)),
+                       "init_data": init_state.get("meta", {}).get("data")}
+        if init_state.get("sigma_scale") is not None:  # until a new fit, the source's
+            init_record["sigma_scale"] = float(init_state["sigma_scale"])
         _log.info("initialised from %s%s", opts.init, " (batch norms frozen)" if frozen_bn else "")
     if opts.resume and os.path.exists(last):
         state = load_checkpoint(last, device)
         model.load_state_dict(state["model"])
         frozen_bn = state.get("meta", {}).get("batch_norm_frozen", False)
+        init_record = {k: state[k] for k in ("sigma_scale",) if state.get(k) is not None}
+        init_record.update({k: state["meta"][k] for k in ("init", "init_iterations", "init_data")
+                            if k in state.get("meta", {})})
         optimizer.load_state_dict(state["optimizer"])
         if scaler is not None and state.get("scaler"):
             scaler.load_state_dict(state["scaler"])
@@ -178,7 +186,9 @@ def train(opts):
     val = validation_set(opts.val_scenes, max_disparity=data_max)
     meta = {"data": opts.data, "crop": list(opts.crop), "batch": opts.batch, "loss": opts.loss,
             "warmup_iters": opts.warmup_iters, "seed": opts.seed, "command": " ".join(sys.argv),
-            "batch_norm_frozen": frozen_bn}
+            "batch_norm_frozen": frozen_bn,
+            **{k: v for k, v in init_record.items() if k != "sigma_scale"}}
+    extra = {k: v for k, v in init_record.items() if k == "sigma_scale"}
     deadline = (time.monotonic() + 60 * opts.max_minutes
                 if getattr(opts, "max_minutes", None) is not None else None)
 
@@ -200,7 +210,8 @@ def train(opts):
     it = start
     for it in bar:
         if it == opts.warmup_iters and opts.warmup_iters > 0:
-            save_checkpoint(os.path.join(opts.out, "warmup.pt"), model, optimizer, scaler, it, meta)
+            save_checkpoint(os.path.join(opts.out, "warmup.pt"), model, optimizer, scaler, it, meta,
+                            **extra)
         kind = "warmup" if it < opts.warmup_iters else opts.loss
         t_it = time.monotonic()
         items = [dataset.get(it * opts.batch + j) for j in range(opts.batch)]
@@ -249,7 +260,7 @@ def train(opts):
                       m["bad2"], m["cov3_pooled"], m["spearman_pooled"])
         out_of_time = deadline is not None and time.monotonic() > deadline
         if stop.set or out_of_time or time.monotonic() - t_ckpt > 60 * opts.ckpt_minutes:
-            save_checkpoint(last, model, optimizer, scaler, it + 1, meta)
+            save_checkpoint(last, model, optimizer, scaler, it + 1, meta, **extra)
             t_ckpt = time.monotonic()
             if stop.set or out_of_time:
                 if out_of_time:
@@ -257,7 +268,7 @@ def train(opts):
                 break
     else:
         it = opts.iters - 1
-    save_checkpoint(last, model, optimizer, scaler, it + 1, meta)
+    save_checkpoint(last, model, optimizer, scaler, it + 1, meta, **extra)
     bar.close()
     tf.close()
     vf.close()

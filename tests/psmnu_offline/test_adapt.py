@@ -165,13 +165,36 @@ def test_adapt_lowers_its_loss_and_writes_an_exportable_checkpoint(tiny_run, tmp
     assert state["meta"]["batch_norm_frozen"] is True  # so that psmnu train --init keeps them
     pairs = prepare_pairs(find_pairs([tiny_run / "pairs"]), 32)
     assert [p.name for p in pairs] == ["pairs/scene21", "pairs/scene22"]
-    # the pairs at the network's scale: 192x256 fits 384x512 at twice the size
-    assert pairs[0].left.shape == (384, 512, 3)
+    # the pairs at the network's scale: 192x256 fits 384x512 as it is (the runtime's guide
+    # never enlarges a pair)
+    assert pairs[0].left.shape == (192, 256, 3)
+    from psmnu.export import model_metadata
+    meta = model_metadata(after, state, (384, 512))
+    assert meta["adapted_on"] == "pairs" and meta["adapt_iterations"] == 12
+    assert meta["sigma_scale"] == "1.5" and meta["training_iterations"] == 17
     loss = lambda m: np.mean([float(_step_loss(m, *sample(pairs, k, 7, (128, 128)),  # noqa: E731
                                                (1.0, 1.0, 0.1))[0].detach()) for k in range(4)])
     # measured on other crops than the run's (seed 7): 148 -> 11.5 (an untrained source, whose
     # Eq. 2 term is large); a loss whose gradient does not reach the weights leaves it as it was
     assert loss(after) < 0.2 * loss(before)
+
+
+def test_the_photometric_term_alone_teaches_disparity(tiny_run, tmp_path):
+    # no labels at all (weights 0 1 0.1): the right view warped by the prediction must come to
+    # look more like the left one; a disparity cut off from the loss's graph leaves it as it was
+    from psmnu.adapt import _step_loss, adapt, find_pairs, load_source, prepare_pairs, sample
+    from psmnu.export import load_trained
+    opts = _opts(tiny_run, tmp_path / "photo", 16)
+    opts.weights = (0.0, 1.0, 0.1)
+    adapt(opts)
+    pairs = prepare_pairs(find_pairs([tiny_run / "pairs"]), 32)
+    photo = lambda m: np.mean([_step_loss(m, *sample(pairs, k, 7, (128, 128)),  # noqa: E731
+                                          (0.0, 1.0, 0.1))[1][1] for k in range(4)])
+    before, _ = load_source(str(tiny_run / "source.pt"))
+    after, _ = load_trained(str(tmp_path / "photo" / "last.pt"))
+    # measured: 0.179 -> 0.163 in 16 iterations; with no gradient reaching the disparity the
+    # weights would not move at all
+    assert photo(after) < 0.96 * photo(before)
 
 
 def test_a_resumed_run_sees_the_same_samples_and_ends_with_the_same_weights(tiny_run, tmp_path):
@@ -199,9 +222,12 @@ def test_a_resumed_run_sees_the_same_samples_and_ends_with_the_same_weights(tiny
 
 def test_bad_arguments_are_refused_before_any_work(tmp_path):
     from psmnu.cli import main
-    with pytest.raises(SystemExit, match="multiple of 32"):
-        main(["adapt", "--pairs", str(tmp_path), "--from", "m.onnx", "--out", str(tmp_path / "o"),
-              "--crop", "100", "128"])
+    for crop, message in ((("100", "128"), "multiple of 32"), (("96", "96"), "at least 128 px")):
+        # checked against the model's own smallest input, before any pair is read or labelled
+        with pytest.raises(SystemExit, match=message):
+            main(["adapt", "--pairs", str(tmp_path / "nope"), "--from", str(SHIPPED), "--out",
+                  str(tmp_path / "o"), "--crop", *crop])
+        assert not (tmp_path / "o").exists()
     with pytest.raises(SystemExit, match=r"--pairs .*nope: no such folder"):
         main(["adapt", "--pairs", str(tmp_path / "nope"), "--from",
               str(SHIPPED), "--out", str(tmp_path / "o")])
