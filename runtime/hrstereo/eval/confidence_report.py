@@ -68,7 +68,14 @@ class ConfidenceSummary:
         out = {}
         if self.coverage:
             pct = {m: (100.0 * c / max(n, 1)).tolist() for m, (c, n) in self.coverage.items()}
-            write_rgb_png(out_dir / FIGURES["sigma_coverage"], plot_coverage(pct))
+            drawn = {}  # methods that share a guide (sgbmp-fused, sgbmp-dense) drawn once
+            for m, v in pct.items():
+                same = next((k for k, u in drawn.items() if u == v), None)
+                if same is None:
+                    drawn[m] = v
+                else:
+                    drawn[f"{same}, {m}"] = drawn.pop(same)
+            write_rgb_png(out_dir / FIGURES["sigma_coverage"], plot_coverage(drawn))
             out["sigma_coverage"] = {"k": list(COVERAGE_K), "gaussian_percent":
                                      [100 * g for g in gaussian_coverage()], "percent": pct}
             out["sigma_coverage_figure"] = FIGURES["sigma_coverage"]

@@ -39,7 +39,8 @@ def disparity_key(width, lo, hi, unit="px"):
     band = np.full((28, width, 3), 255, np.uint8)
     bar_w = min(240, max(32, width - 200))
     band[4:14, 6:6 + bar_w] = colour_bar(cv2.COLORMAP_TURBO, bar_w, 10)
-    for t, x in ((f"{lo:.3g} {unit}", 6), (f"{hi:.3g} {unit}", 6 + bar_w - 40)):
+    fmt = ".0f" if unit == "px" else ".3g"  # a 4K pair's 1024 px stays 1024, not 1.02e+03
+    for t, x in ((f"{lo:{fmt}} {unit}", 6), (f"{hi:{fmt}} {unit}", 6 + bar_w - 40)):
         cv2.putText(band, t, (x, 25), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(band, (bar_w + 20, 4), (bar_w + 30, 14), (0, 0, 0), -1)
     cv2.putText(band, "no prediction", (bar_w + 36, 14), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)

@@ -75,9 +75,10 @@ def index_html(rows, *, methods, dense, counts, meta, grid, realworld=()):
         parts.append(_confidence_section(esc, figs))
     if meta.get("sigma_coverage_figure"):
         parts.append("<h2>Sigma coverage</h2><p>Each guide's share of the pixels with ground "
-                     "truth whose true disparity lies within y &plusmn; k sigma (the y and sigma "
-                     "the matcher searched around, after the occlusion proposal and the guided "
-                     "filter); grey dashed: what a Gaussian error of that sigma would give; "
+                     "truth whose true disparity lies within y &plusmn; k sigma: for the pipeline's "
+                     "methods the y and sigma the matcher searched around (after the occlusion "
+                     "proposal and the guided filter), for <code>psmnu</code> the network's own, "
+                     "up-sampled; methods that share one guide are drawn once; grey dashed: what a Gaussian error of that sigma would give; "
                      "PPSR searches k = 3. Below the Gaussian: sigma is too small. Figures in "
                      "results.json (<code>sigma_coverage</code>).</p>"
                      f'<img src="{esc(meta["sigma_coverage_figure"])}" alt="sigma coverage">')

@@ -16,7 +16,7 @@ both guides' y**:
 - **one source** where the other has NaN (no opinion): that one, unchanged; NaN where both are.
 
 The rule was chosen by measuring the whole pipeline (``bench/guides.py`` and
-``bench/pipeline.py``; README, "Guides") against the plain inverse-variance sigma, a band covering
+``bench/pipeline.py``; docs/benchmarks.md, "Fusion rules") against the plain inverse-variance sigma, a band covering
 the union of both ``y_i +- 3 s_i``, the lower of the two sigmas, preferring PSMNU on
 disagreement, a stricter agreement test and K of 1 to 3. It is within two standard errors of the
 better single guide on every figure of MiddEval3 trainingQ and of generated scenes, not better

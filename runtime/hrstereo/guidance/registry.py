@@ -9,7 +9,7 @@ from .onnx_guide import OnnxGuide
 #: The guides :func:`make_guide` knows, in the order the CLI lists them.
 GUIDES = ("psmnu", "coarse", "fused")
 #: The guide used when none is named (and no model is given): the one that measured best on
-#: MiddEval3 trainingQ, generated scenes and the 4K demo scene (README, "Guides"). Where the
+#: MiddEval3 trainingQ, generated scenes and the 4K demo scene (docs/benchmarks.md, "Guides"). Where the
 #: built-in model is missing, the pipeline falls back to FALLBACK_GUIDE, which needs none.
 DEFAULT_GUIDE = "fused"
 FALLBACK_GUIDE = "coarse"
