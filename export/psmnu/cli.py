@@ -85,7 +85,8 @@ def _add_adapt(sub):
                    help="iterations (default 1200: under an hour on 2 cores)")
     p.add_argument("--crop", type=int, nargs=2, default=(256, 320), metavar=("H", "W"),
                    help="crop at the network's scale (default 256 320)")
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    p.add_argument("--lr", type=float, default=1e-5,
+                   help="Adam learning rate (default 1e-5; 1e-4 made the shipped model worse)")
     p.add_argument("--weights", type=float, nargs=3, default=(1.0, 1.0, 0.1),
                    metavar=("PROXY", "PHOTO", "SMOOTH"),
                    help="weights of Eq. 2 on the proxy labels, the photometric loss and the "

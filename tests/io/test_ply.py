@@ -245,12 +245,14 @@ def test_las_survey_scan(tmp_path):
         read_points(tmp_path / "bad.las")
 
 
-def test_las_without_the_extra_names_it(tmp_path, monkeypatch):
+@pytest.mark.parametrize("module,name,extra", [("laspy", "scan.las", "scans"),
+                                               ("pye57", "scan.e57", "e57")])
+def test_a_scan_without_its_extra_names_the_extra(tmp_path, monkeypatch, module, name, extra):
     import sys
-    monkeypatch.setitem(sys.modules, "laspy", None)
-    (tmp_path / "scan.las").write_bytes(b"x")
-    with pytest.raises(ConfigError, match=r"pip install 'hrstereo\[scans\]'"):
-        read_points(tmp_path / "scan.las")
+    monkeypatch.setitem(sys.modules, module, None)
+    (tmp_path / name).write_bytes(b"x")
+    with pytest.raises(ConfigError, match=rf"pip install 'hrstereo\[{extra}\]'"):
+        read_points(tmp_path / name)
 
 
 def test_e57_scans_are_read_in_the_files_frame(tmp_path):
@@ -272,11 +274,3 @@ def test_e57_scans_are_read_in_the_files_frame(tmp_path):
     (tmp_path / "bad.e57").write_bytes(b"not an e57 file" * 100)
     with pytest.raises(ConfigError, match="bad.e57: not a readable E57 file"):
         read_points(tmp_path / "bad.e57")
-
-
-def test_e57_without_the_extra_names_it(tmp_path, monkeypatch):
-    import sys
-    monkeypatch.setitem(sys.modules, "pye57", None)
-    (tmp_path / "scan.e57").write_bytes(b"x")
-    with pytest.raises(ConfigError, match=r"pip install 'hrstereo\[e57\]'"):
-        read_points(tmp_path / "scan.e57")
