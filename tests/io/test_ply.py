@@ -139,8 +139,8 @@ class TestReadPoints:
         np.testing.assert_array_equal(read_points(tmp_path / "c.ply"), PTS.astype(np.float32))
 
     def test_error_unknown_suffix(self, tmp_path):
-        with pytest.raises(ConfigError, match="unknown point cloud format '.e57'"):
-            read_points(tmp_path / "scan.e57")
+        with pytest.raises(ConfigError, match="unknown point cloud format '.pcd'"):
+            read_points(tmp_path / "scan.pcd")
 
     def test_error_npy_shape(self, tmp_path):
         np.save(tmp_path / "p.npy", np.zeros((4, 2)))
@@ -272,5 +272,6 @@ def test_e57_scans_are_read_in_the_files_frame(tmp_path):
     assert got.dtype == np.float64 and got.shape == (5, 3)
     np.testing.assert_allclose(got, np.vstack([a, turned]), atol=1e-6)
     (tmp_path / "bad.e57").write_bytes(b"not an e57 file" * 100)
-    with pytest.raises(ConfigError, match="bad.e57: not a readable E57 file"):
+    with pytest.raises(ConfigError, match="bad.e57: not a readable E57 file") as e:
         read_points(tmp_path / "bad.e57")
+    assert "\n" not in str(e.value)  # one line, not libE57Format's whole report

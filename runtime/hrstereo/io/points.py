@@ -29,8 +29,9 @@ def _read_e57(path):
                      for i in range(e57.scan_count)]
         finally:
             e57.close()
-    except Exception as e:  # libE57Format's own error types; keep its text
-        raise ConfigError(f"{path}: not a readable E57 file ({e})") from None
+    except Exception as e:  # libE57Format's own error types; keep the first line of its text
+        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+        raise ConfigError(f"{path}: not a readable E57 file ({first})") from None
     if not scans:
         return np.empty((0, 3))
     return np.concatenate([np.stack([np.asarray(s[f"cartesian{k}"], np.float64) for k in "XYZ"], 1)
