@@ -96,7 +96,7 @@ def fit_input(img, size=INPUT_SIZE):
 
 
 def prepare_pairs(found, num_disparities, min_confidence=DEFAULT_LABEL_CONFIDENCE,
-                  size=INPUT_SIZE, progress=None):
+                  size=INPUT_SIZE, progress=None, agree_with_sgbm=False):
     """:class:`AdaptPair` of each found pair: read, fitted to the input ``size``, labelled."""
     from hrstereo.pipeline.load import load_pair
     from hrstereo.sgbmp import as_8bit
@@ -107,7 +107,8 @@ def prepare_pairs(found, num_disparities, min_confidence=DEFAULT_LABEL_CONFIDENC
         views = []
         for img in as_8bit(pair.left, pair.right):
             views.append(fit_input(np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img, size))
-        labels = proxy_labels(views[0], views[1], num_disparities, min_confidence)
+        labels = proxy_labels(views[0], views[1], num_disparities, min_confidence,
+                              agree_with_sgbm)
         _log.debug("%s: %dx%d, %.1f%% labelled", name, views[0].shape[1], views[0].shape[0],
                    100 * np.isfinite(labels).mean())
         pairs.append(AdaptPair(name, views[0], views[1], labels))
@@ -184,7 +185,8 @@ def adapt(opts):
                              "give another --out, or --from it without --resume")
         saved = state.get("meta", {})
         for key, now in (("crop", list(opts.crop)), ("seed", opts.seed),
-                         ("label_confidence", opts.label_confidence)):
+                         ("label_confidence", opts.label_confidence),
+                         ("sgbm_agreement", getattr(opts, "sgbm_agreement", False))):
             if key in saved and saved[key] != now:
                 raise ValueError(f"--resume: {last} was run with {key} {saved[key]}, not {now}; "
                                  "the sample stream would change (give the same options)")
@@ -199,7 +201,8 @@ def adapt(opts):
     size = tuple(source_meta.get("input_size", INPUT_SIZE))
     pairs = prepare_pairs(found, model.cfg.max_disparity, opts.label_confidence, size,
                           progress=lambda it: tqdm(it, desc="labels", file=sys.stderr,
-                                                   disable=not opts.progress))
+                                                   disable=not opts.progress),
+                          agree_with_sgbm=getattr(opts, "sgbm_agreement", False))
     names = sorted({n.split("/")[0] for n, _ in found})
     if resumed and source_meta.get("pairs") not in (None, [n for n, _ in found]):
         raise ValueError(f"--resume: {last} was run on other pairs than --pairs gives now; the "
@@ -208,6 +211,7 @@ def adapt(opts):
     meta = {**source_meta, "adapted_on": names, "pairs": [n for n, _ in found],
             "adapt_source": Path(str(opts.source)).name,
             "label_confidence": opts.label_confidence, "adapt_weights": list(opts.weights),
+            "sgbm_agreement": getattr(opts, "sgbm_agreement", False),
             "crop": list(opts.crop), "seed": opts.seed,
             # adapt trains with frozen batch norms; psmnu train --init keeps them frozen
             "batch_norm_frozen": True}

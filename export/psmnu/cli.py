@@ -93,6 +93,8 @@ def _add_adapt(sub):
                         "smoothness (default 1 1 0.1)")
     p.add_argument("--label-confidence", type=float, default=DEFAULT_LABEL_CONFIDENCE,
                    help="the matcher's confidence a proxy label needs (default %(default)s)")
+    p.add_argument("--sgbm-agreement", action="store_true",
+                   help="keep only labels within 1 px of OpenCV StereoSGBM (paper's parameters)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ckpt-minutes", type=float, default=5.0,

@@ -71,6 +71,13 @@ def test_proxy_labels_are_the_confident_left_right_consistent_matches():
     assert occluded(lab) < 0.1 and occluded(lab) < 0.25 * occluded(matched)
     stricter = np.isfinite(proxy_labels(s.left, s.right, 32, 0.97))
     assert stricter.sum() < lab.sum() and not (stricter & ~lab).any()
+    from hrstereo.eval.methods import sgbm_disparity
+    agreed = proxy_labels(s.left, s.right, 32, 0.9, agree_with_sgbm=True)
+    kept = np.isfinite(agreed)
+    sgbm = sgbm_disparity(s.left, s.right, 32)
+    assert kept.sum() < lab.sum() and not (kept & ~lab).any()
+    assert np.all(np.abs(agreed[kept] - sgbm[kept]) <= 1)
+    np.testing.assert_array_equal(agreed[kept], labels[kept])
     with pytest.raises(ValueError, match="min_confidence"):
         proxy_labels(s.left, s.right, 32, 0)
 
