@@ -151,12 +151,12 @@ def load_source(path):
     return load_trained(path)
 
 
-def _step_loss(model, left, right, labels, weights):
+def _step_loss(model, left, right, labels, weights, proxy_loss="gaussian"):
     from .from_onnx import freeze_batch_norm
     model.train()
     freeze_batch_norm(model)
     disps, deltas = model(left, right)
-    proxy = psmnu_loss(disps, deltas, labels, model.cfg.max_disparity, "gaussian")
+    proxy = psmnu_loss(disps, deltas, labels, model.cfg.max_disparity, proxy_loss)
     left01, right01 = denormalise(left), denormalise(right)  # the range SSIM is defined for
     photo = photometric_loss(left01, right01, disps[-1])
     smooth = smoothness_loss(disps[-1], left01)
@@ -186,7 +186,8 @@ def adapt(opts):
         saved = state.get("meta", {})
         for key, now in (("crop", list(opts.crop)), ("seed", opts.seed),
                          ("label_confidence", opts.label_confidence),
-                         ("sgbm_agreement", getattr(opts, "sgbm_agreement", False))):
+                         ("sgbm_agreement", getattr(opts, "sgbm_agreement", False)),
+                         ("proxy_loss", getattr(opts, "proxy_loss", "gaussian"))):
             if key in saved and saved[key] != now:
                 raise ValueError(f"--resume: {last} was run with {key} {saved[key]}, not {now}; "
                                  "the sample stream would change (give the same options)")
@@ -212,6 +213,7 @@ def adapt(opts):
             "adapt_source": Path(str(opts.source)).name,
             "label_confidence": opts.label_confidence, "adapt_weights": list(opts.weights),
             "sgbm_agreement": getattr(opts, "sgbm_agreement", False),
+            "proxy_loss": getattr(opts, "proxy_loss", "gaussian"),
             "crop": list(opts.crop), "seed": opts.seed,
             # adapt trains with frozen batch norms; psmnu train --init keeps them frozen
             "batch_norm_frozen": True}
@@ -234,7 +236,8 @@ def adapt(opts):
     for it in bar:
         t_it = time.monotonic()
         left, right, labels = sample(pairs, it, opts.seed, tuple(opts.crop))
-        loss, parts = _step_loss(model, left, right, labels, opts.weights)
+        loss, parts = _step_loss(model, left, right, labels, opts.weights,
+                                 getattr(opts, "proxy_loss", "gaussian"))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 10.0)

@@ -93,6 +93,9 @@ def _add_adapt(sub):
                         "smoothness (default 1 1 0.1)")
     p.add_argument("--label-confidence", type=float, default=DEFAULT_LABEL_CONFIDENCE,
                    help="the matcher's confidence a proxy label needs (default %(default)s)")
+    p.add_argument("--proxy-loss", default="gaussian", choices=("gaussian", "laplace"),
+                   help="the proxy term: the paper's Eq. 2 (gaussian, default) or its Laplacian "
+                        "form, which weighs a wrong label's error linearly, not squared")
     p.add_argument("--sgbm-agreement", action="store_true",
                    help="keep only labels within 1 px of OpenCV StereoSGBM (paper's parameters)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt if present")

@@ -227,6 +227,18 @@ def test_a_resumed_run_sees_the_same_samples_and_ends_with_the_same_weights(tiny
     assert [r.split(",")[:5] for r in rows] == [r.split(",")[:5] for r in straight_rows]
 
 
+def test_a_resume_with_another_proxy_loss_is_refused(tiny_run, tmp_path):
+    from psmnu.adapt import adapt
+    from psmnu.export import load_trained
+    opts = _opts(tiny_run, tmp_path / "lap", 1)
+    opts.proxy_loss = "laplace"
+    adapt(opts)
+    _, state = load_trained(str(tmp_path / "lap" / "last.pt"))
+    assert state["meta"]["proxy_loss"] == "laplace"
+    with pytest.raises(ValueError, match="proxy_loss laplace, not gaussian"):
+        adapt(_opts(tiny_run, tmp_path / "lap", 2, resume=True))
+
+
 def test_bad_arguments_are_refused_before_any_work(tmp_path):
     from psmnu.cli import main
     for crop, message in ((("100", "128"), "multiple of 32"), (("96", "96"), "at least 128 px")):
