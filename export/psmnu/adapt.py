@@ -31,6 +31,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from .export import DEFAULT_INPUT_SIZE as INPUT_SIZE
+from .export import load_source
 from .loss import psmnu_loss
 from .normalise import denormalise, normalise
 from .photometric import photometric_loss, smoothness_loss
@@ -40,8 +42,6 @@ from .train import _csv_writer, _StopFlag, save_checkpoint
 __all__ = ["AdaptPair", "adapt", "find_pairs", "load_source", "prepare_pairs", "sample"]
 
 _log = logging.getLogger(__name__)
-#: The network's input size the runtime uses (the shipped model's; H, W).
-INPUT_SIZE = (384, 512)
 
 
 @dataclass
@@ -86,13 +86,12 @@ def find_pairs(dirs):
 
 
 def fit_input(img, size=INPUT_SIZE):
-    """``img`` shrunk with its aspect kept to fit ``size`` (H, W), never enlarged: the size the
-    runtime's guide gives the network (:meth:`hrstereo.guidance.onnx_guide.OnnxGuide.
-    working_size`)."""
-    h, w = img.shape[:2]
-    s = min(size[0] / h, size[1] / w, 1.0)
-    nh, nw = max(1, min(size[0], round(h * s))), max(1, min(size[1], round(w * s)))
-    return img if (nh, nw) == (h, w) else cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+    """``img`` at the size the runtime's guide gives the network (shrunk to fit ``size``, never
+    enlarged: :func:`hrstereo.guidance.onnx_guide.working_size`)."""
+    from hrstereo.guidance.onnx_guide import working_size
+    nh, nw = working_size(*img.shape[:2], size)
+    return img if (nh, nw) == img.shape[:2] else cv2.resize(img, (nw, nh),
+                                                             interpolation=cv2.INTER_AREA)
 
 
 def prepare_pairs(found, num_disparities, min_confidence=DEFAULT_LABEL_CONFIDENCE,
@@ -131,24 +130,6 @@ def sample(pairs, k, seed, crop):
     cut = lambda a: a[y:y + ch, x:x + cw]  # noqa: E731
     left, right = (torch.from_numpy(normalise(cut(v)))[None] for v in views)
     return left, right, torch.from_numpy(np.ascontiguousarray(cut(labels)))[None]
-
-
-def load_source(path):
-    """``(model, state)`` to adapt from a ``psmnu train``/``adapt`` checkpoint or an ONNX
-    file that ``psmnu export`` wrote (its sigma scale and training record carried over)."""
-    from .export import load_trained
-    if str(path).endswith(".onnx"):
-        from .from_onnx import load_onnx_model
-        model, meta = load_onnx_model(path)
-        state = {"iteration": int(meta.get("training_iterations", 0)),
-                 "meta": {"data": meta.get("training_data", "unknown"),
-                          "loss": meta.get("training_loss", "unknown"),
-                          "input_size": [int(meta.get("input_height", INPUT_SIZE[0])),
-                                         int(meta.get("input_width", INPUT_SIZE[1]))]}}
-        if "sigma_scale" in meta:
-            state["sigma_scale"] = float(meta["sigma_scale"])
-        return model, state
-    return load_trained(path)
 
 
 def _step_loss(model, left, right, labels, weights, proxy_loss="gaussian"):

@@ -24,13 +24,17 @@ from . import __version__
 from .model import ModelConfig, build_model
 from .normalise import CHANNEL_ORDER, MEAN, STD, normalise
 
-__all__ = ["ExportError", "ExportWrapper", "load_trained", "export_onnx", "ort_session",
+__all__ = ["ExportError", "ExportWrapper", "load_source", "load_trained", "export_onnx", "ort_session",
            "parity_check", "real_pair", "export_cli", "DEFAULT_REAL_PAIR"]
 
 _log = logging.getLogger(__name__)
 PARITY_TOL_PX = 1e-2
 DEFAULT_REAL_PAIR = os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared", "data",
                                  "MiddEval3", "trainingQ", "Teddy")
+
+
+#: The network's input (H, W) the runtime feeds the shipped model.
+DEFAULT_INPUT_SIZE = (384, 512)
 
 
 class ExportError(RuntimeError):
@@ -57,6 +61,25 @@ def load_trained(checkpoint):
                         if fields else state["config"])
     model.load_state_dict(state["model"])
     return model.eval(), state
+
+
+def load_source(path):
+    """``(model, state)`` to train or adapt further: a ``psmnu train``/``adapt`` checkpoint, or
+    an ONNX file that ``psmnu export`` wrote (read back by :mod:`psmnu.from_onnx`; its sigma
+    scale, input size and training record carried over)."""
+    if str(path).endswith(".onnx"):
+        from .from_onnx import load_onnx_model
+        model, meta = load_onnx_model(path)
+        state = {"iteration": int(meta.get("training_iterations", 0)),
+                 "meta": {"data": meta.get("training_data", "unknown"),
+                          "loss": meta.get("training_loss", "unknown"),
+                          "input_size": [int(meta.get("input_height", DEFAULT_INPUT_SIZE[0])),
+                                         int(meta.get("input_width", DEFAULT_INPUT_SIZE[1]))]}}
+        if "sigma_scale" in meta:
+            state["sigma_scale"] = float(meta["sigma_scale"])
+        return model, state
+    return load_trained(path)
+
 
 
 #: Node metadata the exporter records about the Python source (stack traces with this machine's

@@ -150,7 +150,7 @@ def train(opts):
     if getattr(opts, "init", None) and not (opts.resume and os.path.exists(last)):
         # a trained model to start from (weights only; a fresh optimizer); one read back from
         # ONNX has its batch norms folded and trains with them frozen (psmnu.from_onnx)
-        from .adapt import load_source
+        from .export import load_source
         init, init_state = load_source(opts.init)
         if init.cfg != model.cfg:
             raise ValueError(f"--init {opts.init} is a {init.cfg.name} model with max disparity "

@@ -47,6 +47,14 @@ def file_sha256(path):
     return h.hexdigest()
 
 
+
+def working_size(height, width, input_size):
+    """(h, w) an image of (height, width) is shrunk to so that it fits a network input of
+    ``input_size`` (H, W) with its aspect kept; never enlarged (the rest is padding)."""
+    s = min(input_size[0] / height, input_size[1] / width, 1.0)
+    return (max(1, min(input_size[0], round(height * s))),
+            max(1, min(input_size[1], round(width * s))))
+
 class OnnxGuide:
     """PSMNU in an onnxruntime session.
 
@@ -127,8 +135,7 @@ class OnnxGuide:
 
     def working_size(self, height, width):
         """(h, w) an image of (height, width) is resized to: fits the input, keeps the aspect."""
-        s = min(self.height / height, self.width / width, 1.0)
-        return max(1, min(self.height, round(height * s))), max(1, min(self.width, round(width * s)))
+        return working_size(height, width, (self.height, self.width))
 
     def _prepare(self, img, top, h, w):
         small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
