@@ -123,9 +123,14 @@ def _pipeline_params(args):
     return params
 
 
+def _recipe(args):
+    """The options as :class:`~hrstereo.pipeline.Pipeline` keywords."""
+    return dict(model=args.model, guide=args.guide, **_pipeline_params(args))
+
+
 def _pipeline(args):
     from .pipeline import Pipeline
-    return Pipeline(model=args.model, guide=args.guide, **_pipeline_params(args))
+    return Pipeline(**_recipe(args))
 
 
 @contextlib.contextmanager
@@ -179,35 +184,42 @@ def _output_spec(args, outputs=None, float_format="pfm"):
 
 
 def _batch_setup(args):
-    """(pipeline, calibration, fallback calibration, ply, outputs) of a batch: the options;
-    with ``--config``, the service's ``[pipeline]`` (guide, model, parameters, ply, outputs and
-    float format; its calibration for pairs without their own) with the options on top, so the
-    ground reproduces what ran on board."""
+    """(pipeline keywords, calibration, fallback calibration, ply, outputs) of a batch: the
+    options; with ``--config``, the service's ``[pipeline]`` (guide, model, parameters, ply,
+    outputs and float format; its calibration for pairs without their own) with the options on
+    top, so the ground reproduces what ran on board."""
     if args.config is None:
-        return _pipeline(args), args.calib, None, args.ply, _output_spec(args)
-    from .pipeline import Pipeline
+        return _recipe(args), args.calib, None, args.ply, _output_spec(args)
     from .service.config import load_config
     cfg = load_config(args.config).pipeline
-    pipe = Pipeline(model=args.model or cfg.model, guide=args.guide or cfg.guide,
-                    **{**cfg.params, **_pipeline_params(args)})
+    recipe = dict(model=args.model or cfg.model, guide=args.guide or cfg.guide,
+                  **{**cfg.params, **_pipeline_params(args)})
     # each raw pair keeps the calibration saved beside it at capture, as the service used it;
     # the config's only serves pairs without one, and --calib overrides both
-    return (pipe, args.calib, cfg.calibration, args.ply or cfg.ply,
+    return (recipe, args.calib, cfg.calibration, args.ply or cfg.ply,
             _output_spec(args, cfg.outputs, cfg.float_format))
 
 
 def cmd_batch(args):
+    from functools import partial
+
     from tqdm import tqdm
 
     from .pipeline.files import find_pairs, run_batch
-    pipe, calib, fallback, ply, outputs = _batch_setup(args)
+    recipe, calib, fallback, ply, outputs = _batch_setup(args)
     pairs = find_pairs(args.input, calib, fallback)
-    bar = lambda items: tqdm(items, desc="pairs", unit="pair", file=sys.stderr,  # noqa: E731
-                             disable=args.quiet or None)
-    summary = run_batch(pipe, pairs, args.out, ply=ply, resume=not args.force, progress=bar,
-                        outputs=outputs)
-    (_log.error if summary.failed else _log.info)("%s", summary.line())
-    return 1 if summary.failed else 0
+    bar = partial(tqdm, desc="pairs", unit="pair", file=sys.stderr, disable=args.quiet or None)
+    common = dict(ply=ply, resume=not args.force, progress=lambda n: bar(total=n),
+                  outputs=outputs)
+    if args.workers is None and args.scheduler is None:  # in this process: no Dask imported
+        from .pipeline import Pipeline
+        summary = run_batch(Pipeline(**recipe), pairs, args.out, **common)
+    else:
+        from .cluster import run_batch_on_cluster
+        summary = run_batch_on_cluster(recipe, pairs, args.out, workers=args.workers,
+                                       scheduler=args.scheduler, **common)
+    (_log.error if summary.failed or summary.not_run else _log.info)("%s", summary.line())
+    return 1 if summary.failed or summary.not_run else 0
 
 
 def cmd_match(args):
@@ -350,6 +362,12 @@ def build_parser():
     p.add_argument("--config", help="the service's configuration: its [pipeline] section "
                    "(guide, model, parameters, ply, outputs, float format; its calibration for "
                    "pairs without their own), the options on top")
+    scale = p.add_mutually_exclusive_group()
+    scale.add_argument("--workers", type=int, metavar="N", help="run on a Dask LocalCluster of "
+                       "N worker processes on this machine (needs hrstereo[cluster])")
+    scale.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask "
+                       "cluster: its scheduler's address (tcp://HOST:8786) or scheduler file "
+                       "(needs hrstereo[cluster])")
     _add_pipeline_options(p)
     p.set_defaults(func=cmd_batch)
 

@@ -47,6 +47,10 @@ def _umask():
     return mask
 
 
+_TMP_SUFFIX = ".tmp"
+_WRITE_TEST = ".write-test-"
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode="wb"):
     """Open a temporary file that replaces ``path`` only if the block completes.
@@ -85,7 +89,7 @@ def atomic_write(path, mode="wb"):
         raise ValueError(f"mode must be 'wb' or 'w', got {mode!r}")
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp",
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=_TMP_SUFFIX,
                                dir=directory)
     try:
         # mkstemp makes the file owner-only; give it the mode open() would (0666 less umask)
@@ -113,10 +117,25 @@ def ensure_writable_dir(path):
     """
     try:
         os.makedirs(path, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-"):
+        with tempfile.NamedTemporaryFile(dir=path, prefix=_WRITE_TEST):
             pass
     except OSError as e:
         raise OSError(e.errno, f"cannot write in {os.fspath(path)}: {e.strerror or e}") from None
+
+
+def remove_stale_temporaries(folder):
+    """Remove what a killed writer left in ``folder``: :func:`atomic_write`'s temporary files and
+    :func:`ensure_writable_dir`'s test files (a SIGKILL skips their clean-up). Only for a folder
+    whose writers are excluded meanwhile (its lock held): a live writer's file would go too.
+    Returns the number removed."""
+    removed = 0
+    for entry in os.scandir(folder):
+        name = entry.name
+        if name.startswith(".") and (name.endswith(_TMP_SUFFIX) or name.startswith(_WRITE_TEST)):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(entry.path)
+                removed += 1
+    return removed
 
 
 def discard_written(paths, error, what, folder=None):

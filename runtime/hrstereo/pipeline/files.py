@@ -2,6 +2,8 @@
 
 A pair's folder is complete once its ``result.json`` exists (written last, atomically), so a batch
 that is stopped and started again skips finished pairs and redoes at most the interrupted one.
+The steps of a batch (plan, one pair's outcome, its manifest line) are shared with the Dask
+batch (:mod:`hrstereo.cluster`), which runs the same :func:`run_pair` on its workers.
 """
 from __future__ import annotations
 
@@ -12,12 +14,16 @@ import json
 import logging
 import os
 import shlex
+import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import __version__
 from ..errors import ConfigError, HRStereoError, excerpt, not_text
-from ..io.atomic import ensure_writable_dir
+from ..io.atomic import ensure_writable_dir, remove_stale_temporaries
 from .load import LoadParams, load_pair
+from .manifest import Manifest
 from .outputs import SIDECAR, OutputSpec, params_digest, write_outputs
 
 _log = logging.getLogger(__name__)
@@ -34,6 +40,12 @@ class PairSpec:
     left: Path
     right: Path
     calib: Path | None = None
+
+    def resolved(self):
+        """The pair with absolute paths, as its ``result.json`` records them (a cluster's
+        workers do not share the client's working folder)."""
+        return PairSpec(self.name, Path(self.left).resolve(), Path(self.right).resolve(),
+                        Path(self.calib).resolve() if self.calib is not None else None)
 
 
 def _named_by_file(pairs):
@@ -164,6 +176,8 @@ def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pa
     ensure_writable_dir(out)  # before the computation, not after it
     try:
         with pair_lock(out):
+            # a writer killed in this folder (SIGKILL, power) left its temporary files
+            remove_stale_temporaries(out)
             pair = pair if pair is not None else load_pair(spec.left, spec.right, spec.calib,
                                                            load_params)
             result = pipeline.process(pair.left, pair.right, pair.calibration)
@@ -194,63 +208,127 @@ class BatchSummary:
     failed: list  # (name, message)
     busy: list = None  # being written by another process (the service, another batch)
     redone: list = None  # done before with other parameters (or a model): processed again
+    not_run: list = None  # never ended: the cluster was lost before them (run again to resume)
+
+    def add(self, outcome):
+        """Count one :func:`run_pair` outcome."""
+        status, name = outcome["status"], outcome["pair"]
+        if status == "failed":
+            self.failed.append((name, outcome["error"]))
+        else:
+            {"done": self.done, "skipped": self.skipped, "busy": self.busy}[status].append(name)
 
     def line(self):
-        busy = self.busy or []
-        total = len(self.done) + len(self.skipped) + len(self.failed) + len(busy)
+        busy, not_run = self.busy or [], self.not_run or []
+        total = len(self.done) + len(self.skipped) + len(self.failed) + len(busy) + len(not_run)
         again = f" ({len(self.redone)} redone: done before with other parameters)" \
             if self.redone else ""
         text = (f"{total} pairs: {len(self.done)} processed{again}, {len(self.skipped)} already "
                 f"done with these parameters, {len(self.failed)} failed")
         if busy:
             text += f", {len(busy)} being written by another process (run again later)"
+        if not_run:
+            text += f", {len(not_run)} not run (the cluster was lost: run again to resume)"
         return text + "".join(f"\n  {n}: {m}" for n, m in self.failed)
 
 
-def _done_with(folder, digest):
+def done_with(folder, digest):
     """Whether the pair in ``folder`` was done with the parameters of ``digest``."""
     try:
-        return json.loads((folder / SIDECAR).read_text()).get("params_sha256") == digest
+        return json.loads((Path(folder) / SIDECAR).read_text()).get("params_sha256") == digest
     except (OSError, ValueError, AttributeError):
         return False
 
 
+def plan_batch(pairs, out, digest, resume=True):
+    """Split ``pairs`` into (to process, already done with ``digest``, done before with other
+    parameters), with absolute paths; without ``resume`` every pair is to process."""
+    todo, skipped, redone = [], [], []
+    for spec in (p.resolved() for p in pairs):
+        folder = Path(out) / spec.name
+        if resume and (folder / SIDECAR).is_file():
+            if done_with(folder, digest):
+                skipped.append(spec)
+                continue
+            redone.append(spec.name)  # another guide, model or parameter: not "done"
+        todo.append(spec)
+    return todo, skipped, redone
+
+
+def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
+    """:func:`process_pair`, whatever it raises: the outcome as a small dict, ``status`` one of
+    done, failed, busy (another process writes the folder), with ``seconds`` and ``error``."""
+    t0 = time.perf_counter()
+    status, text = "done", None
+    try:
+        process_pair(pipeline, spec, folder, ply=ply, outputs=outputs)
+    except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
+        _log.warning("pair %s skipped: %s", spec.name, e)
+        status = "busy"
+    except Exception as e:  # a bad pair never stops a batch, whatever it raises
+        known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
+        text = str(e) if known else f"{type(e).__name__}: {e}"
+        _log.error("pair %s failed: %s", spec.name, text,
+                   exc_info=not known and _log.isEnabledFor(logging.DEBUG))
+        status = "failed"
+    return {"pair": spec.name, "status": status, "seconds": time.perf_counter() - t0,
+            "error": text}
+
+
+def record_outcome(summary, manifest, outcome, model_sha256, redone=()):
+    """Count an outcome in ``summary`` and append its line to ``manifest``."""
+    summary.add(outcome)
+    extra = {"redone": True} if outcome["pair"] in redone and outcome["status"] == "done" else {}
+    manifest.append(outcome["pair"], outcome["status"], seconds=outcome.get("seconds"),
+                    worker=outcome.get("worker"),
+                    model_sha256=outcome.get("model_sha256", model_sha256),
+                    version=outcome.get("hrstereo", __version__), error=outcome.get("error"),
+                    **extra)
+
+
+def serial_worker():
+    """The manifest's ``worker`` of a pair processed in this process: host and pid."""
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
 def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
               outputs=OutputSpec()):
-    """Process ``pairs`` into ``out/<name>/``; a bad pair is logged and skipped. With ``resume``,
-    a pair whose ``result.json`` records the same parameters (``params_sha256``) is skipped;
-    one done with others is processed again and counted as redone.
+    """Process ``pairs`` into ``out/<name>/`` in this process; a bad pair is logged and skipped.
+    With ``resume``, a pair whose ``result.json`` records the same parameters
+    (``params_sha256``) is skipped; one done with others is processed again and counted as
+    redone. Each pair's end is appended to ``out/manifest.jsonl``.
 
     Parameters
     ----------
     progress : callable, optional
-        Wraps the pair list for display (for example ``tqdm``).
+        ``progress(total)`` gives a bar with ``update(n)`` and ``close()`` (for example
+        ``tqdm``); it advances as each pair ends.
 
     Returns
     -------
     BatchSummary
     """
     out = Path(out)
-    summary = BatchSummary([], [], [], [], [])
-    digest = params_digest(pipeline.describe(), outputs, ply)
-    for spec in (progress(pairs) if progress else pairs):
-        folder = out / spec.name
-        if resume and (folder / SIDECAR).is_file():
-            if _done_with(folder, digest):
-                summary.skipped.append(spec.name)
-                continue
-            summary.redone.append(spec.name)  # another guide, model or parameter: not "done"
-        try:
-            process_pair(pipeline, spec, folder, ply=ply, outputs=outputs)
-        except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
-            _log.warning("pair %s skipped: %s", spec.name, e)
-            summary.busy.append(spec.name)
-        except Exception as e:  # a bad pair never stops a batch, whatever it raises
-            known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
-            text = str(e) if known else f"{type(e).__name__}: {e}"
-            _log.error("pair %s failed: %s", spec.name, text,
-                       exc_info=not known and _log.isEnabledFor(logging.DEBUG))
-            summary.failed.append((spec.name, text))
-        else:
-            summary.done.append(spec.name)
+    ensure_writable_dir(out)
+    params = pipeline.describe()
+    digest = params_digest(params, outputs, ply)
+    todo, skipped, redone = plan_batch(pairs, out, digest, resume)
+    summary = BatchSummary([], [], [], [], redone, [])
+    manifest = Manifest(out)
+    sha = params["model"]["sha256"]
+    bar = progress(len(pairs)) if progress else None
+    worker = serial_worker()
+    try:
+        for spec in skipped:
+            record_outcome(summary, manifest, {"pair": spec.name, "status": "skipped"}, sha)
+        if bar is not None and skipped:
+            bar.update(len(skipped))
+        for spec in todo:
+            outcome = run_pair(pipeline, spec, out / spec.name, ply=ply, outputs=outputs)
+            record_outcome(summary, manifest, {**outcome, "worker": worker}, sha, redone)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
     return summary

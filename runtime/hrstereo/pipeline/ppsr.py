@@ -35,7 +35,8 @@ class PPSRParams(StageParams):
     occlusion_sigma: float = 0.0
     min_sigma: float = 0.5
     #: mean band entries per pixel at most (None: no budget). SGBMP needs ~4.1 bytes per entry
-    #: plus ~0.7 GB at 4112x3008, so 40 keeps the whole pipeline near 2.7 GB there.
+    #: plus ~0.7 GB at 4112x3008, so 40 keeps the whole pipeline near 2.7 GB there
+    #: (:func:`pipeline_peak_bytes`).
     max_mean_band: float | None = 40.0
 
     def __post_init__(self):
@@ -43,6 +44,19 @@ class PPSRParams(StageParams):
         check_number("PPSRParams.min_sigma", self.min_sigma, 0, 1024)
         if self.max_mean_band is not None:
             check_number("PPSRParams.max_mean_band", self.max_mean_band, 3, 4096)
+
+
+#: Measured peak memory of the pipeline: bytes per band entry, and per pixel besides the band
+#: (images, guide maps, outputs: ~0.7 GB at 4112x3008).
+BYTES_PER_BAND_ENTRY = 4.1
+BYTES_PER_PIXEL = 0.7e9 / (4112 * 3008)
+
+
+def pipeline_peak_bytes(width, height, mean_band):
+    """About the peak memory of the pipeline on a ``width`` x ``height`` pair whose bands hold
+    ``mean_band`` entries per pixel on average (at most ``max_mean_band``): what a batch worker
+    must hold for one pair at once."""
+    return int(width * height * (BYTES_PER_PIXEL + BYTES_PER_BAND_ENTRY * mean_band))
 
 
 def ppsr_sigma(sigma, occlusion, params=PPSRParams()):

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from ..io import atomic_write
-from ..io.atomic import _fsync_dir
+from ..io.atomic import _fsync_dir, remove_stale_temporaries
 
 __all__ = ["RawStore", "RawPair", "META", "ACKS", "time_save"]
 
@@ -34,8 +34,6 @@ _log = logging.getLogger(__name__)
 
 META = "meta.json"
 ACKS = "acks.log"
-#: atomic_write's temporary files: "." + target name + random + ".tmp"
-_TEMP_SUFFIX = ".tmp"
 _CALIB_NAME = {".txt": "calib.txt", ".dat": "Q.dat", ".yaml": "calib.yaml", ".yml": "calib.yaml"}
 
 
@@ -239,9 +237,7 @@ class RawStore:
         """
         temps = moved = 0
         for folder in sorted(p for p in self.root.iterdir() if p.is_dir()):
-            for tmp in folder.glob("." + "*" + _TEMP_SUFFIX):
-                tmp.unlink(missing_ok=True)
-                temps += 1
+            temps += remove_stale_temporaries(folder)
             if not (folder / META).exists():
                 self.incomplete.mkdir(exist_ok=True)
                 target = self.incomplete / folder.name

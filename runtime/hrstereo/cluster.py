@@ -1,0 +1,253 @@
+"""``hrstereo batch`` on Dask distributed: worker processes on this machine (``--workers N``,
+a ``LocalCluster``) or an existing cluster (``--scheduler``).
+
+One task per pair, carrying only paths and returning a small dict: each worker reads the images
+and writes the outputs itself, on a file system every worker sees. A worker process builds its
+pipeline (loads the model) once and keeps it for every pair it gets. Each task asks for the
+memory one pair needs as the worker resource ``MEMORY`` (bytes), so that no worker takes on
+more pairs at once than its memory holds. Resume, atomic outputs, the manifest and the summary
+are the serial batch's own steps (:mod:`hrstereo.pipeline.files`).
+
+Dask is imported here only, and only when a cluster is asked for: the drone never needs it.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import threading
+from pathlib import Path
+
+from . import __version__
+from .errors import ConfigError
+from .io.atomic import ensure_writable_dir
+from .pipeline.files import (BatchSummary, done_with, plan_batch, record_outcome, run_pair,
+                             serial_worker)
+from .pipeline.manifest import Manifest
+from .pipeline.outputs import OutputSpec, params_digest
+from .pipeline.ppsr import pipeline_peak_bytes
+
+_log = logging.getLogger(__name__)
+
+EXTRA = "pip install 'hrstereo[cluster]'"
+#: The worker resource a pair asks for, in bytes (``dask worker --resources MEMORY=16e9``).
+RESOURCE = "MEMORY"
+#: A pair whose worker process dies this often while on it is failed, not tried again.
+CRASHES_ALLOWED = 2
+CONNECT_TIMEOUT_S = 5
+
+
+def import_distributed():
+    """``distributed``, or one ConfigError that names the extra to install."""
+    try:
+        import distributed
+    except ImportError as e:
+        raise ConfigError(f"--workers and --scheduler run on Dask distributed, which is not "
+                          f"installed here ({e}); install the cluster extra: {EXTRA}") from None
+    return distributed
+
+
+def usable_cores():
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+# --- on a worker -------------------------------------------------------------------------
+
+_pipelines = {}
+_pipelines_lock = threading.Lock()  # a worker with several threads builds it once
+
+
+def _worker_pipeline(recipe, task_threads):
+    """This process's pipeline for ``recipe``, built on its first pair and kept."""
+    key = repr(sorted(recipe.items()))
+    with _pipelines_lock:
+        if key not in _pipelines:
+            from .pipeline import Pipeline
+            kw = dict(recipe)
+            if kw.get("threads") is None:
+                # Dask sets OMP_NUM_THREADS=1 in its workers; share the cores among the worker's
+                # task threads instead, so that one pair at a time still uses them all
+                kw["threads"] = max(1, usable_cores() // max(1, task_threads))
+            _pipelines.clear()  # another recipe (a new batch on a long-lived worker)
+            pipe = Pipeline(**kw)
+            _pipelines[key] = (pipe, pipe.describe()["model"]["sha256"])
+        return _pipelines[key]
+
+
+def process_on_worker(spec, folder, *, recipe, digest, ply, outputs):
+    """The task of one pair: :func:`run_pair` with this worker's pipeline; a small dict back."""
+    from distributed import get_worker
+    worker = get_worker()
+    base = {"pair": spec.name, "worker": worker.address, "hrstereo": __version__}
+    if done_with(folder, digest):  # a retry whose first worker finished it, then died
+        return {**base, "status": "skipped", "seconds": 0.0, "error": None}
+    pipe, sha = _worker_pipeline(recipe, worker.state.nthreads)
+    return {**base, **run_pair(pipe, spec, folder, ply=ply, outputs=outputs),
+            "model_sha256": sha}
+
+
+# --- on the client -----------------------------------------------------------------------
+
+def pair_bytes(pairs, params):
+    """The memory one pair needs (:func:`pipeline_peak_bytes`), from the first readable pair's
+    size: a campaign's pairs come from one rig. None if none can be read (each fails alone)."""
+    from .io import read_image
+    band = params["ppsr"]["max_mean_band"] or params["sgbmp"]["max_band"]
+    for spec in pairs:
+        try:
+            h, w = read_image(spec.left).shape[:2]
+        except (OSError, ValueError):
+            continue
+        return pipeline_peak_bytes(w, h, band)
+    return None
+
+
+def _gib(n):
+    return f"{n / 2**30:.1f} GiB"
+
+
+@contextlib.contextmanager
+def local_client(distributed, workers, need):
+    """A LocalCluster of ``workers`` processes with one task thread each and an equal share of
+    this machine's memory, declared as the ``MEMORY`` resource; and its client."""
+    import dask
+    import psutil  # a dependency of distributed
+    if workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    total = psutil.virtual_memory().total
+    memory = total // workers
+    if need is not None and need > memory:
+        raise ConfigError(f"a pair needs about {_gib(need)} and {workers} workers get "
+                          f"{_gib(memory)} each of this machine's {_gib(total)}: use --workers "
+                          f"{max(1, total // need)} or fewer")
+    if workers > usable_cores():
+        _log.warning("%d workers on %d cores: they share cores, no faster than %d", workers,
+                     usable_cores(), usable_cores())
+    with dask.config.set({"distributed.scheduler.allowed-failures": CRASHES_ALLOWED - 1}):
+        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                      memory_limit=memory, resources={RESOURCE: memory},
+                                      dashboard_address=None) as cluster:
+            with distributed.Client(cluster) as client:
+                yield client
+
+
+@contextlib.contextmanager
+def remote_client(distributed, scheduler):
+    """A client of the scheduler at ``scheduler`` (an address or a scheduler file)."""
+    try:
+        if Path(scheduler).is_file():
+            client = distributed.Client(scheduler_file=scheduler, timeout=CONNECT_TIMEOUT_S)
+        else:
+            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError, TypeError) as e:
+        raise ConfigError(f"cannot reach the Dask scheduler at {scheduler} within "
+                          f"{CONNECT_TIMEOUT_S} s: {e}") from None
+    with client:
+        yield client
+
+
+def _restrictions(client, need):
+    """The resources each task asks for: ``MEMORY`` where the workers declare it."""
+    workers = client.scheduler_info()["workers"].values()
+    offered = [w.get("resources", {}).get(RESOURCE) for w in workers]
+    offered = [m for m in offered if m is not None]
+    if need is None:
+        return None
+    if not offered:
+        if workers:
+            _log.warning("the cluster's workers declare no %s resource, so each of their "
+                         "threads takes a pair whatever its memory (a pair needs about %s): "
+                         "start them with --resources %s=BYTES", RESOURCE, _gib(need), RESOURCE)
+        return None
+    if max(offered) < need:
+        raise ConfigError(f"a pair needs about {_gib(need)} and the largest worker offers "
+                          f"{RESOURCE}={_gib(max(offered))}: no worker could take one")
+    return {RESOURCE: need}
+
+
+def _outcome(distributed, future, spec):
+    """A finished task's outcome dict; None if it never ran to an end (cancelled)."""
+    if future.status == "finished":
+        return future.result()
+    if future.status != "error":
+        return None
+    exc = future.exception()
+    if isinstance(exc, distributed.KilledWorker):
+        text = (f"its worker process died {CRASHES_ALLOWED} times while on it (killed, out of "
+                "memory or crashed); not tried again")
+    else:
+        text = f"{type(exc).__name__}: {exc}"
+    _log.error("pair %s failed: %s", spec.name, text)
+    return {"pair": spec.name, "status": "failed", "error": text}
+
+
+def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, ply=False,
+                         resume=True, progress=None, outputs=OutputSpec()):
+    """:func:`hrstereo.pipeline.files.run_batch` on Dask: ``workers`` local processes, or the
+    cluster whose scheduler is ``scheduler``.
+
+    Parameters
+    ----------
+    recipe : dict
+        The :class:`~hrstereo.pipeline.Pipeline` keywords (``model``, ``guide``, parameters):
+        each worker builds its own from them.
+
+    Returns
+    -------
+    BatchSummary
+    """
+    if (workers is None) == (scheduler is None):
+        raise ConfigError("give one of --workers and --scheduler")
+    distributed = import_distributed()
+    from .pipeline import Pipeline
+    out = Path(out).resolve()
+    ensure_writable_dir(out)
+    recipe = dict(recipe)
+    if recipe.get("model"):
+        recipe["model"] = str(Path(recipe["model"]).resolve())
+    params = Pipeline(**recipe).describe()  # a bad parameter fails here, before any worker
+    digest = params_digest(params, outputs, ply)
+    todo, skipped, redone = plan_batch(pairs, out, digest, resume)
+    summary = BatchSummary([], [], [], [], redone, [])
+    manifest = Manifest(out)
+    sha = params["model"]["sha256"]
+    bar = progress(len(pairs)) if progress else None
+    try:
+        for spec in skipped:
+            record_outcome(summary, manifest, {"pair": spec.name, "status": "skipped",
+                                               "worker": serial_worker()}, sha)
+        if bar is not None and skipped:
+            bar.update(len(skipped))
+        if not todo:
+            return summary
+        need = pair_bytes(todo, params)
+        if workers is not None:
+            if recipe.get("threads") is None:  # the cores shared among the workers
+                recipe["threads"] = max(1, usable_cores() // max(1, workers))
+            opened = local_client(distributed, workers, need)
+        else:
+            opened = remote_client(distributed, scheduler)
+        with opened as client:
+            futures = client.map(
+                process_on_worker, todo, [out / s.name for s in todo],
+                key=[f"hrstereo-pair-{digest[:12]}-{s.name}" for s in todo],
+                resources=_restrictions(client, need), pure=False, retries=0,
+                recipe=recipe, digest=digest, ply=ply, outputs=outputs)
+            by_key = {f.key: s for f, s in zip(futures, todo)}
+            for future in distributed.as_completed(futures):
+                spec = by_key[future.key]
+                outcome = _outcome(distributed, future, spec)
+                future.release()
+                if outcome is None:
+                    summary.not_run.append(spec.name)
+                    continue
+                record_outcome(summary, manifest, outcome, sha, redone)
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return summary
