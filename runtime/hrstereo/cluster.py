@@ -13,6 +13,7 @@ Dask is imported here only, and only when a cluster is asked for: the drone neve
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import os
 import threading
@@ -21,8 +22,8 @@ from pathlib import Path
 from . import __version__
 from .errors import ConfigError
 from .io.atomic import ensure_writable_dir
-from .pipeline.files import (BatchSummary, done_with, plan_batch, record_outcome, run_pair,
-                             serial_worker)
+from .pipeline.files import (BatchSummary, PairBusy, clear_after_crash, done_with, plan_batch,
+                             record_outcome, run_pair, serial_worker)
 from .pipeline.manifest import Manifest
 from .pipeline.outputs import OutputSpec, params_digest
 from .pipeline.ppsr import pipeline_peak_bytes
@@ -82,8 +83,9 @@ def process_on_worker(spec, folder, *, recipe, digest, ply, outputs):
     from distributed import get_worker
     worker = get_worker()
     base = {"pair": spec.name, "worker": worker.address, "hrstereo": __version__}
-    if done_with(folder, digest):  # a retry whose first worker finished it, then died
-        return {**base, "status": "skipped", "seconds": 0.0, "error": None}
+    if done_with(folder, digest):
+        # a retry: the first try wrote it all, then its worker died before the result was read
+        return {**base, "status": "done", "seconds": 0.0, "error": None, "written_before": True}
     pipe, sha = _worker_pipeline(recipe, worker.state.nthreads)
     return {**base, **run_pair(pipe, spec, folder, ply=ply, outputs=outputs),
             "model_sha256": sha}
@@ -106,7 +108,7 @@ def pair_bytes(pairs, params):
 
 
 def _gib(n):
-    return f"{n / 2**30:.1f} GiB"
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
 
 
 @contextlib.contextmanager
@@ -168,7 +170,7 @@ def _restrictions(client, need):
     return {RESOURCE: need}
 
 
-def _outcome(distributed, future, spec):
+def _outcome(distributed, future, spec, folder):
     """A finished task's outcome dict; None if it never ran to an end (cancelled)."""
     if future.status == "finished":
         return future.result()
@@ -178,10 +180,57 @@ def _outcome(distributed, future, spec):
     if isinstance(exc, distributed.KilledWorker):
         text = (f"its worker process died {CRASHES_ALLOWED} times while on it (killed, out of "
                 "memory or crashed); not tried again")
+        with contextlib.suppress(PairBusy, OSError):  # what the dead writer left
+            clear_after_crash(folder)
     else:
         text = f"{type(exc).__name__}: {exc}"
     _log.error("pair %s failed: %s", spec.name, text)
     return {"pair": spec.name, "status": "failed", "error": text}
+
+
+def _capacity(client, need):
+    """How many pairs the cluster's workers can run at once: each worker's threads, fewer where
+    its MEMORY resource holds fewer pairs."""
+    slots = 0
+    for w in client.scheduler_info()["workers"].values():
+        memory = w.get("resources", {}).get(RESOURCE)
+        fits = w["nthreads"] if memory is None or not need else int(memory // need)
+        slots += min(w["nthreads"], fits)
+    return slots
+
+
+def _run_windowed(distributed, client, todo, need, summary, manifest, sha, redone, bar, *,
+                  out, recipe, digest, ply, outputs):
+    """Submit the pairs so that no more are in flight than the workers run at once, and count
+    each as it ends. A worker that dies costs a retry to every task the scheduler had sent it,
+    running or waiting; with none waiting, a crash costs only the pair it was on."""
+    restrictions = _restrictions(client, need)
+    pending = iter(todo)
+    in_flight = {}
+    ended = distributed.as_completed()
+
+    def submit(n):
+        for spec in itertools.islice(pending, max(n, 0 if in_flight else 1)):
+            future = client.submit(process_on_worker, spec, out / spec.name,
+                                   key=f"hrstereo-pair-{digest[:12]}-{spec.name}",
+                                   resources=restrictions, pure=False, retries=0,
+                                   recipe=recipe, digest=digest, ply=ply, outputs=outputs)
+            in_flight[future.key] = spec
+            ended.add(future)
+
+    submit(_capacity(client, need))
+    for future in ended:
+        spec = in_flight.pop(future.key)
+        outcome = _outcome(distributed, future, spec, out / spec.name)
+        future.release()  # its small result is read: the worker need not keep it
+        if outcome is None:
+            summary.not_run.append(spec.name)
+        else:
+            record_outcome(summary, manifest, outcome, sha, redone)
+            if bar is not None:
+                bar.update(1)
+        submit(_capacity(client, need) - len(in_flight))
+    summary.not_run.extend(s.name for s in pending)  # the cluster went before they were sent
 
 
 def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, ply=False,
@@ -231,22 +280,8 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
         else:
             opened = remote_client(distributed, scheduler)
         with opened as client:
-            futures = client.map(
-                process_on_worker, todo, [out / s.name for s in todo],
-                key=[f"hrstereo-pair-{digest[:12]}-{s.name}" for s in todo],
-                resources=_restrictions(client, need), pure=False, retries=0,
-                recipe=recipe, digest=digest, ply=ply, outputs=outputs)
-            by_key = {f.key: s for f, s in zip(futures, todo)}
-            for future in distributed.as_completed(futures):
-                spec = by_key[future.key]
-                outcome = _outcome(distributed, future, spec)
-                future.release()
-                if outcome is None:
-                    summary.not_run.append(spec.name)
-                    continue
-                record_outcome(summary, manifest, outcome, sha, redone)
-                if bar is not None:
-                    bar.update(1)
+            _run_windowed(distributed, client, todo, need, summary, manifest, sha, redone,
+                          bar, out=out, recipe=recipe, digest=digest, ply=ply, outputs=outputs)
     finally:
         if bar is not None:
             bar.close()

@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import shlex
+import shutil
 import socket
 import time
 from dataclasses import dataclass
@@ -161,6 +162,23 @@ def pair_lock(out):
         os.close(fd)  # releases the lock
 
 
+def clear_after_crash(folder):
+    """Tidy a pair folder whose writer died (SIGKILL, power, a killed Dask worker): its
+    temporary files and lock go; without ``result.json`` it was cut off mid-write, and the whole
+    folder goes (its inputs are still there, so the pair is redone). Returns True if the
+    folder was removed; raises PairBusy if a live process holds it."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return False
+    with pair_lock(folder):
+        if not (folder / SIDECAR).exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            return True
+        remove_stale_temporaries(folder)
+    (folder / LOCK).unlink(missing_ok=True)
+    return False
+
+
 def process_pair(pipeline, spec, out, *, ply=False, load_params=LoadParams(), pair=None,
                  before_write=None, outputs=OutputSpec()):
     """Load, process and write one pair into ``out``; returns the sidecar dict.
@@ -275,10 +293,16 @@ def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
             "error": text}
 
 
+#: The outcome entries every manifest line has; an outcome's others are added to its line.
+_OUTCOME_KEYS = ("pair", "status", "seconds", "worker", "model_sha256", "hrstereo", "error")
+
+
 def record_outcome(summary, manifest, outcome, model_sha256, redone=()):
     """Count an outcome in ``summary`` and append its line to ``manifest``."""
     summary.add(outcome)
-    extra = {"redone": True} if outcome["pair"] in redone and outcome["status"] == "done" else {}
+    extra = {k: v for k, v in outcome.items() if k not in _OUTCOME_KEYS}
+    if outcome["pair"] in redone and outcome["status"] == "done":
+        extra["redone"] = True
     manifest.append(outcome["pair"], outcome["status"], seconds=outcome.get("seconds"),
                     worker=outcome.get("worker"),
                     model_sha256=outcome.get("model_sha256", model_sha256),

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import threading
 import time
 
-from ..pipeline.files import PairBusy, PairSpec, pair_lock, process_pair
+from ..pipeline.files import PairBusy, PairSpec, clear_after_crash, process_pair
 from ..pipeline.outputs import OutputSpec
 from ..pipeline.outputs import SIDECAR
 from .backlog import backlog_pair
@@ -37,8 +36,7 @@ def clean_outputs(out_root):
     partial = [p for p in out_root.iterdir() if p.is_dir() and not (p / SIDECAR).exists()]
     for folder in list(partial):
         try:
-            with pair_lock(folder):  # a batch writing it now is not a crash's leftover
-                shutil.rmtree(folder, ignore_errors=True)
+            clear_after_crash(folder)  # a batch writing it now is not a crash's leftover
         except PairBusy:
             partial.remove(folder)
         except OSError as e:  # e.g. a folder another user's batch left: keep it, start anyway
