@@ -128,7 +128,13 @@ def local_client(distributed, workers, need):
     if workers > usable_cores():
         _log.warning("%d workers on %d cores: they share cores, no faster than %d", workers,
                      usable_cores(), usable_cores())
-    with dask.config.set({"distributed.scheduler.allowed-failures": CRASHES_ALLOWED - 1}):
+    # Dask starts its workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
+    # adaptive mmap threshold: every large array is then mapped and faulted in afresh, and a
+    # 1028x752 pair takes 15% longer (bench/cluster.py). The rest of its environment stays.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.scheduler.allowed-failures": CRASHES_ALLOWED - 1,
+                          "distributed.nanny.pre-spawn-environ": environ}):
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                       memory_limit=memory, resources={RESOURCE: memory},
                                       dashboard_address=None) as cluster:

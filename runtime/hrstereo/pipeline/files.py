@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import datetime
 import fcntl
 import json
 import logging
@@ -275,7 +276,9 @@ def plan_batch(pairs, out, digest, resume=True):
 
 def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
     """:func:`process_pair`, whatever it raises: the outcome as a small dict, ``status`` one of
-    done, failed, busy (another process writes the folder), with ``seconds`` and ``error``."""
+    done, failed, busy (another process writes the folder), with ``started_utc``, ``seconds``
+    and ``error``."""
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
     t0 = time.perf_counter()
     status, text = "done", None
     try:
@@ -290,7 +293,7 @@ def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
                    exc_info=not known and _log.isEnabledFor(logging.DEBUG))
         status = "failed"
     return {"pair": spec.name, "status": status, "seconds": time.perf_counter() - t0,
-            "error": text}
+            "error": text, "started_utc": started}
 
 
 #: The outcome entries every manifest line has; an outcome's others are added to its line.
