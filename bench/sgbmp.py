@@ -14,6 +14,14 @@ JSON (default ``bench/results/sgbmp.json``).
 
     python bench/sgbmp.py                 # both
     python bench/sgbmp.py --only hh       # the quick one
+    python bench/sgbmp.py --profile [--threads 1 2]   # the 4K case phase by phase, a roofline
+
+``--profile`` runs the guided 4K case once per thread count, each in its own process, and
+breaks SGBMP's time down by phase (``SGBMP.profile``). Beside each phase it gives the bytes it
+moves to and from memory and the integer operations it does (a model, in ``phase_work``),
+and the ratio of its time to the least that this machine allows: the larger of bytes over the
+memory bandwidth and operations over the integer rate, both measured in the same process
+(``machine_rates``). Table and JSON (default ``bench/results/sgbmp_profile.json``).
 """
 from __future__ import annotations
 
@@ -87,6 +95,129 @@ def run_one(case_path, method, num, out_path):
     print(json.dumps({"wall_s": wall, "peak_rss_mb": peak, "compute_extra_mb": peak - base}))
 
 
+def machine_rates(threads):
+    """This machine's roofs with ``threads`` threads, measured now: memory copy bandwidth
+    (bytes read + written per second, numpy copies of 256 MiB per thread) and the integer
+    rate (``_sgbmp.integer_rate``: operations per second of a vectorised loop in cache)."""
+    import threading
+    from hrstereo import _sgbmp
+    n = 256 << 20
+    pairs = [(np.ones(n, np.uint8), np.empty(n, np.uint8)) for _ in range(threads)]
+
+    def concurrently(works):  # numpy's copy and the kernel release the GIL
+        ts = [threading.Thread(target=w) for w in works]
+        t0 = time.perf_counter()
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+        return time.perf_counter() - t0
+
+    copies = [lambda a=a, b=b: [np.copyto(b, a) for _ in range(4)] for a, b in pairs]
+    copy_s = min(concurrently(copies) for _ in range(2))
+    del pairs, copies
+    rates = []
+    concurrently([lambda: rates.append(_sgbmp.integer_rate(32))] * threads)
+    return {"bandwidth_bytes_per_s": 2 * 4 * n * threads / copy_s,
+            "integer_ops_per_s": float(sum(rates)),
+            "path_steps_per_s_one_thread": _sgbmp.path_step_rate()}
+
+
+def phase_work(n, cn, E, E_V, E_E, paths):
+    """{phase: (bytes to and from memory, integer operations)}: a model of what each phase
+    of SGBMP must do on ``n`` pixels with ``E`` band entries (``E_V``, ``E_E``: the bands
+    widened for the window's rows and columns), ``cn`` channels and ``paths`` directions.
+    Row buffers that stay in cache are not counted as memory traffic."""
+    k = 2 * cn  # pre-filtered features per pixel: x-derivative and intensity per channel
+    step = 10  # operations of one SGM path step per entry (hs_path_step)
+    vert = (paths - 2) // 2  # directions in each of the sweeps from above and from below
+    return {
+        "checks": (0, 0),
+        "band ranges": (16 * n, 12 * n),
+        "prefilter": (2 * n * cn + 2 * n * k + 8 * n * cn, 24 * n * cn),
+        "dilation": (32 * n, 56 * n),
+        "offsets and buffers": (32 * n + 2 * E, 3 * n),
+        "block cost": (2 * n * k + 2 * E, 9 * k * E_E + 7 * E_V + 10 * E),
+        "aggregation: horizontal": (6 * E, 2 * step * E + 2 * E),
+        "aggregation: from_above": (6 * E, vert * step * E + 4 * E),
+        "aggregation: from_below": (6 * E, vert * step * E + 4 * E),
+        "selection": (2 * E + 18 * n, 6 * E + 40 * n),
+        "median": (4 * n, 30 * n),
+        "speckle": (12 * n, 20 * n),
+        "to float": (8 * n, 3 * n),
+    }
+
+
+def profile_child(case_path, threads, out_json):
+    """Child process of --profile: the roofs and SGBMP's phases with ``threads`` threads."""
+    from hrstereo.sgbmp import SGBMP, _dilate_range, set_num_threads
+    set_num_threads(threads)
+    data = np.load(case_path)
+    left, right, y, sigma = data["left"], data["right"], data["y"], data["sigma"]
+    if GREY:
+        left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
+    m = SGBMP(num_disparities=1024, **PAPER)
+    roofs = machine_rates(threads)
+    runs = [m.profile(left, right, y, sigma)[1] for _ in range(2)]
+    timings = {k: min(r[k] for r in runs) for k in runs[0]}
+    h, w = left.shape[:2]
+    lo, hi = m.ranges(h, w, y, sigma)
+    r = m.block_size // 2
+    loV, hiV, _ = _dilate_range(lo, hi, r, 0)
+    loE, hiE, _ = _dilate_range(loV, hiV, 0, r)
+    E, E_V, E_E = (int(np.maximum(b - a, 0).sum(dtype=np.int64)) for a, b in
+                   ((lo, hi), (loV, hiV), (loE, hiE)))
+    work = phase_work(h * w, 1 if left.ndim == 2 else 3, E, E_V, E_E, m.paths)
+    rows = {}
+    for name, (nbytes, ops) in work.items():
+        t = timings.get(name, 0.0)
+        bound = max(nbytes / roofs["bandwidth_bytes_per_s"], ops / roofs["integer_ops_per_s"])
+        rows[name] = {"seconds": t, "bytes": nbytes, "ops": ops, "bound_s": bound,
+                      "x_bound": t / bound if bound else None,
+                      "limit": "memory" if nbytes / roofs["bandwidth_bytes_per_s"]
+                      >= ops / roofs["integer_ops_per_s"] else "arithmetic"}
+    agg = [k for k in rows if k.startswith("aggregation: ")]
+    total = sum(v for k, v in timings.items() if ": " not in k)
+    Path(out_json).write_text(json.dumps({
+        "threads": threads, "size": [w, h], "entries": E, "mean_band": E / (h * w),
+        "roofs": roofs, "total_s": total, "aggregation_s": timings.get("aggregation"),
+        "phases": rows, "aggregation_parts": agg}))
+
+
+def run_profile(threads_list, cache, json_path):
+    case = make_case("4k", cache)
+    result = {"input": "grey" if GREY else "RGB", "commit": commit(),
+              "machine": machine(opencv=cv2.__version__), "runs": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for t in threads_list:
+            out = Path(tmp) / f"profile-{t}.json"
+            print(f"[profile] {t} thread(s) ...", file=sys.stderr, flush=True)
+            subprocess.run([sys.executable, __file__, "--profile-child", str(case), str(t),
+                            str(out)], check=True)
+            result["runs"].append(json.loads(out.read_text()))
+    for run in result["runs"]:
+        roofs = run["roofs"]
+        print(f"\n4112x3008 {result['input']}, guided (mean band {run['mean_band']:.1f}), "
+              f"{run['threads']} thread(s): SGBMP {run['total_s']:.2f} s; memory "
+              f"{roofs['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s, integer "
+              f"{roofs['integer_ops_per_s'] / 1e9:.1f} Gop/s, path steps "
+              f"{roofs['path_steps_per_s_one_thread'] / 1e9:.2f} G/s per thread")
+        head = f"{'phase':<26}{'s':>8}{'% ':>6}{'GB':>8}{'Gop':>8}{'bound s':>9}{'x bound':>9}  limit"
+        print(head)
+        print("-" * len(head))
+        for name, p in run["phases"].items():
+            share = 100 * p["seconds"] / run["total_s"] if ": " not in name else float("nan")
+            xb = f"{p['x_bound']:9.2f}" if p["x_bound"] else f"{'-':>9}"
+            print(f"{name:<26}{p['seconds']:8.3f}{share:6.1f}{p['bytes'] / 1e9:8.2f}"
+                  f"{p['ops'] / 1e9:8.2f}{p['bound_s']:9.3f}{xb}  {p['limit']}")
+    if len(result["runs"]) > 1:
+        base = result["runs"][0]
+        for run in result["runs"][1:]:
+            print(f"{run['threads']} threads: {base['total_s'] / run['total_s']:.2f}x faster than "
+                  f"{base['threads']}")
+    write_json(json_path, result)
+
+
 def metrics(d, gt):
     from hrstereo.demo import errors_against  # the Middlebury definitions, in the demo's keys
     return errors_against(d, gt)
@@ -126,16 +257,28 @@ def main(argv=None):
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"),
                     help="where generated scenes are kept between runs")
     ap.add_argument("--grey", action="store_true", help="match the grey versions of the pairs")
+    ap.add_argument("--profile", action="store_true", help="the 4K case phase by phase, "
+                    "with a roofline (see the module's doc)")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
+                    help="thread counts of --profile (default 1 2)")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--profile-child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         case, method, num, out = args.child
         return run_one(case, method, int(num), out)
+    if args.profile_child:
+        case, threads, out = args.profile_child
+        return profile_child(case, int(threads), out)
 
     if args.grey:
         os.environ["HRSTEREO_BENCH_GREY"] = "1"
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
+    if args.profile:
+        default = "bench/results/sgbmp.json"
+        return run_profile(args.threads, cache, "bench/results/sgbmp_profile.json"
+                           if args.json == default else args.json)
     result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
               "machine": machine(opencv=cv2.__version__)}
     with tempfile.TemporaryDirectory() as tmp:

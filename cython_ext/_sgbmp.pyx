@@ -18,6 +18,7 @@ from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
 from libc.math cimport exp, floor, ceil, rint
 from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
+from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
 
 ctypedef uint16_t cost_t
 
@@ -42,6 +43,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+    void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
+    void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)
 
 
 # Every parallel region names its thread count: OpenMP's process-wide default
@@ -71,6 +74,12 @@ cdef enum:
     # Disparities are fixed point with 4 fractional bits, as OpenCV's.
     DISP_SHIFT = 4
     DISP_SCALE = 16
+
+
+cdef inline double _now() noexcept nogil:
+    cdef timespec t
+    clock_gettime(CLOCK_MONOTONIC, &t)
+    return t.tv_sec + 1e-9 * t.tv_nsec
 
 
 cdef inline int _imin(int a, int b) noexcept nogil:
@@ -249,8 +258,11 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
 
 def aggregate(const cost_t[::1] C, cost_t[::1] S,
               const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, const int64_t[::1] off,
-              int P1, int P2, int paths, int max_row, int max_w):
+              int P1, int P2, int paths, int max_row, int max_w, double[::1] phase_s):
     """Sum the SGM path costs over 4 (horizontal, vertical) or 8 directions into S.
+
+    ``phase_s`` (3 entries) receives the seconds of the horizontal pass and of the
+    sweeps from above and from below (each its own thread's time; they overlap).
 
     C must have HS_CHUNK entries of slack past its end (the chunked loops read
     past a band). The horizontal paths run in parallel over rows. The other
@@ -263,6 +275,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef int ndir = 3 if paths == 8 else 1
     cdef int y, x, xq, t, k, n, nq, yq, task, dx, m, mq, loq, cur
     cdef int64_t rb, rbq, rowlen
+    cdef double t_task
     cdef int32_t *tmp
     cdef int32_t *Lrow
     cdef int32_t *Lpix
@@ -271,6 +284,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef int32_t *swp
     cdef int32_t **bufs
     cdef char *locks
+    cdef double t0 = _now()
 
     # --- horizontal: left->right into a row buffer, then right->left added to it
     with nogil, parallel(num_threads=_num_threads):
@@ -312,6 +326,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         free(tmp)
         free(Lrow)
         free(Lpix)
+    phase_s[0] = _now() - t0
 
     # --- vertical and diagonal: task 0 sweeps down, task 1 sweeps up
     locks = <char*>calloc(H, 1)
@@ -325,6 +340,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         # bufs[6 + k] and bufs[9 + k] their minima per column
         bufs = <int32_t**>malloc(12 * sizeof(int32_t*))
         for task in prange(2, schedule='dynamic', chunksize=1):
+            t_task = _now()
             for k in range(3):
                 bufs[k] = Lbuf + k * (max_row + HS_CHUNK)
                 bufs[3 + k] = Lbuf + (3 + k) * (max_row + HS_CHUNK)
@@ -368,6 +384,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                     swp = bufs[9 + k]
                     bufs[9 + k] = bufs[6 + k]
                     bufs[6 + k] = swp
+            phase_s[1 + task] = _now() - t_task
         free(bufs)
         free(Lbuf)
         free(mbuf)
@@ -632,3 +649,58 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     lr_diff[y, x] = -1
         free(d2cost)
         free(d2)
+
+
+def path_step_rate(int band=26, int width=1024, int reps=200):
+    """Path steps per second of one thread on data that stays in cache: the compute roof of
+    the aggregation (a row of ``width`` pixels with bands of ``band`` disparities, swept
+    ``reps`` times), for bench/sgbmp.py --profile."""
+    cdef int64_t n = <int64_t>band * width
+    cdef uint16_t *C = <uint16_t*>calloc(n + HS_CHUNK, sizeof(uint16_t))
+    cdef int32_t *La = <int32_t*>calloc(n + 2 * HS_CHUNK, sizeof(int32_t))
+    cdef int32_t *Lb = <int32_t*>calloc(n + 2 * HS_CHUNK, sizeof(int32_t))
+    cdef int32_t *tmp = <int32_t*>calloc(band + 4 * HS_CHUNK, sizeof(int32_t))
+    cdef int32_t *swp
+    cdef int r, x, m = 0
+    cdef int64_t i
+    cdef double t0, t
+    if C == NULL or La == NULL or Lb == NULL or tmp == NULL:
+        free(C); free(La); free(Lb); free(tmp)
+        raise MemoryError("path_step_rate: out of memory")
+    for i in range(n):
+        C[i] = <uint16_t>((i * 2654435761) >> 20 & 1023)
+    with nogil:
+        t0 = _now()
+        for r in range(reps):
+            for x in range(width):
+                # each pixel's band one disparity above its neighbour's, as on a slanted plane
+                m = hs_path_step(C + x * band, x + 1, band, La + x * band, x, band, m & 1023,
+                                 90, 700, tmp, Lb + x * band)
+            swp = La
+            La = Lb
+            Lb = swp
+        t = _now() - t0
+    free(C); free(La); free(Lb); free(tmp)
+    return n * reps / t
+
+
+def integer_rate(int bits=32, int n=4096, int reps=20000):
+    """Integer operations per second of one thread in a vectorised loop on data in cache
+    (``o = min(o + a, b) + c``: 3 per element), 32- or 16-bit lanes."""
+    cdef void *buf = calloc(3 * (n + 16), 4)
+    cdef int r
+    cdef double t0, t
+    if buf == NULL:
+        raise MemoryError("integer_rate: out of memory")
+    with nogil:
+        t0 = _now()
+        for r in range(reps):
+            if bits == 16:
+                hs_rate_i16(<int16_t*>buf, <int16_t*>buf + n + 16, <int16_t*>buf + 2 * (n + 16),
+                            r & 1, n)
+            else:
+                hs_rate_i32(<int32_t*>buf, <int32_t*>buf + n + 16, <int32_t*>buf + 2 * (n + 16),
+                            r & 1, n)
+        t = _now() - t0
+    free(buf)
+    return 3.0 * n * reps / t

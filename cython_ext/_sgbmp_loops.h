@@ -63,23 +63,30 @@ static inline void hs_reverse_padded(const uint8_t *restrict row, int W, int P, 
     for (; i < n; i++) out[i] = row[0];
 }
 
+static inline uint8_t hs_subs_u8(uint8_t a, uint8_t b) { return a > b ? a - b : 0; }
+static inline uint8_t hs_max_u8(uint8_t a, uint8_t b) { return a > b ? a : b; }
+static inline uint8_t hs_min_u8(uint8_t a, uint8_t b) { return a < b ? a : b; }
+
 /* o[i] += BT(u; v[i]) >> sh: Birchfield-Tomasi with the right samples'
    half-pixel bounds v0/v1 and the left sample's u0/u1. Chunked; the two
-   shifts get their own loops so each has a constant shift. */
+   shifts get their own loops so each has a constant shift. All in 8 bits (a
+   saturating subtraction stands for max(0, a - b)): the samples and the cost
+   are bytes, and 8-bit lanes hold four times the entries of 32-bit ones. */
 static inline void hs_bt_add(uint16_t *restrict o, const uint8_t *restrict v,
                              const uint8_t *restrict v0, const uint8_t *restrict v1,
                              int u, int u0, int u1, int sh, int n) {
+    const uint8_t U = (uint8_t)u, U0 = (uint8_t)u0, U1 = (uint8_t)u1;
     if (sh == 0) {
         HS_FOR_CHUNKS(i, n) {
-            int c0 = hs_max(hs_max(0, u - v1[i]), v0[i] - u);
-            int c1 = hs_max(hs_max(0, v[i] - u1), u0 - v[i]);
-            o[i] = (uint16_t)(o[i] + hs_min(c0, c1));
+            uint8_t c0 = hs_max_u8(hs_subs_u8(U, v1[i]), hs_subs_u8(v0[i], U));
+            uint8_t c1 = hs_max_u8(hs_subs_u8(v[i], U1), hs_subs_u8(U0, v[i]));
+            o[i] = (uint16_t)(o[i] + hs_min_u8(c0, c1));
         }
     } else {
         HS_FOR_CHUNKS(i, n) {
-            int c0 = hs_max(hs_max(0, u - v1[i]), v0[i] - u);
-            int c1 = hs_max(hs_max(0, v[i] - u1), u0 - v[i]);
-            o[i] = (uint16_t)(o[i] + (hs_min(c0, c1) >> 2));
+            uint8_t c0 = hs_max_u8(hs_subs_u8(U, v1[i]), hs_subs_u8(v0[i], U));
+            uint8_t c1 = hs_max_u8(hs_subs_u8(v[i], U1), hs_subs_u8(U0, v[i]));
+            o[i] = (uint16_t)(o[i] + (hs_min_u8(c0, c1) >> 2));
         }
     }
 }
@@ -187,6 +194,18 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
         }
     }
     return best;
+}
+
+/* The machine's integer rate, for bench/sgbmp.py --profile: o = min(o + a, b) + c, three
+   operations per element, over n elements that stay in cache. */
+static inline void hs_rate_i32(int32_t *restrict o, const int32_t *restrict a,
+                               const int32_t *restrict b, int c, int n) {
+    for (int i = 0; i < n; i++) o[i] = hs_min(o[i] + a[i], b[i]) + c;
+}
+
+static inline void hs_rate_i16(int16_t *restrict o, const int16_t *restrict a,
+                               const int16_t *restrict b, int c, int n) {
+    for (int i = 0; i < n; i++) o[i] = (int16_t)(hs_min(o[i] + a[i], b[i]) + c);
 }
 
 #endif

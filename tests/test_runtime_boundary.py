@@ -34,7 +34,7 @@ _RANK = {"errors": 0, "log": 0, "__init__": 0, "_sgbmp": 0, "_filters": 0, "_con
          "io": 1, "sgbmp": 1, "synthetic": 1,
          "camera": 2, "trigger": 2, "guidance": 2,
          "pipeline": 3,
-         "eval": 4, "service": 4,
+         "eval": 4, "service": 4, "cluster": 4,
          "demo": 5,
          "cli": 6}
 

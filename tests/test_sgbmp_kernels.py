@@ -71,7 +71,7 @@ def test_aggregate_matches_reference_on_ragged_bands(paths):
     C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
     out = np.zeros_like(C)
     width = int((hi - lo).max())
-    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width)
+    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
     bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
              for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
     want = ref.aggregate(bands, lo, hi, 90, 700, paths)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -203,7 +204,8 @@ class SGBMP:
         """
         return self._run(left, right, y, sigma, evidence=True)
 
-    def _run(self, left, right, y, sigma, evidence):
+    def _run(self, left, right, y, sigma, evidence, timings=None):
+        lap = _Laps(timings)
         left8, right8 = as_8bit(left, right)
         h, w = left8.shape[:2]
         if min(h, w) < self.block_size:
@@ -211,11 +213,20 @@ class SGBMP:
         guided = y is not None or sigma is not None
         if guided:
             y, sigma = _check_guide(y, sigma, (h, w))
+        lap("checks")
         lo, hi = self.ranges(h, w, y, sigma)
-        fixed, ev = self._match(left8, right8, lo, hi, y, sigma, guided, evidence)
+        lap("band ranges")
+        fixed, ev = self._match(left8, right8, lo, hi, y, sigma, guided, evidence, lap)
         if ev is not None:
             ev.update(lo=lo, hi=hi)
-        return self._postfilter(fixed), ev
+        return self._postfilter(fixed, lap), ev
+
+    def profile(self, left, right, y=None, sigma=None):
+        """:meth:`compute`, and the seconds of each of its phases in order (a dict; the
+        aggregation's ``horizontal``, ``from_above`` and ``from_below`` are its parts, the
+        last two overlapping), for ``bench/sgbmp.py --profile``."""
+        timings = {}
+        return self._run(left, right, y, sigma, False, timings)[0], timings
 
     def ranges(self, h, w, y=None, sigma=None):
         """Per-pixel search ranges ``[lo, hi)`` as (H, W) int32 arrays.
@@ -232,14 +243,17 @@ class SGBMP:
                            int(self.min_disparity), int(self.max_disparity), lo, hi)
         return lo, hi
 
-    def _match(self, left8, right8, lo, hi, y, sigma, guided, evidence=False):
+    def _match(self, left8, right8, lo, hi, y, sigma, guided, evidence=False, lap=None):
+        lap = lap or (lambda name: None)
         h, w = lo.shape
         cn = 1 if left8.ndim == 2 else 3
         r = self.block_size // 2
         featL = _features(left8, self.pre_filter_cap)
         featR = _features(right8, self.pre_filter_cap)
+        lap("prefilter")
         loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
         loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
+        lap("dilation")
         width = (hi - lo).astype(np.int64)
         off = np.zeros(h * w + 1, np.int64)
         np.cumsum(width.ravel(), out=off[1:])
@@ -251,11 +265,15 @@ class SGBMP:
         S = np.zeros(total, np.uint16)
         row_max = int(np.diff(off[::w]).max(initial=0))
         max_w = int(width.max(initial=0))
+        lap("offsets and buffers")
         _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
                           float(self.cost_scale), int(lo.min()), int(hi.max()), row_E, row_V)
+        lap("block cost")
         del featL, featR, loV, hiV, loE, hiE
+        phase = np.zeros(3)
         _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
-                         row_max, max_w)
+                         row_max, max_w, phase)
+        lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2])
         del C
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
@@ -265,6 +283,7 @@ class SGBMP:
                       float(self.lambda_s), float(self.lambda_d), ratio,
                       int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
                       int(self.min_disparity), disp, max_w)
+        lap("selection")
         ev = None
         if evidence:
             ev = {"best": np.empty((h, w), np.int32)}
@@ -272,19 +291,40 @@ class SGBMP:
                 ev[k] = np.empty((h, w), np.float32)
             _sgbmp.cost_evidence(S, lo, hi, off, ev["best"], ev["best_cost"], ev["second_cost"],
                                  ev["curvature"], ev["lr_diff"])
+            lap("evidence")
         return disp, ev
 
-    def _postfilter(self, fixed):
+    def _postfilter(self, fixed, lap=None):
+        lap = lap or (lambda name: None)
         invalid = (self.min_disparity - 1) * DISP_SCALE
         fixed = cv2.medianBlur(fixed, 3)
+        lap("median")
         if self.speckle_window_size > 0:
             cv2.filterSpeckles(fixed, invalid, self.speckle_window_size,
                                DISP_SCALE * self.speckle_range)
+        lap("speckle")
         out = fixed.astype(np.float32) / DISP_SCALE
         out[fixed == invalid] = np.nan
+        lap("to float")
         return out
 
 
+class _Laps:
+    """Records the seconds since the previous call under each name (into ``timings``; a
+    no-op without one), with sub-phases given as keywords."""
+
+    def __init__(self, timings):
+        self.timings = timings
+        self.t = time.perf_counter()
+
+    def __call__(self, name, **parts):
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+        for k, v in parts.items():
+            self.timings[f"{name}: {k}"] = float(v)
+        self.t = now
 
 
 def check_pair(left, right, names=("left", "right")):
