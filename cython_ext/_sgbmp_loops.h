@@ -205,7 +205,11 @@ static inline void hs_rate_i32(int32_t *restrict o, const int32_t *restrict a,
 
 static inline void hs_rate_i16(int16_t *restrict o, const int16_t *restrict a,
                                const int16_t *restrict b, int c, int n) {
-    for (int i = 0; i < n; i++) o[i] = (int16_t)(hs_min(o[i] + a[i], b[i]) + c);
+    const int16_t c16 = (int16_t)c;
+    for (int i = 0; i < n; i++) {  /* truncated to 16 bits at each step: 16-bit lanes */
+        int16_t s = (int16_t)(o[i] + a[i]);
+        o[i] = (int16_t)((s < b[i] ? s : b[i]) + c16);
+    }
 }
 
 #endif
