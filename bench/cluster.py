@@ -75,12 +75,13 @@ def _tree_rss_mb(pid):
     return out
 
 
-def run_batch(src, out, *more):
+def run_batch(src, out, *more, env=None):
     """The command as a user runs it; (wall s, the largest process's peak RSS MiB)."""
     cmd = [sys.executable, "-m", "hrstereo.cli", "-q", "batch", str(src), "--out", str(out),
            *more]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})
     peak = {}
     done = threading.Event()
 
@@ -144,7 +145,44 @@ def task_bytes(src, out):
             "result_pickle_bytes": len(pickle.dumps(result))}
 
 
-def measure(name, n, size, workers, seed0, work):
+def side_by_side(src, work, name, k):
+    """``k`` serial ``--threads 1`` commands at once, each on its share of the pairs, with no
+    Dask: what running pairs side by side costs this machine (memory bus, caches). Returns
+    the mean pair seconds."""
+    from hrstereo.pipeline.files import find_pairs
+    specs = find_pairs(src)
+    procs, outs = [], []
+    for i in range(k):
+        lst = work / f"{name}_share{i}.txt"
+        lst.write_text("".join(f"{s.left} {s.right} {s.calib}\n" for s in specs[i::k]))
+        outs.append(work / f"{name}_share{i}")
+        procs.append(subprocess.Popen([sys.executable, "-m", "hrstereo.cli", "-q", "batch",
+                                       str(lst), "--out", str(outs[-1]), "--threads", "1"]))
+    for p in procs:
+        p.wait()
+    seconds = [f["mean_pair_s"] for f in map(manifest_figures, outs)]
+    for o in outs:
+        shutil.rmtree(o)
+    return float(np.mean(seconds))
+
+
+def malloc_trim_cost(src, work, name, n=4):
+    """Mean pair seconds of a serial ``--threads 1`` run on ``n`` pairs without and with
+    MALLOC_TRIM_THRESHOLD_=65536, which Dask's nanny sets in its workers by default."""
+    from hrstereo.pipeline.files import find_pairs
+    lst = work / f"{name}_first.txt"
+    lst.write_text("".join(f"{s.left} {s.right} {s.calib}\n" for s in find_pairs(src)[:n]))
+    out = {}
+    for label, env in (("default", {}), ("MALLOC_TRIM_THRESHOLD_=65536",
+                                         {"MALLOC_TRIM_THRESHOLD_": "65536"})):
+        o = work / f"{name}_malloc"
+        run_batch(lst, o, "--threads", "1", env=env)
+        out[label] = manifest_figures(o)["mean_pair_s"]
+        shutil.rmtree(o)
+    return out
+
+
+def measure(name, n, size, workers, seed0, work, malloc_check=False):
     from hrstereo.cluster import usable_cores
     from hrstereo.pipeline.ppsr import pipeline_peak_bytes
     src = write_pairs(work / f"{name}_pairs", n, size, seed0)
@@ -162,6 +200,8 @@ def measure(name, n, size, workers, seed0, work):
         if label.startswith("--workers"):
             runs[label]["bytes"] = task_bytes(src, out)
         shutil.rmtree(out)
+    beside = side_by_side(src, work, name, workers)
+    malloc = malloc_trim_cost(src, work, name) if malloc_check else None
     shutil.rmtree(src)
     one = runs["serial, 1 thread"]
     many = runs[f"--workers {workers}"]
@@ -171,20 +211,29 @@ def measure(name, n, size, workers, seed0, work):
                                                                             * workers),
             "workers_vs_serial_all_cores": many["pairs_per_min"]
             / runs[f"serial, {cores} threads"]["pairs_per_min"],
-            "overhead_pct_of_pair": 100 * (many["gap_ms_median"] or 0) / 1e3
-            / many["mean_pair_s"],
+            "overhead_pct_of_pair": 100 * many["gap_ms_median"] / 1e3 / many["mean_pair_s"]
+            if many["gap_ms_median"] is not None else None,
+            "side_by_side_mean_pair_s": beside,
+            "contention_pct": 100 * (beside / one["mean_pair_s"] - 1),
+            "dask_per_pair_pct": 100 * (many["mean_pair_s"] / beside - 1),
+            "malloc_trim_mean_pair_s": malloc,
             "estimated_pair_mb": pipeline_peak_bytes(w, h, 40.0) / 2**20}
 
 
-def project(k4, workers):
-    """1800 4K pairs on 1, 8, 64 machines like this one, from the measured 4K figures."""
+def project(k4, small, workers):
+    """1800 4K pairs on 1, 8, 64 machines like this one, from the measured 4K figures (the
+    scheduler's gap from the 1028x752 run where each 4K worker had a single pair)."""
     many = k4["runs"][f"--workers {workers}"]
     per_pair_s = many["mean_pair_s"]  # one pair on one worker (one core)
-    gap_s = (many["gap_ms_median"] or 0) / 1e3
+    gap_ms = many["gap_ms_median"]
+    if gap_ms is None:
+        gap_ms = small["runs"][f"--workers {workers}"]["gap_ms_median"]
     startup_s = many["wall_s"] - many["first_start_to_last_end_s"]
-    per_machine = workers / (per_pair_s + gap_s)  # pairs per second
+    per_machine = workers / (per_pair_s + gap_ms / 1e3)  # pairs per second
     moved = many["bytes"]["input_bytes"] + many["bytes"]["output_bytes"]
-    out = {}
+    out = {"assumptions": {"pair_s_per_worker": per_pair_s, "gap_ms": gap_ms,
+                           "startup_s": startup_s, "workers_per_machine": workers,
+                           "bytes_per_pair": moved}}
     for m in (1, 8, 64):
         compute = CAMPAIGN / (per_machine * m)
         io_mb_s = per_machine * m * moved / 1e6  # what the shared file system must carry
@@ -203,7 +252,8 @@ def main():
     work = Path(tempfile.mkdtemp(prefix="hrstereo-cluster-bench-"))
     try:
         with training_paused():
-            small = measure("1028", args.pairs, (1028, 752), args.workers, 100, work)
+            small = measure("1028", args.pairs, (1028, 752), args.workers, 100, work,
+                            malloc_check=True)
             big = measure("4k", args.pairs_4k, (4112, 3008), args.workers, 200, work) \
                 if args.pairs_4k else None
     finally:
@@ -217,18 +267,31 @@ def main():
             print(f"{'x'.join(map(str, block['size'])):10s} {label:18s} {r['wall_s']:7.1f} "
                   f"{r['pairs_per_min']:9.2f} {steady} {r['mean_pair_s']:7.2f} {gap} "
                   f"{r['peak_rss_mb_largest_process']:9.0f}")
+        one = block["runs"]["serial, 1 thread"]
+        many = block["runs"][f"--workers {args.workers}"]
+        gap = "-" if block["overhead_pct_of_pair"] is None else \
+            f"{block['overhead_pct_of_pair']:.2f}%"
         print(f"  --workers {args.workers} vs serial 1 thread x {args.workers}: "
-              f"{block['workers_vs_serial_1_thread_x_cores']:.2f}x; vs serial on every core: "
-              f"{block['workers_vs_serial_all_cores']:.2f}x; scheduler gap "
-              f"{block['overhead_pct_of_pair']:.2f}% of a pair; estimated pair peak "
+              f"{block['workers_vs_serial_1_thread_x_cores']:.2f}x (steady "
+              f"{many['steady_pairs_per_min'] / (one['steady_pairs_per_min'] * args.workers):.2f}x);"
+              f" vs serial on every core: {block['workers_vs_serial_all_cores']:.2f}x; "
+              f"scheduler gap {gap} of a pair; estimated pair peak "
               f"{block['estimated_pair_mb']:.0f} MiB")
+        print(f"  {args.workers} serial commands side by side: {block['side_by_side_mean_pair_s']:.2f}"
+              f" s a pair ({block['contention_pct']:+.1f}% against one alone); a Dask worker's "
+              f"pair {block['dask_per_pair_pct']:+.1f}% against that")
+        if block["malloc_trim_mean_pair_s"]:
+            print("  serial --threads 1, s a pair: " + ", ".join(
+                f"{k} {v:.2f}" for k, v in block["malloc_trim_mean_pair_s"].items()))
         b = block["runs"][f"--workers {args.workers}"]["bytes"]
         print(f"  bytes per task: {b['input_bytes'] / 1e6:.1f} MB read, "
               f"{b['output_bytes'] / 1e6:.1f} MB written, through the scheduler "
               f"{b['task_pickle_bytes']} B task + {b['result_pickle_bytes']} B result")
-    projection = project(big, args.workers) if big else None
+    projection = project(big, small, args.workers) if big else None
     if projection:
         for m, p in projection.items():
+            if m == "assumptions":
+                continue
             print(f"  {CAMPAIGN} 4K pairs on {m:2d} machine(s) like this one: {p['hours']:.2f} h "
                   f"(shared file system {p['shared_fs_mb_per_s']:.0f} MB/s)")
     write_json(args.json, {"commit": commit(), "machine": machine(load), "small": small,

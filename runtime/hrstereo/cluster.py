@@ -23,7 +23,7 @@ from . import __version__
 from .errors import ConfigError
 from .io.atomic import ensure_writable_dir
 from .pipeline.files import (BatchSummary, PairBusy, clear_after_crash, done_with, plan_batch,
-                             record_outcome, run_pair, serial_worker)
+                             record_outcomes, run_pair, serial_worker)
 from .pipeline.manifest import Manifest
 from .pipeline.outputs import OutputSpec, params_digest
 from .pipeline.ppsr import pipeline_peak_bytes
@@ -36,6 +36,11 @@ RESOURCE = "MEMORY"
 #: A pair whose worker process dies this often while on it is failed, not tried again.
 CRASHES_ALLOWED = 2
 CONNECT_TIMEOUT_S = 5
+#: How often a batch that waits for an external cluster's first worker says so.
+WAIT_LOG_S = 30
+#: A worker process's own memory, with the pipeline built (imports, onnxruntime, the model):
+#: measured 476 MiB peak at 1028x752, of which the pair's arrays are 163 MiB.
+WORKER_BASELINE_BYTES = 320 * 2**20
 
 
 def import_distributed():
@@ -85,9 +90,12 @@ def process_on_worker(spec, folder, *, recipe, digest, ply, outputs):
     base = {"pair": spec.name, "worker": worker.address, "hrstereo": __version__}
     if done_with(folder, digest):
         # a retry: the first try wrote it all, then its worker died before the result was read
+        # (perhaps before it removed its lock)
+        with contextlib.suppress(PairBusy, OSError):
+            clear_after_crash(folder)
         return {**base, "status": "done", "seconds": 0.0, "error": None, "written_before": True}
     pipe, sha = _worker_pipeline(recipe, worker.state.nthreads)
-    return {**base, **run_pair(pipe, spec, folder, ply=ply, outputs=outputs),
+    return {**base, **run_pair(pipe, spec, folder, ply=ply, outputs=outputs, log=False),
             "model_sha256": sha}
 
 
@@ -111,32 +119,50 @@ def _gib(n):
     return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.1f} MiB"
 
 
+def _usable_fraction():
+    """The share of a worker's memory limit that its pairs may fill: Dask pauses a worker
+    at ``distributed.worker.memory.pause`` (and kills it at ``terminate``)."""
+    import dask
+    for key in ("pause", "terminate"):
+        f = dask.config.get(f"distributed.worker.memory.{key}")
+        if f:
+            return float(f)
+    return 1.0
+
+
 @contextlib.contextmanager
 def local_client(distributed, workers, need):
     """A LocalCluster of ``workers`` processes with one task thread each and an equal share of
-    this machine's memory, declared as the ``MEMORY`` resource; and its client."""
+    this machine's memory; what of it pairs may use (below Dask's pause threshold, less the
+    process itself) is declared as the ``MEMORY`` resource. Yields its client."""
     import dask
     import psutil  # a dependency of distributed
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     total = psutil.virtual_memory().total
     memory = total // workers
-    if need is not None and need > memory:
-        raise ConfigError(f"a pair needs about {_gib(need)} and {workers} workers get "
-                          f"{_gib(memory)} each of this machine's {_gib(total)}: use --workers "
-                          f"{max(1, total // need)} or fewer")
+    usable = int(memory * _usable_fraction()) - WORKER_BASELINE_BYTES
+    if need is not None and need > usable:
+        fit = max(1, int(total * _usable_fraction() // (need + WORKER_BASELINE_BYTES)))
+        raise ConfigError(f"a pair needs about {_gib(need)} (and a worker process "
+                          f"{_gib(WORKER_BASELINE_BYTES)} more) but {workers} workers get "
+                          f"{_gib(memory)} each of this machine's {_gib(total)}: use "
+                          f"--workers {fit} or fewer")
     if workers > usable_cores():
         _log.warning("%d workers on %d cores: they share cores, no faster than %d", workers,
                      usable_cores(), usable_cores())
     # Dask starts its workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
     # adaptive mmap threshold: every large array is then mapped and faulted in afresh, and a
-    # 1028x752 pair takes 15% longer (bench/cluster.py). The rest of its environment stays.
+    # 1028x752 pair takes 15% longer (docs/benchmarks.md). The rest of its environment stays.
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
+    # Its statistical profiler samples every thread's stack every 10 ms for the dashboard,
+    # which --workers does not start.
     with dask.config.set({"distributed.scheduler.allowed-failures": CRASHES_ALLOWED - 1,
-                          "distributed.nanny.pre-spawn-environ": environ}):
+                          "distributed.nanny.pre-spawn-environ": environ,
+                          "distributed.worker.profile.enabled": False}):
         with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      memory_limit=memory, resources={RESOURCE: memory},
+                                      memory_limit=memory, resources={RESOURCE: usable},
                                       dashboard_address=None) as cluster:
             with distributed.Client(cluster) as client:
                 yield client
@@ -144,7 +170,8 @@ def local_client(distributed, workers, need):
 
 @contextlib.contextmanager
 def remote_client(distributed, scheduler):
-    """A client of the scheduler at ``scheduler`` (an address or a scheduler file)."""
+    """A client of the scheduler at ``scheduler`` (an address or a scheduler file), once at
+    least one worker has joined it."""
     try:
         if Path(scheduler).is_file():
             client = distributed.Client(scheduler_file=scheduler, timeout=CONNECT_TIMEOUT_S)
@@ -154,21 +181,41 @@ def remote_client(distributed, scheduler):
         raise ConfigError(f"cannot reach the Dask scheduler at {scheduler} within "
                           f"{CONNECT_TIMEOUT_S} s: {e}") from None
     with client:
+        while True:  # a batch job's workers may still be starting
+            try:
+                client.wait_for_workers(1, timeout=WAIT_LOG_S)
+                break
+            except (TimeoutError, distributed.TimeoutError):
+                _log.warning("no worker has joined the scheduler at %s yet; waiting",
+                             scheduler)
         yield client
+
+
+def _workers(client):
+    """The scheduler's record of every worker; None once the scheduler is lost."""
+    try:
+        try:
+            info = client.scheduler_info(n_workers=-1)  # some versions list 5 by default
+        except TypeError:
+            info = client.scheduler_info()
+    except (OSError, TimeoutError, RuntimeError):
+        return None
+    if client.status != "running":
+        return None
+    return info.get("workers", {})
 
 
 def _restrictions(client, need):
     """The resources each task asks for: ``MEMORY`` where the workers declare it."""
-    workers = client.scheduler_info()["workers"].values()
+    workers = (_workers(client) or {}).values()
     offered = [w.get("resources", {}).get(RESOURCE) for w in workers]
     offered = [m for m in offered if m is not None]
     if need is None:
         return None
     if not offered:
-        if workers:
-            _log.warning("the cluster's workers declare no %s resource, so each of their "
-                         "threads takes a pair whatever its memory (a pair needs about %s): "
-                         "start them with --resources %s=BYTES", RESOURCE, _gib(need), RESOURCE)
+        _log.warning("the cluster's workers declare no %s resource, so each of their threads "
+                     "takes a pair whatever its memory (a pair needs about %s): start them "
+                     "with --resources %s=BYTES", RESOURCE, _gib(need), RESOURCE)
         return None
     if max(offered) < need:
         raise ConfigError(f"a pair needs about {_gib(need)} and the largest worker offers "
@@ -177,28 +224,31 @@ def _restrictions(client, need):
 
 
 def _outcome(distributed, future, spec, folder):
-    """A finished task's outcome dict; None if it never ran to an end (cancelled)."""
+    """A finished task's outcome dict; None if it never ran to an end (cancelled: the
+    scheduler was lost)."""
     if future.status == "finished":
         return future.result()
     if future.status != "error":
         return None
     exc = future.exception()
+    worker = None
     if isinstance(exc, distributed.KilledWorker):
-        text = (f"its worker process died {CRASHES_ALLOWED} times while on it (killed, out of "
-                "memory or crashed); not tried again")
+        deaths = getattr(exc, "allowed_failures", CRASHES_ALLOWED - 1) + 1
+        worker = getattr(getattr(exc, "last_worker", None), "address", None)
+        text = (f"its worker process died {deaths} times while on it (killed, out of memory "
+                "or crashed); not tried again")
         with contextlib.suppress(PairBusy, OSError):  # what the dead writer left
             clear_after_crash(folder)
     else:
         text = f"{type(exc).__name__}: {exc}"
-    _log.error("pair %s failed: %s", spec.name, text)
-    return {"pair": spec.name, "status": "failed", "error": text}
+    return {"pair": spec.name, "status": "failed", "error": text, "worker": worker}
 
 
-def _capacity(client, need):
-    """How many pairs the cluster's workers can run at once: each worker's threads, fewer where
-    its MEMORY resource holds fewer pairs."""
+def _capacity(workers, need):
+    """How many pairs ``workers`` can run at once: each worker's threads, fewer where its
+    MEMORY resource holds fewer pairs."""
     slots = 0
-    for w in client.scheduler_info()["workers"].values():
+    for w in workers.values():
         memory = w.get("resources", {}).get(RESOURCE)
         fits = w["nthreads"] if memory is None or not need else int(memory // need)
         slots += min(w["nthreads"], fits)
@@ -209,13 +259,21 @@ def _run_windowed(distributed, client, todo, need, summary, manifest, sha, redon
                   out, recipe, digest, ply, outputs):
     """Submit the pairs so that no more are in flight than the workers run at once, and count
     each as it ends. A worker that dies costs a retry to every task the scheduler had sent it,
-    running or waiting; with none waiting, a crash costs only the pair it was on."""
+    running or waiting; with none waiting, a crash costs only the pair it was on. If the
+    scheduler is lost, what was not done is counted as not run."""
     restrictions = _restrictions(client, need)
     pending = iter(todo)
     in_flight = {}
     ended = distributed.as_completed()
+    lost = False
 
-    def submit(n):
+    def submit():
+        nonlocal lost
+        workers = _workers(client)
+        if workers is None:
+            lost = True
+            return
+        n = _capacity(workers, need) - len(in_flight)
         for spec in itertools.islice(pending, max(n, 0 if in_flight else 1)):
             future = client.submit(process_on_worker, spec, out / spec.name,
                                    key=f"hrstereo-pair-{digest[:12]}-{spec.name}",
@@ -224,19 +282,28 @@ def _run_windowed(distributed, client, todo, need, summary, manifest, sha, redon
             in_flight[future.key] = spec
             ended.add(future)
 
-    submit(_capacity(client, need))
+    submit()
     for future in ended:
         spec = in_flight.pop(future.key)
         outcome = _outcome(distributed, future, spec, out / spec.name)
         future.release()  # its small result is read: the worker need not keep it
         if outcome is None:
+            lost = True
             summary.not_run.append(spec.name)
-        else:
-            record_outcome(summary, manifest, outcome, sha, redone)
-            if bar is not None:
-                bar.update(1)
-        submit(_capacity(client, need) - len(in_flight))
-    summary.not_run.extend(s.name for s in pending)  # the cluster went before they were sent
+            continue
+        if outcome["status"] == "failed":
+            _log.error("pair %s failed: %s", spec.name, outcome["error"])
+        elif outcome["status"] == "busy":
+            _log.warning("pair %s skipped: %s", spec.name, outcome["error"])
+        record_outcomes(summary, manifest, [outcome], sha, redone)
+        if bar is not None:
+            bar.update(1)
+        if not lost:
+            submit()
+    summary.not_run.extend(s.name for s in pending)  # never sent: the scheduler went first
+    if summary.not_run:
+        _log.error("lost the Dask scheduler: %d pairs not run; run the same command again to "
+                   "resume", len(summary.not_run))
 
 
 def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, ply=False,
@@ -271,9 +338,8 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
     sha = params["model"]["sha256"]
     bar = progress(len(pairs)) if progress else None
     try:
-        for spec in skipped:
-            record_outcome(summary, manifest, {"pair": spec.name, "status": "skipped",
-                                               "worker": serial_worker()}, sha)
+        record_outcomes(summary, manifest, [{"pair": s.name, "status": "skipped",
+                                             "worker": serial_worker()} for s in skipped], sha)
         if bar is not None and skipped:
             bar.update(len(skipped))
         if not todo:

@@ -52,10 +52,12 @@ def _default_threads():
 
 def set_num_threads(n: int) -> None:
     """Set how many threads the kernels use (SGBMP's, the pipeline's filters and the confidence;
-    default: OMP_NUM_THREADS or all usable cores)."""
+    default: OMP_NUM_THREADS or all usable cores), and OpenCV's, which the matcher and the
+    pipeline call too: a budget of cores holds for all of them."""
     check_int("n", n, 1, 1024)
     _sgbmp.set_num_threads(int(n))
     _filters.set_num_threads(int(n))
+    cv2.setNumThreads(int(n))
 
 
 def get_num_threads() -> int:

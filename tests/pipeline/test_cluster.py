@@ -255,23 +255,21 @@ def test_the_plain_batch_never_imports_dask(tmp_path, pairs):
     assert r.stdout.split() == ["1", "[]"], r.stderr
 
 
-def test_the_manifest_reads_after_a_cut_mid_line(tmp_path):
+def test_the_manifest_reads_after_a_cut_mid_line(tmp_path, caplog):
     from hrstereo.pipeline.manifest import Manifest
     m = Manifest(tmp_path)
     m.append("a", "done", seconds=1.23456, worker="w", model_sha256="s", version="v")
     m.append("b", "failed", error="cannot read image")
-    m.append("a", "skipped")
     with open(m.path, "a") as f:
         f.write('{"pair": "c", "sta')  # the power went mid-line
+    assert [r["pair"] for r in read_manifest(m.path)] == ["a", "b"]
+    m.append("a", "skipped")  # the next run: its line starts a line of its own
     records = read_manifest(m.path)
     assert [r["pair"] for r in records] == ["a", "b", "a"] and records[0]["seconds"] == 1.235
+    assert "manifest.jsonl:3: not a JSON line" in caplog.text
     assert {n: r["status"] for n, r in latest(records).items()} == {"a": "skipped", "b": "failed"}
     with pytest.raises(ValueError, match="status must be one of"):
         m.append("d", "ok")
-    text = m.path.read_text()
-    m.path.write_text(text.replace("\n", "\n{torn\n", 1))  # damage before the end: an error
-    with pytest.raises(ValueError, match=r"manifest.jsonl:2: not a JSON line"):
-        read_manifest(m.path)
 
 
 def test_a_killed_writers_temporary_files_go_with_the_next_run(tmp_path, pairs):
@@ -279,8 +277,107 @@ def test_a_killed_writers_temporary_files_go_with_the_next_run(tmp_path, pairs):
     from hrstereo.pipeline.files import find_pairs, run_batch
     folder = tmp_path / "p0"
     folder.mkdir()
-    for debris in (".disparity.pfm.k2j4x.tmp", ".write-test-8f3a", LOCK):
+    for debris in (".disparity.pfm.k2j4x.tmp", ".result.json.0a9z.tmp", LOCK):
         (folder / debris).write_bytes(b"half")
     spec = [p for p in find_pairs(pairs) if p.name == "p0"]
     assert run_batch(Pipeline(guide="coarse"), spec, tmp_path).done == ["p0"]
     assert _debris(tmp_path) == [] and (folder / "result.json").is_file()
+
+
+def test_losing_the_scheduler_counts_the_rest_as_not_run(tmp_path, slow_pairs):
+    # a real scheduler and worker in processes of their own; the scheduler is SIGKILLed
+    file = tmp_path / "scheduler.json"
+    dask_cli = [sys.executable, "-m", "distributed.cli"]
+    sched = subprocess.Popen([*dask_cli[:2], "distributed.cli.dask_scheduler", "--host",
+                              "127.0.0.1", "--port", "0", "--dashboard-address", ":0",
+                              "--no-dashboard", "--scheduler-file", str(file)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        end = time.monotonic() + 60
+        while not file.is_file():
+            assert time.monotonic() < end and sched.poll() is None
+            time.sleep(0.05)
+        worker = subprocess.Popen([*dask_cli[:2], "distributed.cli.dask_worker",
+                                   "--scheduler-file", str(file), "--nthreads", "1",
+                                   "--resources", "MEMORY=4e9", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        out = tmp_path / "out"
+        proc = _cli(_batch(slow_pairs, out, "--scheduler", str(file)))
+        end = time.monotonic() + 120
+        while not (out / MANIFEST).is_file() or not (out / MANIFEST).read_text():
+            assert time.monotonic() < end and proc.poll() is None, proc.communicate()
+            time.sleep(0.01)
+        sched.kill()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        for p in (sched, worker):
+            if p is not None:
+                p.kill()
+                p.wait()
+    # the command ends on its own summary (Dask's client logs its reconnect attempts first)
+    assert proc.returncode == 1, err
+    assert "ERROR   hrstereo.cli: 6 pairs:" in err, err  # the summary: main returned
+    assert "not run (the cluster was lost: run again to resume)" in err
+    ended = len(_manifest(out))
+    assert f"lost the Dask scheduler: {6 - ended} pairs not run" in err
+    assert 1 <= ended < 6
+
+
+def test_each_worker_builds_its_pipeline_once_and_honours_memory(tmp_path, slow_pairs):
+    # one worker of 2 threads whose MEMORY holds one pair: the pairs run one at a time, on
+    # one pipeline built once
+    from hrstereo.cluster import WORKER_BASELINE_BYTES  # noqa: F401 (the figure is public)
+    from hrstereo.pipeline.ppsr import pipeline_peak_bytes
+    need = pipeline_peak_bytes(640, 480, 40.0)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                                  resources={"MEMORY": 1.5 * need},
+                                  dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            client.run(_count_pipeline_builds)
+            assert main(_batch(slow_pairs, tmp_path, "--scheduler",
+                               cluster.scheduler_address)) == 1
+            (built,) = client.run(lambda: __import__("hrstereo.pipeline").pipeline.BUILT).values()
+    assert built == 1
+    spans = sorted((_when(r["started_utc"]), _when(r["started_utc"]) + r["seconds"])
+                   for r in _manifest(tmp_path) if r["status"] == "done")
+    assert len(spans) == 5
+    assert all(b[0] >= a[1] - 0.01 for a, b in zip(spans, spans[1:]))  # never two at once
+
+
+def _count_pipeline_builds():
+    import hrstereo.pipeline as hp
+    real = hp.Pipeline.__init__
+    hp.BUILT = 0
+
+    def init(self, *a, **k):
+        hp.BUILT += 1
+        real(self, *a, **k)
+    hp.Pipeline.__init__ = init
+
+
+def _when(text):
+    import datetime
+    return datetime.datetime.fromisoformat(text).timestamp()
+
+
+def test_more_workers_than_memory_holds_is_one_clear_error(tmp_path, pairs, capsys):
+    rc = main(_batch(pairs, tmp_path, "--workers", "100000"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "workers get" in err[0] and "use --workers" in err[0] and "or fewer" in err[0]
+
+
+def test_two_pairs_for_one_output_folder_is_one_clear_error(tmp_path, pairs, capsys):
+    import shutil
+    src = tmp_path / "lr"
+    (src / "left").mkdir(parents=True)
+    (src / "right").mkdir()
+    for ext in (".png", ".tiff"):
+        img = cv2.imread(str(pairs / "p0" / "im0.png"))
+        for side in ("left", "right"):
+            cv2.imwrite(str(src / side / f"a{ext}"), img)
+    rc = main(_batch(src, tmp_path / "out"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "would hold two pairs each, e.g. 'a'" in err[0]
+    assert not (tmp_path / "out" / "a").exists()

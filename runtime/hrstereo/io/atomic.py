@@ -48,7 +48,6 @@ def _umask():
 
 
 _TMP_SUFFIX = ".tmp"
-_WRITE_TEST = ".write-test-"
 
 
 @contextlib.contextmanager
@@ -117,21 +116,21 @@ def ensure_writable_dir(path):
     """
     try:
         os.makedirs(path, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=_WRITE_TEST):
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-"):
             pass
     except OSError as e:
         raise OSError(e.errno, f"cannot write in {os.fspath(path)}: {e.strerror or e}") from None
 
 
 def remove_stale_temporaries(folder):
-    """Remove what a killed writer left in ``folder``: :func:`atomic_write`'s temporary files and
-    :func:`ensure_writable_dir`'s test files (a SIGKILL skips their clean-up). Only for a folder
-    whose writers are excluded meanwhile (its lock held): a live writer's file would go too.
-    Returns the number removed."""
+    """Remove what a killed writer left in ``folder``: :func:`atomic_write`'s temporary files
+    (a SIGKILL skips their clean-up). Only for a folder whose writers are excluded meanwhile
+    (its lock held): a live writer's file would go too. :func:`ensure_writable_dir`'s test
+    files stay: a writer makes them before it takes the lock. Returns the number removed."""
     removed = 0
     for entry in os.scandir(folder):
         name = entry.name
-        if name.startswith(".") and (name.endswith(_TMP_SUFFIX) or name.startswith(_WRITE_TEST)):
+        if name.startswith(".") and name.endswith(_TMP_SUFFIX):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(entry.path)
                 removed += 1

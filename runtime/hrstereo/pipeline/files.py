@@ -45,9 +45,11 @@ class PairSpec:
 
     def resolved(self):
         """The pair with absolute paths, as its ``result.json`` records them (a cluster's
-        workers do not share the client's working folder)."""
-        return PairSpec(self.name, Path(self.left).resolve(), Path(self.right).resolve(),
-                        Path(self.calib).resolve() if self.calib is not None else None)
+        workers do not share the client's working folder); links are kept, not followed, so
+        a backlog pair still names its backlog link."""
+        absolute = lambda p: Path(os.path.abspath(p)) if p is not None else None  # noqa: E731
+        return PairSpec(self.name, absolute(self.left), absolute(self.right),
+                        absolute(self.calib))
 
 
 def _named_by_file(pairs):
@@ -176,7 +178,9 @@ def clear_after_crash(folder):
             shutil.rmtree(folder, ignore_errors=True)
             return True
         remove_stale_temporaries(folder)
-    (folder / LOCK).unlink(missing_ok=True)
+        # while still held, as process_pair does: a lock file unlinked after the release
+        # could be one that a newcomer has just locked
+        (folder / LOCK).unlink(missing_ok=True)
     return False
 
 
@@ -262,6 +266,11 @@ def done_with(folder, digest):
 def plan_batch(pairs, out, digest, resume=True):
     """Split ``pairs`` into (to process, already done with ``digest``, done before with other
     parameters), with absolute paths; without ``resume`` every pair is to process."""
+    seen = collections.Counter(p.name for p in pairs)
+    shared = sorted(n for n, k in seen.items() if k > 1)
+    if shared:  # left/a.png and left/a.jpg: one output folder for two pairs
+        raise ConfigError(f"{len(shared)} output folder(s) would hold two pairs each, e.g. "
+                          f"{shared[0]!r}: give the pairs distinct file names")
     todo, skipped, redone = [], [], []
     for spec in (p.resolved() for p in pairs):
         folder = Path(out) / spec.name
@@ -274,23 +283,26 @@ def plan_batch(pairs, out, digest, resume=True):
     return todo, skipped, redone
 
 
-def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
+def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec(), log=True):
     """:func:`process_pair`, whatever it raises: the outcome as a small dict, ``status`` one of
     done, failed, busy (another process writes the folder), with ``started_utc``, ``seconds``
-    and ``error``."""
+    and ``error``. ``log``: log a failed or busy pair here (a Dask worker leaves that to the
+    client, whose log the user reads)."""
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
     t0 = time.perf_counter()
     status, text = "done", None
     try:
         process_pair(pipeline, spec, folder, ply=ply, outputs=outputs)
     except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
-        _log.warning("pair %s skipped: %s", spec.name, e)
-        status = "busy"
+        status, text = "busy", str(e)
+        if log:
+            _log.warning("pair %s skipped: %s", spec.name, e)
     except Exception as e:  # a bad pair never stops a batch, whatever it raises
         known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
         text = str(e) if known else f"{type(e).__name__}: {e}"
-        _log.error("pair %s failed: %s", spec.name, text,
-                   exc_info=not known and _log.isEnabledFor(logging.DEBUG))
+        if log:
+            _log.error("pair %s failed: %s", spec.name, text,
+                       exc_info=not known and _log.isEnabledFor(logging.DEBUG))
         status = "failed"
     return {"pair": spec.name, "status": status, "seconds": time.perf_counter() - t0,
             "error": text, "started_utc": started}
@@ -300,17 +312,29 @@ def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec()):
 _OUTCOME_KEYS = ("pair", "status", "seconds", "worker", "model_sha256", "hrstereo", "error")
 
 
-def record_outcome(summary, manifest, outcome, model_sha256, redone=()):
-    """Count an outcome in ``summary`` and append its line to ``manifest``."""
-    summary.add(outcome)
+def manifest_record(outcome, model_sha256, redone=()):
+    """The manifest line (:meth:`Manifest.record`) of a :func:`run_pair` outcome; what the
+    outcome does not say (the model, the version) comes from this process."""
     extra = {k: v for k, v in outcome.items() if k not in _OUTCOME_KEYS}
     if outcome["pair"] in redone and outcome["status"] == "done":
         extra["redone"] = True
-    manifest.append(outcome["pair"], outcome["status"], seconds=outcome.get("seconds"),
-                    worker=outcome.get("worker"),
-                    model_sha256=outcome.get("model_sha256", model_sha256),
-                    version=outcome.get("hrstereo", __version__), error=outcome.get("error"),
-                    **extra)
+    return Manifest.record(outcome["pair"], outcome["status"], seconds=outcome.get("seconds"),
+                           worker=outcome.get("worker"),
+                           model_sha256=outcome.get("model_sha256", model_sha256),
+                           version=outcome.get("hrstereo", __version__),
+                           error=outcome.get("error"), **extra)
+
+
+def record_outcomes(summary, manifest, outcomes, model_sha256, redone=()):
+    """Count outcomes in ``summary`` and append their lines to ``manifest`` in one write. A
+    manifest that cannot be written (a full disk) is logged: the pairs' own files say what
+    was done, and the batch goes on."""
+    for o in outcomes:
+        summary.add(o)
+    try:
+        manifest.extend([manifest_record(o, model_sha256, redone) for o in outcomes])
+    except OSError as e:
+        _log.error("cannot append to %s: %s", manifest.path, e)
 
 
 def serial_worker():
@@ -346,13 +370,13 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
     bar = progress(len(pairs)) if progress else None
     worker = serial_worker()
     try:
-        for spec in skipped:
-            record_outcome(summary, manifest, {"pair": spec.name, "status": "skipped"}, sha)
+        record_outcomes(summary, manifest, [{"pair": s.name, "status": "skipped",
+                                             "worker": worker} for s in skipped], sha)
         if bar is not None and skipped:
             bar.update(len(skipped))
         for spec in todo:
             outcome = run_pair(pipeline, spec, out / spec.name, ply=ply, outputs=outputs)
-            record_outcome(summary, manifest, {**outcome, "worker": worker}, sha, redone)
+            record_outcomes(summary, manifest, [{**outcome, "worker": worker}], sha, redone)
             if bar is not None:
                 bar.update(1)
     finally:

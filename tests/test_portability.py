@@ -1,0 +1,77 @@
+"""The kernels build for a Jetson unchanged: no x86 intrinsics, and the generated C compiles
+for aarch64 (Orin's Cortex-A78AE) with its loops vectorised for NEON.
+
+The cross compiler is Debian's gcc-aarch64-linux-gnu; where it is absent the build check skips.
+"""
+import re
+import shutil
+import subprocess
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_EXT = Path(__file__).resolve().parent.parent / "cython_ext"
+_CROSS = "aarch64-linux-gnu-gcc"
+#: what Orin's cores are, as the appliance's own build would say with -mcpu=native
+_ORIN = "-mcpu=cortex-a78ae"
+
+
+def test_the_kernels_use_no_x86_intrinsics():
+    sources = [*_EXT.glob("*.pyx"), *_EXT.glob("*.h")]
+    assert sources
+    pattern = re.compile(r"[a-z]*intrin\.h|\b_mm\d*_|__m(128|256|512)|arm_neon\.h")
+    offenders = [f"{p.name}: {m.group(0)}" for p in sources for m in pattern.finditer(p.read_text())]
+    assert offenders == []
+
+
+@pytest.fixture(scope="module")
+def cross():
+    if shutil.which(_CROSS) is None:
+        pytest.skip(f"{_CROSS} not installed (apt-get install gcc-aarch64-linux-gnu)")
+    return _CROSS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["_sgbmp", "_filters", "_confidence"])
+def test_each_kernel_compiles_for_aarch64(cross, name, tmp_path):
+    src = _EXT / f"{name}.c"
+    if not src.is_file():
+        pytest.skip(f"{src} not generated yet (the build makes it)")
+    r = subprocess.run([cross, "-O3", _ORIN, "-fopenmp", "-fno-math-errno", "-fno-trapping-math",
+                        "-fPIC", "-c", str(src), "-I", sysconfig.get_paths()["include"],
+                        "-I", np.get_include(), "-I", str(_EXT), "-w",
+                        "-o", str(tmp_path / f"{name}.o")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    head = (tmp_path / f"{name}.o").read_bytes()[:20]
+    assert head[:4] == b"\x7fELF" and int.from_bytes(head[18:20], "little") == 183  # EM_AARCH64
+
+
+def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
+    # every loop function of the header, instantiated, with gcc's own report
+    probe = tmp_path / "probe.c"
+    probe.write_text('#include "_sgbmp_loops.h"\n'
+                     "int step(const uint16_t *C, const int32_t *Lq, int32_t *tmp, int32_t *Lp,"
+                     " int n) { return hs_path_step(C, 0, n, Lq, 0, n, 0, 90, 700, tmp, Lp); }\n"
+                     "void bt(uint16_t *o, const uint8_t *v, const uint8_t *v0,"
+                     " const uint8_t *v1, int n) { hs_bt_add(o, v, v0, v1, 9, 8, 10, 0, n); }\n"
+                     "void sat(uint16_t *S, const int32_t *a, const int32_t *b, const int32_t *c,"
+                     " int n) { hs_add_sat3(S, a, b, c, n); }\n")
+    r = subprocess.run([cross, "-O3", _ORIN, "-fopt-info-vec-optimized", "-c", str(probe),
+                        "-I", str(_EXT), "-o", str(tmp_path / "probe.o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    vectorised = {int(m.group(1)) for m in
+                  re.finditer(r"_sgbmp_loops\.h:(\d+):\d+: optimized: loop vectorized", r.stderr)}
+    lines = (_EXT / "_sgbmp_loops.h").read_text().splitlines()
+
+    def line_of(text, after):
+        start = next(i for i, l in enumerate(lines) if after in l)
+        return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
+    # the path recursion's lanes, the Birchfield-Tomasi costs and the saturating sum into S
+    wanted = {"path step": line_of("HS_LANES(j) {", "const int delta = minq + P2;"),
+              "pixel cost": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_bt_add("),
+              "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3(")}
+    missing = [k for k, line in wanted.items() if line not in vectorised]
+    assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])
