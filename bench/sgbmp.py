@@ -138,6 +138,7 @@ def phase_work(n, cn, E, E_V, E_E, paths):
         "dilation": (32 * n, 56 * n),
         "offsets and buffers": (32 * n + 2 * E, 3 * n),
         "block cost": (2 * n * k + 2 * E, 9 * k * E_E + 7 * E_V + 10 * E),
+        "aggregation": (18 * E, (paths * step + 10) * E),
         "aggregation: horizontal": (6 * E, 2 * step * E + 2 * E),
         "aggregation: from_above": (6 * E, vert * step * E + 4 * E),
         "aggregation: from_below": (6 * E, vert * step * E + 4 * E),
@@ -206,9 +207,9 @@ def run_profile(threads_list, cache, json_path):
         print(head)
         print("-" * len(head))
         for name, p in run["phases"].items():
-            share = 100 * p["seconds"] / run["total_s"] if ": " not in name else float("nan")
+            share = f"{100 * p['seconds'] / run['total_s']:6.1f}" if ": " not in name else " " * 6
             xb = f"{p['x_bound']:9.2f}" if p["x_bound"] else f"{'-':>9}"
-            print(f"{name:<26}{p['seconds']:8.3f}{share:6.1f}{p['bytes'] / 1e9:8.2f}"
+            print(f"{name:<26}{p['seconds']:8.3f}{share}{p['bytes'] / 1e9:8.2f}"
                   f"{p['ops'] / 1e9:8.2f}{p['bound_s']:9.3f}{xb}  {p['limit']}")
     if len(result["runs"]) > 1:
         base = result["runs"][0]
