@@ -406,7 +406,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, xr, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
-    cdef double yp, sp, ratio, e, minS, sm, sc, spv, denom
+    cdef double yp, sp, ratio, e, e2, minS, sm, sc, spv, denom
     cdef float minF
     cdef float *Sw
     cdef float *d2cost
@@ -432,21 +432,30 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 sp = prior_sigma[y, x]
                 if use_prior and yp == yp and sp == sp and sp > 0:
                     # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y.
+                    # The two sides' chains of products are independent: walked together,
+                    # each hides the other's multiplication latency (same products, same order).
                     ratio = exp(-lambda_d / sp)
-                    d = <int>ceil(yp)
-                    if d < lo_p:
-                        d = lo_p
-                    e = exp(-lambda_d * (d - yp) / sp)
-                    for i in range(d - lo_p, n):
+                    d = _imax(<int>ceil(yp), lo_p)
+                    i = d - lo_p
+                    e = exp(-lambda_d * (d - yp) / sp) if i < n else 0.0
+                    d1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1)
+                    x1 = d1 - lo_p
+                    e2 = exp(-lambda_d * (yp - d1) / sp) if x1 >= 0 else 0.0
+                    while i < n and x1 >= 0:
                         Sw[i] = <float>(Sp[i] * (1.0 - lambda_s * e))
                         e = e * ratio
-                    d = <int>ceil(yp) - 1
-                    if d > lo_p + n - 1:
-                        d = lo_p + n - 1
-                    e = exp(-lambda_d * (yp - d) / sp)
-                    for i in range(d - lo_p, -1, -1):
+                        i = i + 1
+                        Sw[x1] = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        e2 = e2 * ratio
+                        x1 = x1 - 1
+                    while i < n:
                         Sw[i] = <float>(Sp[i] * (1.0 - lambda_s * e))
                         e = e * ratio
+                        i = i + 1
+                    while x1 >= 0:
+                        Sw[x1] = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        e2 = e2 * ratio
+                        x1 = x1 - 1
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]
