@@ -43,6 +43,7 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+    void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
     void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
     void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)
 
@@ -568,10 +569,7 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
                 colA[x] = INF
                 colB[x] = -INF
             for k in range(_imax(0, r - ry), _imin(H, r + ry + 1)):
-                for x in range(W):
-                    if hi[k, x] > lo[k, x]:
-                        colA[x] = _imin(colA[x], lo[k, x])
-                        colB[x] = _imax(colB[x], hi[k, x])
+                hs_hull_row(&lo[k, 0], &hi[k, 0], colA, colB, W)
             tot = 0
             for x in range(W):
                 a = INF

@@ -196,6 +196,17 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
     return best;
 }
 
+/* a = min(a, lo), b = max(b, hi) over the non-empty ranges [lo, hi) of a row: one row of
+   the window's hull in dilate_ranges, branch-free so it vectorises. */
+static inline void hs_hull_row(const int32_t *restrict lo, const int32_t *restrict hi,
+                               int32_t *restrict a, int32_t *restrict b, int n) {
+    for (int i = 0; i < n; i++) {
+        int ok = hi[i] > lo[i];
+        a[i] = hs_min(a[i], ok ? lo[i] : HS_INF);
+        b[i] = hs_max(b[i], ok ? hi[i] : -HS_INF);
+    }
+}
+
 /* The machine's integer rate, for bench/sgbmp.py --profile: o = min(o + a, b) + c, three
    operations per element, over n elements that stay in cache. */
 static inline void hs_rate_i32(int32_t *restrict o, const int32_t *restrict a,
