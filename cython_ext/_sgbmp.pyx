@@ -711,3 +711,35 @@ def integer_rate(int bits=32, int n=4096, int reps=20000):
         t = _now() - t0
     free(buf)
     return 3.0 * n * reps / t
+
+
+def prefilter(const uint8_t[:, ::1] img, int cn, int ftzero, uint8_t[:, :, ::1] feat):
+    """OpenCV SGBM's pre-filter into ``feat`` (H, 2 cn, W): channels [0, cn) the 3x3 Sobel
+    x-derivative (rows replicated at the borders) clipped to [-ftzero, ftzero] and shifted by
+    ftzero, channels [cn, 2 cn) the intensity; the first and last columns hold ftzero in
+    every channel. ``img`` is (H, W * cn), channels interleaved. Rows run in parallel."""
+    cdef int H = feat.shape[0], W = feat.shape[2]
+    cdef int y, x, c, k, dx
+    cdef const uint8_t *r0
+    cdef const uint8_t *r1
+    cdef const uint8_t *r2
+    cdef uint8_t *o
+    cdef uint8_t *v
+    with nogil:
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            r0 = &img[_imax(y - 1, 0), 0]
+            r1 = &img[y, 0]
+            r2 = &img[_imin(y + 1, H - 1), 0]
+            for c in range(cn):
+                o = &feat[y, c, 0]
+                v = &feat[y, cn + c, 0]
+                for x in range(1, W - 1):
+                    k = x * cn + c
+                    dx = (r0[k + cn] - r0[k - cn]) + 2 * (r1[k + cn] - r1[k - cn]) \
+                        + (r2[k + cn] - r2[k - cn])
+                    o[x] = <uint8_t>(_clamp(dx, -ftzero, ftzero) + ftzero)
+                for x in range(W):
+                    v[x] = r1[x * cn + c]
+            for k in range(2 * cn):
+                feat[y, k, 0] = <uint8_t>ftzero
+                feat[y, k, W - 1] = <uint8_t>ftzero

@@ -5,6 +5,7 @@ exactly where neighbouring pixels search different ranges (issue point 2).
 """
 import os
 
+import cv2
 import numpy as np
 import pytest
 
@@ -194,3 +195,24 @@ def test_dilate_ranges_is_the_window_hull():
                 assert (lo_d[y, x], hi_d[y, x]) == (lo[win][keep].min(), hi[win][keep].max())
             else:
                 assert (lo_d[y, x], hi_d[y, x]) == (0, 0)
+
+
+def _opencv_prefilter(img, cap):
+    # the pre-filter as OpenCV's own Sobel computes it, channel by channel
+    ftzero = max(cap, 15) | 1
+    chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    feat = np.empty((img.shape[0], 2 * len(chans), img.shape[1]), np.uint8)
+    for c, ch in enumerate(chans):
+        d = cv2.Sobel(ch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        feat[:, c, :] = np.clip(d, -ftzero, ftzero) + ftzero
+        feat[:, len(chans) + c, :] = ch
+    feat[:, :, [0, -1]] = ftzero
+    return feat
+
+
+@pytest.mark.parametrize("shape", [(37, 53, 3), (37, 53), (2, 9, 3), (5, 2)])
+@pytest.mark.parametrize("cap", [31, 4, 63])
+def test_the_prefilter_kernel_is_opencvs_sobel(shape, cap):
+    img = np.random.default_rng(sum(shape) + cap).integers(0, 256, shape, dtype=np.uint8)
+    img[3 % shape[0]] = 255  # saturate some derivatives past the cap
+    assert np.array_equal(S._features(img, cap), _opencv_prefilter(img, cap))

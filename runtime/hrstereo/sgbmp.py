@@ -396,20 +396,14 @@ def _features(img, cap):
     Returns (H, 2*cn, W) uint8: channels [0, cn) hold the 3x3 Sobel x-derivative
     (rows replicated at the borders) clipped and mapped to [0, 2*ftzero],
     channels [cn, 2cn) the intensity. The first and last columns hold ftzero in
-    every channel, as OpenCV's pre-filter leaves them.
+    every channel, as OpenCV's pre-filter leaves them. (A kernel, rows in parallel;
+    tests check it against cv2.Sobel.)
     """
     ftzero = max(cap, 15) | 1
-    chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
-    h, w = chans[0].shape
-    feat = np.empty((h, 2 * len(chans), w), np.uint8)
-    for c, ch in enumerate(chans):
-        d = cv2.Sobel(ch, cv2.CV_16S, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
-        np.clip(d, -ftzero, ftzero, out=d)
-        d += ftzero
-        feat[:, c, :] = d
-        feat[:, len(chans) + c, :] = ch
-    feat[:, :, 0] = ftzero
-    feat[:, :, -1] = ftzero
+    h, w = img.shape[:2]
+    cn = 1 if img.ndim == 2 else img.shape[2]
+    feat = np.empty((h, 2 * cn, w), np.uint8)
+    _sgbmp.prefilter(np.ascontiguousarray(img).reshape(h, w * cn), cn, ftzero, feat)
     return feat
 
 
