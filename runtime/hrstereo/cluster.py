@@ -21,11 +21,9 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError
-from .io.atomic import ensure_writable_dir
-from .pipeline.files import (BatchSummary, PairBusy, clear_after_crash, done_with, plan_batch,
-                             record_outcomes, run_pair, serial_worker)
-from .pipeline.manifest import Manifest
-from .pipeline.outputs import OutputSpec, params_digest
+from .pipeline.files import (PairBusy, clear_after_crash, done_with, record_outcomes, run_pair,
+                             start_batch)
+from .pipeline.outputs import OutputSpec
 from .pipeline.ppsr import pipeline_peak_bytes
 
 _log = logging.getLogger(__name__)
@@ -255,14 +253,14 @@ def _capacity(workers, need):
     return slots
 
 
-def _run_windowed(distributed, client, todo, need, summary, manifest, sha, redone, bar, *,
-                  out, recipe, digest, ply, outputs):
+def _run_windowed(distributed, client, batch, need, *, out, recipe, ply, outputs):
     """Submit the pairs so that no more are in flight than the workers run at once, and count
     each as it ends. A worker that dies costs a retry to every task the scheduler had sent it,
     running or waiting; with none waiting, a crash costs only the pair it was on. If the
     scheduler is lost, what was not done is counted as not run."""
+    summary, digest = batch.summary, batch.digest
     restrictions = _restrictions(client, need)
-    pending = iter(todo)
+    pending = iter(batch.todo)
     in_flight = {}
     ended = distributed.as_completed()
     lost = False
@@ -295,9 +293,9 @@ def _run_windowed(distributed, client, todo, need, summary, manifest, sha, redon
             _log.error("pair %s failed: %s", spec.name, outcome["error"])
         elif outcome["status"] == "busy":
             _log.warning("pair %s skipped: %s", spec.name, outcome["error"])
-        record_outcomes(summary, manifest, [outcome], sha, redone)
-        if bar is not None:
-            bar.update(1)
+        record_outcomes(summary, batch.manifest, [outcome], batch.model_sha256, batch.redone)
+        if batch.bar is not None:
+            batch.bar.update(1)
         if not lost:
             submit()
     summary.not_run.extend(s.name for s in pending)  # never sent: the scheduler went first
@@ -326,25 +324,16 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
     distributed = import_distributed()
     from .pipeline import Pipeline
     out = Path(out).resolve()
-    ensure_writable_dir(out)
     recipe = dict(recipe)
     if recipe.get("model"):
         recipe["model"] = str(Path(recipe["model"]).resolve())
     params = Pipeline(**recipe).describe()  # a bad parameter fails here, before any worker
-    digest = params_digest(params, outputs, ply)
-    todo, skipped, redone = plan_batch(pairs, out, digest, resume)
-    summary = BatchSummary([], [], [], [], redone, [])
-    manifest = Manifest(out)
-    sha = params["model"]["sha256"]
-    bar = progress(len(pairs)) if progress else None
+    b = start_batch(params, pairs, out, ply=ply, resume=resume, progress=progress,
+                    outputs=outputs)
     try:
-        record_outcomes(summary, manifest, [{"pair": s.name, "status": "skipped",
-                                             "worker": serial_worker()} for s in skipped], sha)
-        if bar is not None and skipped:
-            bar.update(len(skipped))
-        if not todo:
-            return summary
-        need = pair_bytes(todo, params)
+        if not b.todo:
+            return b.summary
+        need = pair_bytes(b.todo, params)
         if workers is not None:
             if recipe.get("threads") is None:  # the cores shared among the workers
                 recipe["threads"] = max(1, usable_cores() // max(1, workers))
@@ -352,9 +341,9 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
         else:
             opened = remote_client(distributed, scheduler)
         with opened as client:
-            _run_windowed(distributed, client, todo, need, summary, manifest, sha, redone,
-                          bar, out=out, recipe=recipe, digest=digest, ply=ply, outputs=outputs)
+            _run_windowed(distributed, client, b, need, out=out, recipe=recipe, ply=ply,
+                          outputs=outputs)
     finally:
-        if bar is not None:
-            bar.close()
-    return summary
+        if b.bar is not None:
+            b.bar.close()
+    return b.summary

@@ -169,7 +169,7 @@ def test_a_pair_that_kills_its_worker_twice_is_failed_not_retried_forever(tmp_pa
     assert "worker process died 2 times while on it" in state[victim]["error"]
     assert sorted(n for n, r in state.items() if r["status"] == "done") == \
         sorted(set(GOOD) - {victim})
-    assert f"4 processed, 0 already done with these parameters, 2 failed" in err
+    assert "4 processed, 0 already done with these parameters, 2 failed" in err
     assert not (out / victim / "result.json").exists() and _debris(out) == []
 
 
@@ -247,9 +247,10 @@ def test_workers_without_the_extra_names_it(tmp_path, pairs):
 
 
 def test_the_plain_batch_never_imports_dask(tmp_path, pairs):
-    code = ("import subprocess\nfrom hrstereo.cli import main\nrc = main(%r)\n"
+    args = ["batch", str(pairs), "--out", str(tmp_path), "--guide", "coarse"]
+    code = ("from hrstereo.cli import main\nrc = main(%r)\n"
             "print(rc, sorted(m for m in sys.modules if m.split('.')[0] in ('dask', "
-            "'distributed')))" % ["batch", str(pairs), "--out", str(tmp_path), "--guide", "coarse"])
+            "'distributed')))" % (args,))
     r = subprocess.run([sys.executable, "-c", "import sys\n" + code], capture_output=True,
                        text=True, timeout=120)
     assert r.stdout.split() == ["1", "[]"], r.stderr
@@ -327,7 +328,6 @@ def test_losing_the_scheduler_counts_the_rest_as_not_run(tmp_path, slow_pairs):
 def test_each_worker_builds_its_pipeline_once_and_honours_memory(tmp_path, slow_pairs):
     # one worker of 2 threads whose MEMORY holds one pair: the pairs run one at a time, on
     # one pipeline built once
-    from hrstereo.cluster import WORKER_BASELINE_BYTES  # noqa: F401 (the figure is public)
     from hrstereo.pipeline.ppsr import pipeline_peak_bytes
     need = pipeline_peak_bytes(640, 480, 40.0)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
@@ -369,7 +369,6 @@ def test_more_workers_than_memory_holds_is_one_clear_error(tmp_path, pairs, caps
 
 
 def test_two_pairs_for_one_output_folder_is_one_clear_error(tmp_path, pairs, capsys):
-    import shutil
     src = tmp_path / "lr"
     (src / "left").mkdir(parents=True)
     (src / "right").mkdir()

@@ -342,6 +342,38 @@ def serial_worker():
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+@dataclass
+class BatchStart:
+    """What a batch knows once it is planned: the digest, the pairs to process, the summary
+    and manifest (already holding the skipped pairs), the model's hash and the progress bar."""
+
+    digest: str
+    todo: list
+    redone: list
+    summary: BatchSummary
+    manifest: Manifest
+    model_sha256: str
+    bar: object
+
+
+def start_batch(params, pairs, out, *, ply, resume, progress, outputs):
+    """Plan a batch of ``pairs`` into ``out`` with the pipeline parameters ``params``
+    (:meth:`Pipeline.describe`): the skipped pairs are counted and recorded, and the bar
+    (``progress(total)``, if given) is started past them."""
+    ensure_writable_dir(out)
+    digest = params_digest(params, outputs, ply)
+    todo, skipped, redone = plan_batch(pairs, out, digest, resume)
+    summary = BatchSummary([], [], [], [], redone, [])
+    manifest = Manifest(out)
+    sha = params["model"]["sha256"]
+    record_outcomes(summary, manifest, [{"pair": s.name, "status": "skipped",
+                                         "worker": serial_worker()} for s in skipped], sha)
+    bar = progress(len(pairs)) if progress else None
+    if bar is not None and skipped:
+        bar.update(len(skipped))
+    return BatchStart(digest, todo, redone, summary, manifest, sha, bar)
+
+
 def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
               outputs=OutputSpec()):
     """Process ``pairs`` into ``out/<name>/`` in this process; a bad pair is logged and skipped.
@@ -360,26 +392,17 @@ def run_batch(pipeline, pairs, out, *, ply=False, resume=True, progress=None,
     BatchSummary
     """
     out = Path(out)
-    ensure_writable_dir(out)
-    params = pipeline.describe()
-    digest = params_digest(params, outputs, ply)
-    todo, skipped, redone = plan_batch(pairs, out, digest, resume)
-    summary = BatchSummary([], [], [], [], redone, [])
-    manifest = Manifest(out)
-    sha = params["model"]["sha256"]
-    bar = progress(len(pairs)) if progress else None
+    b = start_batch(pipeline.describe(), pairs, out, ply=ply, resume=resume,
+                    progress=progress, outputs=outputs)
     worker = serial_worker()
     try:
-        record_outcomes(summary, manifest, [{"pair": s.name, "status": "skipped",
-                                             "worker": worker} for s in skipped], sha)
-        if bar is not None and skipped:
-            bar.update(len(skipped))
-        for spec in todo:
+        for spec in b.todo:
             outcome = run_pair(pipeline, spec, out / spec.name, ply=ply, outputs=outputs)
-            record_outcomes(summary, manifest, [{**outcome, "worker": worker}], sha, redone)
-            if bar is not None:
-                bar.update(1)
+            record_outcomes(b.summary, b.manifest, [{**outcome, "worker": worker}],
+                            b.model_sha256, b.redone)
+            if b.bar is not None:
+                b.bar.update(1)
     finally:
-        if bar is not None:
-            bar.close()
-    return summary
+        if b.bar is not None:
+            b.bar.close()
+    return b.summary
