@@ -102,10 +102,11 @@ MUTANTS = [
         "(d2[x1] - d1 >= disp12_max_diff or d1 - d2[x1] >= disp12_max_diff)")],
       MATCHER_TESTS),
     M("prefilter-borders-dropped", "matcher: pre-filter",
-      "the pre-filter's first and last columns no longer set to ftzero (sgbmp._features; the "
-      "pre-filter is Python, not in the .pyx)", SGBMP_PY,
-      ("    feat[:, :, 0] = ftzero\n    feat[:, :, -1] = ftzero\n    return feat\n",
-       "    return feat\n"),
+      "the pre-filter's first and last columns no longer set to ftzero (_sgbmp.prefilter)",
+      SGBMP_PYX,
+      ("                feat[y, k, 0] = <uint8_t>ftzero\n"
+       "                feat[y, k, W - 1] = <uint8_t>ftzero\n",
+       "                pass\n"),
       MATCHER_TESTS),
     M("lr-and-or-swapped", "matcher: left-right check",
       "the two right-pixel conditions joined by OR: a pixel is dropped when either neighbour "

@@ -286,6 +286,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef int32_t **bufs
     cdef char *locks
     cdef double t0 = _now()
+    if phase_s.shape[0] < 3:
+        raise ValueError(f"phase_s needs 3 entries, got {phase_s.shape[0]}")
 
     # --- horizontal: left->right into a row buffer, then right->left added to it
     with nogil, parallel(num_threads=_num_threads):

@@ -379,3 +379,19 @@ def test_one_thread_setting_for_every_kernel():
     finally:
         set_num_threads(before)
     assert _filters.get_num_threads() == before
+
+
+def test_profile_computes_what_compute_does_and_times_every_phase():
+    from hrstereo.synthetic import make_scene
+    sc = make_scene(64, 96, seed=5)
+    m = SGBMP(num_disparities=48)
+    y = np.where(np.isfinite(sc.disparity), sc.disparity, 20).astype(np.float32)
+    sigma = np.full_like(y, 2.0)
+    d, t = m.profile(sc.left, sc.right, y, sigma)
+    assert np.array_equal(d, m.compute(sc.left, sc.right, y, sigma), equal_nan=True)
+    top = [k for k in t if ": " not in k]
+    assert top == ["checks", "band ranges", "prefilter", "dilation", "offsets and buffers",
+                   "block cost", "aggregation", "selection", "median", "speckle", "to float"]
+    assert all(v >= 0 for v in t.values())
+    parts = [t[f"aggregation: {k}"] for k in ("horizontal", "from_above", "from_below")]
+    assert parts[0] <= t["aggregation"] and max(parts[1:]) <= t["aggregation"]

@@ -214,5 +214,5 @@ def _opencv_prefilter(img, cap):
 @pytest.mark.parametrize("cap", [31, 4, 63])
 def test_the_prefilter_kernel_is_opencvs_sobel(shape, cap):
     img = np.random.default_rng(sum(shape) + cap).integers(0, 256, shape, dtype=np.uint8)
-    img[3 % shape[0]] = 255  # saturate some derivatives past the cap
+    img[:, 1 % shape[1]] = 255  # a bright column: derivatives far past the cap beside it
     assert np.array_equal(S._features(img, cap), _opencv_prefilter(img, cap))

@@ -37,7 +37,7 @@ CONNECT_TIMEOUT_S = 5
 #: How often a batch that waits for an external cluster's first worker says so.
 WAIT_LOG_S = 30
 #: A worker process's own memory, with the pipeline built (imports, onnxruntime, the model):
-#: measured 476 MiB peak at 1028x752, of which the pair's arrays are 163 MiB.
+#: measured 474 MiB peak at 1028x752, of which the pair's arrays are 163 MiB.
 WORKER_BASELINE_BYTES = 320 * 2**20
 
 
@@ -64,6 +64,11 @@ _pipelines = {}
 _pipelines_lock = threading.Lock()  # a worker with several threads builds it once
 
 
+def threads_per_pair(tasks):
+    """The cores shared among ``tasks`` pairs that run at once in one machine or worker."""
+    return max(1, usable_cores() // max(1, tasks))
+
+
 def _worker_pipeline(recipe, task_threads):
     """This process's pipeline for ``recipe``, built on its first pair and kept."""
     key = repr(sorted(recipe.items()))
@@ -74,19 +79,21 @@ def _worker_pipeline(recipe, task_threads):
             if kw.get("threads") is None:
                 # Dask sets OMP_NUM_THREADS=1 in its workers; share the cores among the worker's
                 # task threads instead, so that one pair at a time still uses them all
-                kw["threads"] = max(1, usable_cores() // max(1, task_threads))
+                kw["threads"] = threads_per_pair(task_threads)
             _pipelines.clear()  # another recipe (a new batch on a long-lived worker)
             pipe = Pipeline(**kw)
             _pipelines[key] = (pipe, pipe.describe()["model"]["sha256"])
         return _pipelines[key]
 
 
-def process_on_worker(spec, folder, *, recipe, digest, ply, outputs):
-    """The task of one pair: :func:`run_pair` with this worker's pipeline; a small dict back."""
+def process_on_worker(spec, folder, *, recipe, digest, ply, outputs, resume=True):
+    """The task of one pair: :func:`run_pair` with this worker's pipeline; a small dict back.
+    With ``resume``, a pair found done with ``digest`` (a retry whose first try wrote it) is
+    not redone; with ``--force`` it is."""
     from distributed import get_worker
     worker = get_worker()
     base = {"pair": spec.name, "worker": worker.address, "hrstereo": __version__}
-    if done_with(folder, digest):
+    if resume and done_with(folder, digest):
         # a retry: the first try wrote it all, then its worker died before the result was read
         # (perhaps before it removed its lock)
         with contextlib.suppress(PairBusy, OSError):
@@ -135,35 +142,45 @@ def local_client(distributed, workers, need):
     process itself) is declared as the ``MEMORY`` resource. Yields its client."""
     import dask
     import psutil  # a dependency of distributed
-    if workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {workers}")
     total = psutil.virtual_memory().total
     memory = total // workers
     usable = int(memory * _usable_fraction()) - WORKER_BASELINE_BYTES
     if need is not None and need > usable:
-        fit = max(1, int(total * _usable_fraction() // (need + WORKER_BASELINE_BYTES)))
+        fit = int(total * _usable_fraction() // (need + WORKER_BASELINE_BYTES))
+        advice = f"use --workers {fit} or fewer" if fit >= 1 else \
+            "this machine's memory cannot hold one"
         raise ConfigError(f"a pair needs about {_gib(need)} (and a worker process "
                           f"{_gib(WORKER_BASELINE_BYTES)} more) but {workers} workers get "
-                          f"{_gib(memory)} each of this machine's {_gib(total)}: use "
-                          f"--workers {fit} or fewer")
+                          f"{_gib(memory)} each of this machine's {_gib(total)}: {advice}")
     if workers > usable_cores():
         _log.warning("%d workers on %d cores: they share cores, no faster than %d", workers,
                      usable_cores(), usable_cores())
     # Dask starts its workers with MALLOC_TRIM_THRESHOLD_ set, which turns off glibc's
     # adaptive mmap threshold: every large array is then mapped and faulted in afresh, and a
-    # 1028x752 pair takes 15% longer (docs/benchmarks.md). The rest of its environment stays.
-    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
-               if k != "MALLOC_TRIM_THRESHOLD_"}
+    # 1028x752 pair takes 11% longer (docs/benchmarks.md). The rest of its environment stays.
+    spawn_env = dask.config.get("distributed.nanny.pre-spawn-environ")
+    environ = {k: v for k, v in spawn_env.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    # a nanny also writes its variables into this process's environment, which later workers
+    # inherit: Dask's own value goes for the cluster's life (a user's other value stays)
+    dask_value = str(spawn_env.get("MALLOC_TRIM_THRESHOLD_"))
+    inherited = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    if inherited == dask_value:
+        del os.environ["MALLOC_TRIM_THRESHOLD_"]
     # Its statistical profiler samples every thread's stack every 10 ms for the dashboard,
     # which --workers does not start.
     with dask.config.set({"distributed.scheduler.allowed-failures": CRASHES_ALLOWED - 1,
                           "distributed.nanny.pre-spawn-environ": environ,
                           "distributed.worker.profile.enabled": False}):
-        with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                      memory_limit=memory, resources={RESOURCE: usable},
-                                      dashboard_address=None) as cluster:
-            with distributed.Client(cluster) as client:
-                yield client
+        try:
+            with distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                          processes=True, memory_limit=memory,
+                                          resources={RESOURCE: usable},
+                                          dashboard_address=None) as cluster:
+                with distributed.Client(cluster) as client:
+                    yield client
+        finally:
+            if inherited == dask_value:
+                os.environ["MALLOC_TRIM_THRESHOLD_"] = inherited
 
 
 @contextlib.contextmanager
@@ -190,16 +207,18 @@ def remote_client(distributed, scheduler):
 
 
 def _workers(client):
-    """The scheduler's record of every worker; None once the scheduler is lost."""
+    """The scheduler's record of every worker: {} while it cannot be read (a moment's
+    reconnection), None once the client is closed."""
+    if client.status in ("closing", "closed"):
+        return None
     try:
         try:
             info = client.scheduler_info(n_workers=-1)  # some versions list 5 by default
         except TypeError:
             info = client.scheduler_info()
-    except (OSError, TimeoutError, RuntimeError):
-        return None
-    if client.status != "running":
-        return None
+    except (OSError, TimeoutError, RuntimeError) as e:
+        _log.warning("cannot read the Dask scheduler's workers now: %s", e)
+        return {}
     return info.get("workers", {})
 
 
@@ -242,22 +261,27 @@ def _outcome(distributed, future, spec, folder):
     return {"pair": spec.name, "status": "failed", "error": text, "worker": worker}
 
 
-def _capacity(workers, need):
+def _capacity(workers, need, restricted):
     """How many pairs ``workers`` can run at once: each worker's threads, fewer where its
-    MEMORY resource holds fewer pairs."""
+    MEMORY resource holds fewer pairs; with ``restricted`` tasks, none on a worker without
+    the resource (they cannot run there)."""
     slots = 0
     for w in workers.values():
         memory = w.get("resources", {}).get(RESOURCE)
-        fits = w["nthreads"] if memory is None or not need else int(memory // need)
+        if memory is None:
+            fits = 0 if restricted else w["nthreads"]
+        else:
+            fits = int(memory // need) if need else w["nthreads"]
         slots += min(w["nthreads"], fits)
     return slots
 
 
-def _run_windowed(distributed, client, batch, need, *, out, recipe, ply, outputs):
+def _run_windowed(distributed, client, batch, need, *, out, recipe, ply, outputs, resume):
     """Submit the pairs so that no more are in flight than the workers run at once, and count
     each as it ends. A worker that dies costs a retry to every task the scheduler had sent it,
     running or waiting; with none waiting, a crash costs only the pair it was on. If the
     scheduler is lost, what was not done is counted as not run."""
+    from dask.base import tokenize
     summary, digest = batch.summary, batch.digest
     restrictions = _restrictions(client, need)
     pending = iter(batch.todo)
@@ -271,12 +295,15 @@ def _run_windowed(distributed, client, batch, need, *, out, recipe, ply, outputs
         if workers is None:
             lost = True
             return
-        n = _capacity(workers, need) - len(in_flight)
+        n = _capacity(workers, need, restrictions is not None) - len(in_flight)
         for spec in itertools.islice(pending, max(n, 0 if in_flight else 1)):
-            future = client.submit(process_on_worker, spec, out / spec.name,
-                                   key=f"hrstereo-pair-{digest[:12]}-{spec.name}",
+            # the output folder in the key: two campaigns on one scheduler, with the same
+            # parameters and pair names, must not share a task
+            key = f"hrstereo-pair-{spec.name}-{tokenize(str(out / spec.name), digest)}"
+            future = client.submit(process_on_worker, spec, out / spec.name, key=key,
                                    resources=restrictions, pure=False, retries=0,
-                                   recipe=recipe, digest=digest, ply=ply, outputs=outputs)
+                                   recipe=recipe, digest=digest, ply=ply, outputs=outputs,
+                                   resume=resume)
             in_flight[future.key] = spec
             ended.add(future)
 
@@ -321,6 +348,8 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
     """
     if (workers is None) == (scheduler is None):
         raise ConfigError("give one of --workers and --scheduler")
+    if workers is not None and workers < 1:  # before a folder or a manifest line is made
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
     distributed = import_distributed()
     from .pipeline import Pipeline
     out = Path(out).resolve()
@@ -336,13 +365,13 @@ def run_batch_on_cluster(recipe, pairs, out, *, workers=None, scheduler=None, pl
         need = pair_bytes(b.todo, params)
         if workers is not None:
             if recipe.get("threads") is None:  # the cores shared among the workers
-                recipe["threads"] = max(1, usable_cores() // max(1, workers))
+                recipe["threads"] = threads_per_pair(workers)
             opened = local_client(distributed, workers, need)
         else:
             opened = remote_client(distributed, scheduler)
         with opened as client:
             _run_windowed(distributed, client, b, need, out=out, recipe=recipe, ply=ply,
-                          outputs=outputs)
+                          outputs=outputs, resume=resume)
     finally:
         if b.bar is not None:
             b.bar.close()

@@ -380,3 +380,38 @@ def test_two_pairs_for_one_output_folder_is_one_clear_error(tmp_path, pairs, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "would hold two pairs each, e.g. 'a'" in err[0]
     assert not (tmp_path / "out" / "a").exists()
+
+
+def test_force_redoes_done_pairs_on_the_cluster_too(tmp_path, pairs):
+    # the worker's retry shortcut (a pair found written) must not stand in for --force
+    assert main(_batch(pairs, tmp_path)) == 1
+    stamps = {n: (tmp_path / n / "result.json").stat().st_mtime_ns for n in GOOD}
+    assert main(_batch(pairs, tmp_path, "--workers", "2", "--force")) == 1
+    assert all((tmp_path / n / "result.json").stat().st_mtime_ns > stamps[n] for n in GOOD)
+    last = latest(_manifest(tmp_path))
+    assert not any(last[n].get("written_before") for n in GOOD)
+
+
+def test_two_campaigns_on_one_scheduler_do_not_share_tasks(tmp_path, pairs):
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  resources={"MEMORY": 4e9}, dashboard_address=None) as cluster:
+        runs = [_cli(_batch(pairs, tmp_path / o, "--scheduler", cluster.scheduler_address))
+                for o in ("a", "b")]
+        for r in runs:
+            _, err = r.communicate(timeout=180)
+            assert r.returncode == 1, err
+    for o in ("a", "b"):
+        assert sorted(p.parent.name for p in (tmp_path / o).glob("*/result.json")) == GOOD
+
+
+def test_local_workers_declare_the_memory_below_the_pause_threshold(pairs):
+    import psutil
+    from hrstereo.cluster import WORKER_BASELINE_BYTES, local_client
+    with local_client(distributed, 2, 1 << 20) as client:
+        info = client.scheduler_info()["workers"].values()
+        memory = psutil.virtual_memory().total // 2
+        assert [w["resources"]["MEMORY"] for w in info] == \
+            [int(memory * 0.8) - WORKER_BASELINE_BYTES] * 2
+        assert [w["nthreads"] for w in info] == [1, 1]
+        env = client.run(lambda: __import__("os").environ.get("MALLOC_TRIM_THRESHOLD_"))
+        assert set(env.values()) == {None}

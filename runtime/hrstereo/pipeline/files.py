@@ -363,6 +363,10 @@ def start_batch(params, pairs, out, *, ply, resume, progress, outputs):
     ensure_writable_dir(out)
     digest = params_digest(params, outputs, ply)
     todo, skipped, redone = plan_batch(pairs, out, digest, resume)
+    for spec in skipped:  # a writer killed after its result.json, before its lock went
+        if (Path(out) / spec.name / LOCK).exists():
+            with contextlib.suppress(PairBusy, OSError):
+                clear_after_crash(Path(out) / spec.name)
     summary = BatchSummary([], [], [], [], redone, [])
     manifest = Manifest(out)
     sha = params["model"]["sha256"]
