@@ -116,10 +116,12 @@ def machine_rates(threads):
     copies = [lambda a=a, b=b: [np.copyto(b, a) for _ in range(4)] for a, b in pairs]
     copy_s = min(concurrently(copies) for _ in range(2))
     del pairs, copies
-    rates = []
+    rates, rates16 = [], []
     concurrently([lambda: rates.append(_sgbmp.integer_rate(32))] * threads)
+    concurrently([lambda: rates16.append(_sgbmp.integer_rate(16))] * threads)
     return {"bandwidth_bytes_per_s": 2 * 4 * n * threads / copy_s,
             "integer_ops_per_s": float(sum(rates)),
+            "integer_ops_per_s_16bit": float(sum(rates16)),
             "path_steps_per_s_one_thread": _sgbmp.path_step_rate()}
 
 
