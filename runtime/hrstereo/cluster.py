@@ -21,8 +21,8 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError
-from .pipeline.files import (PairBusy, clear_after_crash, done_with, record_outcomes, run_pair,
-                             start_batch)
+from .pipeline.files import (PairBusy, clear_after_crash, done_with, log_outcome,
+                             record_outcomes, run_pair, start_batch)
 from .pipeline.outputs import OutputSpec
 from .pipeline.ppsr import pipeline_peak_bytes
 
@@ -316,10 +316,7 @@ def _run_windowed(distributed, client, batch, need, *, out, recipe, ply, outputs
             lost = True
             summary.not_run.append(spec.name)
             continue
-        if outcome["status"] == "failed":
-            _log.error("pair %s failed: %s", spec.name, outcome["error"])
-        elif outcome["status"] == "busy":
-            _log.warning("pair %s skipped: %s", spec.name, outcome["error"])
+        log_outcome(outcome)
         record_outcomes(summary, batch.manifest, [outcome], batch.model_sha256, batch.redone)
         if batch.bar is not None:
             batch.bar.update(1)

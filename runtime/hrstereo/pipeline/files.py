@@ -290,22 +290,30 @@ def run_pair(pipeline, spec, folder, *, ply=False, outputs=OutputSpec(), log=Tru
     client, whose log the user reads)."""
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
     t0 = time.perf_counter()
-    status, text = "done", None
+    status, text, known = "done", None, True
     try:
         process_pair(pipeline, spec, folder, ply=ply, outputs=outputs)
     except PairBusy as e:  # the service (or another batch) is on it: not ours to redo
         status, text = "busy", str(e)
-        if log:
-            _log.warning("pair %s skipped: %s", spec.name, e)
     except Exception as e:  # a bad pair never stops a batch, whatever it raises
         known = isinstance(e, (ValueError, TypeError, OSError, HRStereoError))
         text = str(e) if known else f"{type(e).__name__}: {e}"
-        if log:
-            _log.error("pair %s failed: %s", spec.name, text,
-                       exc_info=not known and _log.isEnabledFor(logging.DEBUG))
         status = "failed"
-    return {"pair": spec.name, "status": status, "seconds": time.perf_counter() - t0,
-            "error": text, "started_utc": started}
+    outcome = {"pair": spec.name, "status": status, "seconds": time.perf_counter() - t0,
+               "error": text, "started_utc": started}
+    if log:
+        log_outcome(outcome, traceback=status == "failed" and not known)
+    return outcome
+
+
+def log_outcome(outcome, traceback=False):
+    """Log a failed or busy pair's outcome (one line; the traceback too with ``traceback``
+    at DEBUG level, for an unexpected error)."""
+    if outcome["status"] == "failed":
+        _log.error("pair %s failed: %s", outcome["pair"], outcome["error"],
+                   exc_info=traceback and _log.isEnabledFor(logging.DEBUG))
+    elif outcome["status"] == "busy":
+        _log.warning("pair %s skipped: %s", outcome["pair"], outcome["error"])
 
 
 #: The outcome entries every manifest line has; an outcome's others are added to its line.
