@@ -18,6 +18,7 @@ from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
 from libc.math cimport exp, floor, ceil, rint
 from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
+from libc.stddef cimport ptrdiff_t
 from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
 
 ctypedef uint16_t cost_t
@@ -27,11 +28,16 @@ ctypedef uint16_t cost_t
 # auto-vectorise them on x86-64 and aarch64 alike.
 cdef extern from "_sgbmp_loops.h" nogil:
     int HS_CHUNK
+    int HS_PAD
     void hs_lock(char* l)
     void hs_unlock(char* l)
-    void hs_bt_add(uint16_t* o, const uint8_t* v, const uint8_t* v0, const uint8_t* v1,
-                   int u, int u0, int u1, int sh, int n)
-    void hs_zero_u16(uint16_t* o, int n)
+    void hs_bt_cost(uint16_t* o, const uint8_t* v, const uint8_t* v0, const uint8_t* v1,
+                    ptrdiff_t vs, const uint8_t* u, const uint8_t* u0, const uint8_t* u1,
+                    ptrdiff_t us, int K, int cn, int n)
+    void hs_slide_u16(uint16_t* o, const uint16_t* prev, const uint16_t* inc,
+                      const uint16_t* out, int n)
+    void hs_slide_i32(int32_t* o, const int32_t* prev, const uint16_t* inc,
+                      const uint16_t* out, int n)
     void hs_bt_bounds(const uint8_t* row, int n, uint8_t* lo, uint8_t* hi)
     void hs_reverse_padded(const uint8_t* row, int W, int P, int n, uint8_t* out)
     void hs_copy_u16(uint16_t* o, const uint16_t* a, int n)
@@ -131,10 +137,7 @@ cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, i
                           int P, int Wp, uint8_t* rv, uint8_t* rv0, uint8_t* rv1,
                           uint8_t* u0b, uint8_t* u1b, cost_t* out) noexcept nogil:
     """BT pixel costs of one row for every x over its band [lo[x], hi[x])."""
-    cdef int k, x, i, d, n, sh, u, u0, u1, v, v0, v1, c0, c1, xr, base
-    cdef const uint8_t* frk
-    cdef uint8_t* rvk
-    cdef cost_t* o
+    cdef int k, x, n, base
     # The right row is stored reversed and padded by replication, so that for a
     # fixed left x the candidates d -> x - d are contiguous and never out of bounds.
     for k in range(K):
@@ -145,12 +148,17 @@ cdef void _pixel_cost_row(const uint8_t* fl, const uint8_t* fr, int K, int cn, i
         n = hi[x] - lo[x]
         if n <= 0:
             continue
-        o = out + roff[x]
-        hs_zero_u16(o, n)
         base = P + W - 1 - x + lo[x]
-        for k in range(K):
-            hs_bt_add(o, rv + k * Wp + base, rv0 + k * Wp + base, rv1 + k * Wp + base,
-                      fl[k * W + x], u0b[k * W + x], u1b[k * W + x], 0 if k < cn else 2, n)
+        # constant channel counts let the compiler unroll the channel loop
+        if K == 2 and cn == 1:
+            hs_bt_cost(out + roff[x], rv + base, rv0 + base, rv1 + base, Wp,
+                       fl + x, u0b + x, u1b + x, W, 2, 1, n)
+        elif K == 6 and cn == 3:
+            hs_bt_cost(out + roff[x], rv + base, rv0 + base, rv1 + base, Wp,
+                       fl + x, u0b + x, u1b + x, W, 6, 3, n)
+        else:
+            hs_bt_cost(out + roff[x], rv + base, rv0 + base, rv1 + base, Wp,
+                       fl + x, u0b + x, u1b + x, W, K, cn, n)
 
 
 cdef inline void _row_offsets(const int32_t* lo, const int32_t* hi, int W, int32_t* roff) noexcept nogil:
@@ -161,27 +169,68 @@ cdef inline void _row_offsets(const int32_t* lo, const int32_t* hi, int W, int32
         roff[x + 1] = roff[x] + (n if n > 0 else 0)
 
 
+cdef inline int _overlap(int lo_p, int hi_p, int lo_q, int hi_q, int* a) noexcept nogil:
+    """The overlap [a, returned) of band [lo_p, hi_p) with a neighbour's [lo_q, hi_q)
+    (empty: a = returned = hi_p). A window's sums slide over it: the neighbour's sum
+    plus the entry that enters the window minus the one that leaves."""
+    a[0] = _imax(lo_p, lo_q)
+    cdef int b = _imin(hi_p, hi_q)
+    if b <= a[0]:
+        a[0] = hi_p
+        return hi_p
+    return b
+
+
+cdef inline void _full_sums(cost_t** src, const int32_t* src_lo, int nsrc, int lo_p, int hi_p,
+                            int a, int b, uint16_t* out16, int32_t* out32) noexcept nogil:
+    """Window sums in full, out of the ``nsrc`` bands ``src[k]`` (from disparity
+    ``src_lo[k]``), for the disparities of [lo_p, hi_p) outside the slid [a, b), into
+    out16 or out32 (indexed from lo_p). Few entries a pixel: the band's edges."""
+    cdef int d = lo_p, k
+    cdef int32_t acc
+    while d < hi_p:
+        if d == a:
+            d = b
+            if d >= hi_p:
+                break
+        acc = 0
+        for k in range(nsrc):
+            acc = acc + src[k][d - src_lo[k]]
+        if out16 != NULL:
+            out16[d - lo_p] = <uint16_t>acc
+        else:
+            out32[d - lo_p] = acc
+        d = d + 1
+
+
 def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, int cn,
                const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
                const int32_t[:, ::1] loV, const int32_t[:, ::1] hiV,
                const int32_t[:, ::1] loE, const int32_t[:, ::1] hiE,
                const int64_t[::1] off, cost_t[::1] C,
                int radius, double cost_scale, int dmin_all, int dmax_all,
-               int max_row_E, int max_row_V, int strip=16):
+               int max_row_E, int max_row_V, int strip=64):
     """Windowed matching cost C over each pixel's band.
 
     The window sum is separable: pixel costs over the band dilated by the window
     in both directions (E), horizontal sums over the band dilated vertically (V),
     then vertical sums over the pixel's own band. Dilation guarantees every
-    neighbour has the disparities the centre pixel needs.
+    neighbour has the disparities the centre pixel needs. Both sums slide: a
+    window's sum is its neighbour's plus the entering entry minus the leaving one,
+    where the two bands overlap. Strips of rows run in parallel; each keeps the
+    horizontal sums of the 2 radius + 2 rows its vertical sums need in a ring.
     """
     cdef int H = featL.shape[0], K = featL.shape[1], W = featL.shape[2]
     cdef int P = _imax(0, -dmin_all) + 2
     cdef int Wp = P + W + _imax(dmax_all, 0) + 2
     cdef int nstrips = (H + strip - 1) // strip
-    cdef int nslots_max = strip + 2 * radius
-    cdef int s, y0, y1, ys, ye, yy, y, x, dx, dy, xs, i, n, d, slot, ny
-    cdef int32_t acc
+    cdef int nring = 2 * radius + 2
+    cdef int win = 2 * radius + 1
+    cdef int64_t hstride = max_row_V + HS_CHUNK
+    cdef int64_t astride = max_row_V + HS_CHUNK
+    cdef int s, y0, y1, y, yy, x, dx, dy, xs, n, slot, nxt, cur, ya, yl, xa, xl, k, ka, kl, a, b
+    cdef uint16_t *o16
+    cdef int32_t *o32
     cdef uint8_t *rv
     cdef uint8_t *rv0
     cdef uint8_t *rv1
@@ -190,11 +239,12 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef cost_t *cE
     cdef cost_t *hx
     cdef cost_t *hrow
-    cdef cost_t *src
-    cdef cost_t *o
     cdef int32_t *offE
     cdef int32_t *offV
-    cdef int32_t *accb
+    cdef int32_t *acc
+    cdef int32_t *srclo
+    cdef cost_t **srcp
+    cdef int64_t rb, rbp
     cdef float scale = <float>cost_scale
 
     with nogil, parallel(num_threads=_num_threads):
@@ -205,56 +255,90 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         u0b = <uint8_t*>malloc(2 * K * W)
         u1b = u0b + K * W
         cE = <cost_t*>malloc((max_row_E + HS_CHUNK) * sizeof(cost_t))
-        hx = <cost_t*>malloc((nslots_max * (max_row_V + 1) + HS_CHUNK) * sizeof(cost_t))
+        hx = <cost_t*>malloc(nring * hstride * sizeof(cost_t))
         offE = <int32_t*>malloc((W + 1) * sizeof(int32_t))
-        offV = <int32_t*>malloc(nslots_max * (W + 1) * sizeof(int32_t))
-        accb = <int32_t*>malloc((dmax_all - dmin_all + 2 + HS_CHUNK) * sizeof(int32_t))
+        offV = <int32_t*>malloc(nring * (W + 1) * sizeof(int32_t))
+        acc = <int32_t*>malloc(2 * astride * sizeof(int32_t))  # this row's and the last
+        srclo = <int32_t*>malloc(win * sizeof(int32_t))
+        srcp = <cost_t**>malloc(win * sizeof(cost_t*))
         for s in prange(nstrips, schedule='dynamic'):
             y0 = s * strip
             y1 = _imin(H, y0 + strip)
-            ys = _imax(0, y0 - radius)
-            ye = _imin(H - 1, y1 - 1 + radius)
-            for yy in range(ys, ye + 1):
-                slot = yy - ys
-                _row_offsets(&loE[yy, 0], &hiE[yy, 0], W, offE)
-                _pixel_cost_row(&featL[yy, 0, 0], &featR[yy, 0, 0], K, cn, W,
-                                &loE[yy, 0], &hiE[yy, 0], offE, P, Wp, rv, rv0, rv1, u0b, u1b, cE)
-                _row_offsets(&loV[yy, 0], &hiV[yy, 0], W, offV + slot * (W + 1))
-                hrow = hx + slot * (max_row_V + 1)
-                for x in range(W):
-                    n = hiV[yy, x] - loV[yy, x]
-                    if n <= 0:
-                        continue
-                    o = hrow + offV[slot * (W + 1) + x]
-                    for dx in range(-radius, radius + 1):
-                        xs = _clamp(x + dx, 0, W - 1)
-                        src = cE + offE[xs] + (loV[yy, x] - loE[yy, xs])
-                        if dx == -radius:
-                            hs_copy_u16(o, src, n)
-                        else:
-                            hs_add_u16(o, src, n)
+            nxt = _imax(0, y0 - radius)  # the next row whose horizontal sums are due
+            cur = 0
             for y in range(y0, y1):
+                while nxt <= _imin(H - 1, y + radius):
+                    slot = nxt % nring
+                    _row_offsets(&loE[nxt, 0], &hiE[nxt, 0], W, offE)
+                    _pixel_cost_row(&featL[nxt, 0, 0], &featR[nxt, 0, 0], K, cn, W,
+                                    &loE[nxt, 0], &hiE[nxt, 0], offE, P, Wp,
+                                    rv, rv0, rv1, u0b, u1b, cE)
+                    _row_offsets(&loV[nxt, 0], &hiV[nxt, 0], W, offV + slot * (W + 1))
+                    hrow = hx + slot * hstride
+                    for x in range(W):
+                        n = hiV[nxt, x] - loV[nxt, x]
+                        if n <= 0:
+                            continue
+                        o16 = hrow + offV[slot * (W + 1) + x]
+                        a = hiV[nxt, x]
+                        b = a
+                        if x > 0:
+                            b = _overlap(loV[nxt, x], hiV[nxt, x], loV[nxt, x - 1],
+                                         hiV[nxt, x - 1], &a)
+                        if b > a:  # chunked: may write past b, which _full_sums then mends
+                            xa = _clamp(x + radius, 0, W - 1)
+                            xl = _clamp(x - 1 - radius, 0, W - 1)
+                            hs_slide_u16(o16 + (a - loV[nxt, x]),
+                                         hrow + offV[slot * (W + 1) + x - 1] + (a - loV[nxt, x - 1]),
+                                         cE + offE[xa] + (a - loE[nxt, xa]),
+                                         cE + offE[xl] + (a - loE[nxt, xl]), b - a)
+                        if a > loV[nxt, x] or b < hiV[nxt, x]:
+                            for dx in range(-radius, radius + 1):
+                                xs = _clamp(x + dx, 0, W - 1)
+                                srcp[dx + radius] = cE + offE[xs]
+                                srclo[dx + radius] = loE[nxt, xs]
+                            _full_sums(srcp, srclo, win, loV[nxt, x], hiV[nxt, x], a, b, o16, NULL)
+                    nxt = nxt + 1
+                rb = off[y * W]
+                rbp = off[(y - 1) * W] if y > y0 else 0
+                ya = _imin(H - 1, y + radius)
+                yl = _imax(0, y - 1 - radius)
                 for x in range(W):
                     n = hi[y, x] - lo[y, x]
                     if n <= 0:
                         continue
-                    for dy in range(-radius, radius + 1):
-                        yy = _clamp(y + dy, 0, H - 1)
-                        slot = yy - ys
-                        src = (hx + slot * (max_row_V + 1) + offV[slot * (W + 1) + x]
-                               + (lo[y, x] - loV[yy, x]))
-                        if dy == -radius:
-                            hs_set_i32_u16(accb, src, n)
-                        else:
-                            hs_add_i32_u16(accb, src, n)
-                    hs_store_scaled(&C[off[y * W + x]], accb, scale, n)
+                    o32 = acc + cur * astride + (off[y * W + x] - rb)
+                    a = hi[y, x]
+                    b = a
+                    if y > y0:
+                        b = _overlap(lo[y, x], hi[y, x], lo[y - 1, x], hi[y - 1, x], &a)
+                    if b > a:  # chunked: may write past b, which _full_sums then mends
+                        ka = ya % nring
+                        kl = yl % nring
+                        hs_slide_i32(o32 + (a - lo[y, x]),
+                                     acc + (1 - cur) * astride + (off[(y - 1) * W + x] - rbp)
+                                     + (a - lo[y - 1, x]),
+                                     hx + ka * hstride + offV[ka * (W + 1) + x] + (a - loV[ya, x]),
+                                     hx + kl * hstride + offV[kl * (W + 1) + x] + (a - loV[yl, x]),
+                                     b - a)
+                    if a > lo[y, x] or b < hi[y, x]:
+                        for dy in range(-radius, radius + 1):
+                            yy = _clamp(y + dy, 0, H - 1)
+                            k = yy % nring
+                            srcp[dy + radius] = hx + k * hstride + offV[k * (W + 1) + x]
+                            srclo[dy + radius] = loV[yy, x]
+                        _full_sums(srcp, srclo, win, lo[y, x], hi[y, x], a, b, NULL, o32)
+                    hs_store_scaled(&C[off[y * W + x]], o32, scale, n)
+                cur = 1 - cur
         free(rv)
         free(u0b)
         free(cE)
         free(hx)
         free(offE)
         free(offV)
-        free(accb)
+        free(acc)
+        free(srclo)
+        free(srcp)
 
 
 def aggregate(const cost_t[::1] C, cost_t[::1] S,
@@ -279,8 +363,13 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef double t_task
     cdef int32_t *tmp
     cdef int32_t *Lrow
+    cdef int32_t *Lrow0
     cdef int32_t *Lpix
+    cdef int32_t *Lpix0
     cdef int32_t *Lbuf
+    cdef int32_t *Lbuf0
+    cdef int64_t pixstride = max_w + HS_CHUNK + HS_PAD
+    cdef int64_t rowstride = max_row + HS_CHUNK + HS_PAD
     cdef int32_t *mbuf
     cdef int32_t *swp
     cdef int32_t **bufs
@@ -292,8 +381,11 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     # --- horizontal: left->right into a row buffer, then right->left added to it
     with nogil, parallel(num_threads=_num_threads):
         tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
-        Lrow = <int32_t*>malloc((max_row + HS_CHUNK) * sizeof(int32_t))
-        Lpix = <int32_t*>malloc(2 * (max_w + HS_CHUNK) * sizeof(int32_t))
+        # neighbour bands need HS_PAD readable entries around them (hs_path_step)
+        Lrow0 = <int32_t*>calloc(max_row + HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
+        Lrow = Lrow0 + HS_PAD
+        Lpix0 = <int32_t*>calloc(2 * pixstride + HS_PAD, sizeof(int32_t))
+        Lpix = Lpix0 + HS_PAD
         for y in prange(H, schedule='dynamic'):
             rb = off[y * W]
             nq = 0
@@ -319,16 +411,16 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                     nq = 0
                     continue
                 mq = hs_path_step(&C[off[y * W + x]], lo[y, x], n,
-                                  Lpix + cur * (max_w + HS_CHUNK), loq, nq, mq, P1, P2, tmp,
-                                  Lpix + (1 - cur) * (max_w + HS_CHUNK))
+                                  Lpix + cur * pixstride, loq, nq, mq, P1, P2, tmp,
+                                  Lpix + (1 - cur) * pixstride)
                 cur = 1 - cur
-                hs_add_i32(Lrow + (off[y * W + x] - rb), Lpix + cur * (max_w + HS_CHUNK), n)
+                hs_add_i32(Lrow + (off[y * W + x] - rb), Lpix + cur * pixstride, n)
                 nq = n
                 loq = lo[y, x]
             hs_add_sat3(&S[rb], Lrow, NULL, NULL, <int>(off[(y + 1) * W] - rb))
         free(tmp)
-        free(Lrow)
-        free(Lpix)
+        free(Lrow0)
+        free(Lpix0)
     phase_s[0] = _now() - t0
 
     # --- vertical and diagonal: task 0 sweeps down, task 1 sweeps up
@@ -336,7 +428,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     if locks == NULL:
         raise MemoryError("SGBMP: cannot allocate row locks")
     with nogil, parallel(num_threads=_num_threads):
-        Lbuf = <int32_t*>calloc(2 * 3 * (max_row + HS_CHUNK), sizeof(int32_t))
+        Lbuf0 = <int32_t*>calloc(2 * 3 * rowstride + HS_PAD, sizeof(int32_t))
+        Lbuf = Lbuf0 + HS_PAD
         mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
         tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
         # per thread: bufs[k] current and bufs[3 + k] previous row of path k,
@@ -345,8 +438,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         for task in prange(2, schedule='dynamic', chunksize=1):
             t_task = _now()
             for k in range(3):
-                bufs[k] = Lbuf + k * (max_row + HS_CHUNK)
-                bufs[3 + k] = Lbuf + (3 + k) * (max_row + HS_CHUNK)
+                bufs[k] = Lbuf + k * rowstride
+                bufs[3 + k] = Lbuf + (3 + k) * rowstride
                 bufs[6 + k] = mbuf + k * W
                 bufs[9 + k] = mbuf + (3 + k) * W
             for t in range(H):
@@ -389,7 +482,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                     bufs[6 + k] = swp
             phase_s[1 + task] = _now() - t_task
         free(bufs)
-        free(Lbuf)
+        free(Lbuf0)
         free(mbuf)
         free(tmp)
     free(locks)
@@ -666,15 +759,17 @@ def path_step_rate(int band=26, int width=1024, int reps=200):
     ``reps`` times), for bench/sgbmp.py --profile."""
     cdef int64_t n = <int64_t>band * width
     cdef uint16_t *C = <uint16_t*>calloc(n + HS_CHUNK, sizeof(uint16_t))
-    cdef int32_t *La = <int32_t*>calloc(n + 2 * HS_CHUNK, sizeof(int32_t))
-    cdef int32_t *Lb = <int32_t*>calloc(n + 2 * HS_CHUNK, sizeof(int32_t))
+    cdef int32_t *La0 = <int32_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
+    cdef int32_t *Lb0 = <int32_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
+    cdef int32_t *La = La0 + HS_PAD if La0 != NULL else NULL
+    cdef int32_t *Lb = Lb0 + HS_PAD if Lb0 != NULL else NULL
     cdef int32_t *tmp = <int32_t*>calloc(band + 4 * HS_CHUNK, sizeof(int32_t))
     cdef int32_t *swp
     cdef int r, x, m = 0
     cdef int64_t i
     cdef double t0, t
-    if C == NULL or La == NULL or Lb == NULL or tmp == NULL:
-        free(C); free(La); free(Lb); free(tmp)
+    if C == NULL or La0 == NULL or Lb0 == NULL or tmp == NULL:
+        free(C); free(La0); free(Lb0); free(tmp)
         raise MemoryError("path_step_rate: out of memory")
     for i in range(n):
         C[i] = <uint16_t>((i * 2654435761) >> 20 & 1023)
@@ -689,7 +784,7 @@ def path_step_rate(int band=26, int width=1024, int reps=200):
             La = Lb
             Lb = swp
         t = _now() - t0
-    free(C); free(La); free(Lb); free(tmp)
+    free(C); free(La - HS_PAD); free(Lb - HS_PAD); free(tmp)  # swapped or not, both padded
     return n * reps / t
 
 

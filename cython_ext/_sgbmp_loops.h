@@ -67,40 +67,54 @@ static inline uint8_t hs_subs_u8(uint8_t a, uint8_t b) { return a > b ? a - b : 
 static inline uint8_t hs_max_u8(uint8_t a, uint8_t b) { return a > b ? a : b; }
 static inline uint8_t hs_min_u8(uint8_t a, uint8_t b) { return a < b ? a : b; }
 
-/* o[i] += BT(u; v[i]) >> sh: Birchfield-Tomasi with the right samples'
-   half-pixel bounds v0/v1 and the left sample's u0/u1. Chunked; the two
-   shifts get their own loops so each has a constant shift. All in 8 bits (a
-   saturating subtraction stands for max(0, a - b)): the samples and the cost
-   are bytes, and 8-bit lanes hold four times the entries of 32-bit ones. */
-static inline void hs_bt_add(uint16_t *restrict o, const uint8_t *restrict v,
-                             const uint8_t *restrict v0, const uint8_t *restrict v1,
-                             int u, int u0, int u1, int sh, int n) {
-    const uint8_t U = (uint8_t)u, U0 = (uint8_t)u0, U1 = (uint8_t)u1;
-    if (sh == 0) {
-        HS_FOR_CHUNKS(i, n) {
-            uint8_t c0 = hs_max_u8(hs_subs_u8(U, v1[i]), hs_subs_u8(v0[i], U));
-            uint8_t c1 = hs_max_u8(hs_subs_u8(v[i], U1), hs_subs_u8(U0, v[i]));
-            o[i] = (uint16_t)(o[i] + hs_min_u8(c0, c1));
+static inline uint8_t hs_bt_u8(uint8_t u, uint8_t u0, uint8_t u1,
+                               uint8_t v, uint8_t v0, uint8_t v1) {
+    uint8_t c0 = hs_max_u8(hs_subs_u8(u, v1), hs_subs_u8(v0, u));
+    uint8_t c1 = hs_max_u8(hs_subs_u8(v, u1), hs_subs_u8(u0, v));
+    return hs_min_u8(c0, c1);
+}
+
+/* o[i] = sum over the K channels of BT(u_k; v_k[i]), channels [cn, K) shifted
+   right by 2: Birchfield-Tomasi with the right samples' half-pixel bounds v0/v1
+   and the left sample's u0/u1. Channel k's right samples start at v + k * vs
+   and its left sample is u[k * us]. One pass over the band with the channels
+   inside, so a pixel pays one loop, not one per channel; callers pass K and cn
+   as constants so that the channel loop unrolls. All in 8 bits (a saturating
+   subtraction stands for max(0, a - b)), summed in 16. Chunked. */
+static inline void hs_bt_cost(uint16_t *restrict o, const uint8_t *restrict v,
+                              const uint8_t *restrict v0, const uint8_t *restrict v1,
+                              ptrdiff_t vs, const uint8_t *restrict u,
+                              const uint8_t *restrict u0, const uint8_t *restrict u1,
+                              ptrdiff_t us, int K, int cn, int n) {
+    HS_CHUNKS(c, n) {
+        uint16_t acc[HS_CHUNK];
+        HS_LANES(j) acc[j] = 0;
+        for (int k = 0; k < K; k++) {
+            const uint8_t U = u[k * us], U0 = u0[k * us], U1 = u1[k * us];
+            const uint8_t *restrict a = v + k * vs + c, *restrict a0 = v0 + k * vs + c,
+                          *restrict a1 = v1 + k * vs + c;
+            if (k < cn) {
+                HS_LANES(j) acc[j] = (uint16_t)(acc[j] + hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]));
+            } else {
+                HS_LANES(j) acc[j] = (uint16_t)(acc[j] + (hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]) >> 2));
+            }
         }
-    } else {
-        HS_FOR_CHUNKS(i, n) {
-            uint8_t c0 = hs_max_u8(hs_subs_u8(U, v1[i]), hs_subs_u8(v0[i], U));
-            uint8_t c1 = hs_max_u8(hs_subs_u8(v[i], U1), hs_subs_u8(U0, v[i]));
-            o[i] = (uint16_t)(o[i] + (hs_min_u8(c0, c1) >> 2));
-        }
+        uint16_t *restrict oc = o + c;
+        HS_LANES(j) oc[j] = acc[j];
     }
 }
 
-static inline void hs_zero_u16(uint16_t *restrict o, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = 0;
+/* Running window sums: a window's sum is its neighbour's plus the entry that
+   enters minus the one that leaves. 16-bit sums wrap, which is exact here since
+   every true sum fits. Chunked. */
+static inline void hs_slide_u16(uint16_t *restrict o, const uint16_t *restrict prev,
+                                const uint16_t *restrict in, const uint16_t *restrict out, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(prev[i] + in[i] - out[i]);
 }
 
-static inline void hs_copy_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = a[i];
-}
-
-static inline void hs_add_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(o[i] + a[i]);
+static inline void hs_slide_i32(int32_t *restrict o, const int32_t *restrict prev,
+                                const uint16_t *restrict in, const uint16_t *restrict out, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = prev[i] + in[i] - out[i];
 }
 
 static inline void hs_set_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
@@ -109,6 +123,14 @@ static inline void hs_set_i32_u16(int32_t *restrict o, const uint16_t *restrict 
 
 static inline void hs_add_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
     HS_FOR_CHUNKS(i, n) o[i] += a[i];
+}
+
+static inline void hs_copy_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = a[i];
+}
+
+static inline void hs_add_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
+    HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(o[i] + a[i]);
 }
 
 /* The loops below write shared output and so run exactly n. */
@@ -141,13 +163,17 @@ static inline void hs_add_sat3(uint16_t *restrict S, const int32_t *restrict a,
     }
 }
 
+/* Entries that every neighbour band Lq given to hs_path_step must have readable
+   before and after it (its buffer's padding, or the bands beside it). */
+#define HS_PAD 48
+
 /* One step of the SGM recursion from neighbour q to pixel p:
      L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1) + P1, min L(q) + P2) - min L(q)
    where L(q, .) outside q's band counts as infinite and the P2 jump from q's
    minimum always applies. With no neighbour (n_q <= 0) the path starts:
    L = C. Writes Lp (chunked) and returns min_d L(p, d) over the band.
-   tmp needs HS_ROUND(n_p + 2) + HS_CHUNK entries; Lq must have HS_CHUNK
-   readable entries past its band. */
+   tmp needs HS_ROUND(n_p + 2) + HS_CHUNK entries; Lq must have HS_PAD
+   readable entries before and after its band. */
 static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
                                const int32_t *restrict Lq, int lo_q, int n_q, int minq,
                                int P1, int P2, int32_t *restrict tmp, int32_t *restrict Lp) {
@@ -163,13 +189,37 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
         }
         return best;
     }
-    /* tmp[i + 1] holds L(q, lo_p + i) for i in [-1, n_p]; the rest is INF */
+    const int delta = minq + P2;
+    const int shift = lo_p - lo_q;  /* L(p's d) sits at Lq[shift + (d - lo_p)] */
+    if (shift - 1 >= -HS_PAD && shift + HS_ROUND(n_p) + 1 <= n_q + HS_PAD) {
+        /* Read q's band in place, the entries outside it masked to INF: every
+           read stays within the padding, and no freshly stored copy is read back
+           (a load across recent stores stalls the pipeline). */
+        HS_CHUNKS(c, n_p) {
+            const int32_t *restrict qc = Lq + shift + c;
+            const uint16_t *restrict cc = Cp + c;
+            int32_t *restrict lc = Lp + c;
+            HS_LANES(j) {
+                const int i = shift + c + j;
+                const int vm = qc[j - 1], v0 = qc[j], vp = qc[j + 1];
+                const int am = (i - 1 >= 0 && i - 1 < n_q) ? vm : HS_INF;
+                const int a0 = (i >= 0 && i < n_q) ? v0 : HS_INF;
+                const int ap = (i + 1 >= 0 && i + 1 < n_q) ? vp : HS_INF;
+                int m = hs_min(hs_min(a0, hs_min(am, ap) + P1), delta);
+                int L = cc[j] + m - minq;
+                lc[j] = L;
+                best = hs_min(best, c + j < n_p ? L : HS_INF);
+            }
+        }
+        return best;
+    }
+    /* Bands far apart: tmp[i + 1] holds L(q, lo_p + i) for i in [-1, n_p]; the rest is INF */
     int lo_i = hs_max(lo_q, lo_p - 1);
     int hi_i = hs_min(lo_q + n_q, lo_p + n_p + 1);
     if (hi_i < lo_i) { lo_i = lo_p + n_p + 1; hi_i = lo_i; }  /* no overlap */
-    /* The copy is chunked: it may read past q's band (the caller's row
-       buffers have slack) and write past the overlap, which the INF tail then
-       covers up to n_p + 2; lanes past that only feed lanes past n_p. */
+    /* The copy is chunked: it may read past q's band (its padding) and write past
+       the overlap, which the INF tail then covers up to n_p + 2; lanes past that
+       only feed lanes past n_p. */
     for (int i = 0; i < lo_i - lo_p + 1; i++) tmp[i] = HS_INF;
     {
         int32_t *restrict t = tmp + (lo_i - lo_p + 1);
@@ -181,7 +231,6 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
         }
     }
     for (int i = hi_i - lo_p + 1; i < n_p + 2; i++) tmp[i] = HS_INF;
-    const int delta = minq + P2;
     HS_CHUNKS(c, n_p) {
         const int32_t *restrict tc = tmp + c;
         const uint16_t *restrict cc = Cp + c;

@@ -54,8 +54,11 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
     probe.write_text('#include "_sgbmp_loops.h"\n'
                      "int step(const uint16_t *C, const int32_t *Lq, int32_t *tmp, int32_t *Lp,"
                      " int n) { return hs_path_step(C, 0, n, Lq, 0, n, 0, 90, 700, tmp, Lp); }\n"
-                     "void bt(uint16_t *o, const uint8_t *v, const uint8_t *v0,"
-                     " const uint8_t *v1, int n) { hs_bt_add(o, v, v0, v1, 9, 8, 10, 0, n); }\n"
+                     "void bt(uint16_t *o, const uint8_t *v, const uint8_t *v0, const uint8_t *v1,"
+                     " const uint8_t *u, const uint8_t *u0, const uint8_t *u1, int n)"
+                     " { hs_bt_cost(o, v, v0, v1, 100, u, u0, u1, 50, 6, 3, n); }\n"
+                     "void slide(uint16_t *o, const uint16_t *p, const uint16_t *a,"
+                     " const uint16_t *b, int n) { hs_slide_u16(o, p, a, b, n); }\n"
                      "void sat(uint16_t *S, const int32_t *a, const int32_t *b, const int32_t *c,"
                      " int n) { hs_add_sat3(S, a, b, c, n); }\n")
     r = subprocess.run([cross, "-O3", _ORIN, "-fopt-info-vec-optimized", "-c", str(probe),
@@ -69,9 +72,12 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
     def line_of(text, after):
         start = next(i for i, l in enumerate(lines) if after in l)
         return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
-    # the path recursion's lanes, the Birchfield-Tomasi costs and the saturating sum into S
-    wanted = {"path step": line_of("HS_LANES(j) {", "const int delta = minq + P2;"),
-              "pixel cost": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_bt_add("),
+    # the path recursion's lanes (reading the neighbour in place), the Birchfield-Tomasi
+    # costs of both shifts, the sliding window sums and the saturating sum into S
+    wanted = {"path step": line_of("HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
+              "pixel cost": line_of("HS_LANES(j) acc[j]", "if (k < cn) {"),
+              "pixel cost, shifted": line_of("HS_LANES(j) acc[j]", "} else {"),
+              "window sums": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
               "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3(")}
     missing = [k for k, line in wanted.items() if line not in vectorised]
     assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])

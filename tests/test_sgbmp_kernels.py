@@ -62,6 +62,65 @@ def test_block_cost_matches_reference(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
+def _block_cost(left, right, cn, lo, hi, r, dmin, dmax, **kw):
+    fL, fR = S._features(left, 31), S._features(right, 31)
+    loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)
+    loE, hiE, row_E = S._dilate_range(loV, hiV, 0, r)
+    off = _offsets(lo, hi)
+    C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
+    _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
+                      dmin, dmax, row_E, row_V, **kw)
+    return C, off, ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
+
+
+@pytest.mark.parametrize("cn", [1, 3])
+@pytest.mark.parametrize("block", [3, 7])
+def test_block_cost_matches_reference_across_strips_on_smooth_bands(cn, block):
+    # Smooth bands, as a guide gives, so that the window sums mostly slide from their
+    # neighbours'; strips of 5 rows, so that the ring of row sums wraps and strips start
+    # mid-image and at the clamped bottom rows.
+    rng = np.random.default_rng(block + cn)
+    h, w, dmin, dmax = 37, 31, 0, 48
+    shape = (h, w) if cn == 1 else (h, w, 3)
+    left = rng.integers(0, 256, shape, dtype=np.uint8)
+    right = rng.integers(0, 256, shape, dtype=np.uint8)
+    yy, xx = np.mgrid[0:h, 0:w]
+    lo = (8 + 10 * np.sin(xx / 6.0) + 6 * np.cos(yy / 5.0)).astype(np.int32)
+    lo = np.maximum(lo + rng.integers(-1, 2, (h, w)), 0).astype(np.int32)
+    hi = np.minimum(lo + rng.integers(4, 14, (h, w)), dmax).astype(np.int32)
+    gone = rng.random((h, w)) < 0.03
+    hi[gone] = lo[gone]
+    C, off, dense = _block_cost(left, right, cn, lo, hi, block // 2, dmin, dmax, strip=5)
+    for y in range(h):
+        for x in range(w):
+            i = y * w + x
+            want = dense[y, x, lo[y, x] - dmin:hi[y, x] - dmin]
+            np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
+
+
+@pytest.mark.parametrize("paths", [4, 8])
+def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths):
+    # Bands that jump by more than the padding a neighbour's band is read within, beside
+    # a smooth patch: both ways of reading the neighbour (in place and by a copy).
+    rng = np.random.default_rng(10 + paths)
+    h, w = 9, 12
+    lo = rng.integers(0, 200, (h, w)).astype(np.int32)
+    lo[:4, :5] = 60 + np.arange(5, dtype=np.int32)
+    hi = np.minimum(lo + rng.integers(1, 40, (h, w)), 240).astype(np.int32)
+    hi[5, 6] = lo[5, 6]
+    off = _offsets(lo, hi)
+    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
+    out = np.zeros_like(C)
+    width = int((hi - lo).max())
+    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
+    bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
+             for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
+    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
+    for (y, x), v in want.items():
+        i = y * w + x
+        np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
+
+
 @pytest.mark.parametrize("paths", [4, 8])
 def test_aggregate_matches_reference_on_ragged_bands(paths):
     rng = np.random.default_rng(paths)
