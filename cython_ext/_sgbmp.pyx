@@ -49,6 +49,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+    int32_t hs_bits(float f)
+    int hs_argmin_u16(const uint16_t* a, int n)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
     void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
     void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)
@@ -503,7 +505,9 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int y, x, n, i, best, lo_p, d, xr, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, ratio, e, e2, minS, sm, sc, spv, denom
-    cdef float minF
+    cdef float minF, f
+    cdef int32_t mA, mB
+    cdef int bA, bB
     cdef float *Sw
     cdef float *d2cost
     cdef int32_t *d2
@@ -537,25 +541,51 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                     d1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1)
                     x1 = d1 - lo_p
                     e2 = exp(-lambda_d * (yp - d1) / sp) if x1 >= 0 else 0.0
+                    # Each chain keeps its own least weighted cost as it goes (reading Sw back
+                    # would wait on the stores just made), compared as bit patterns, which
+                    # order as these positive floats do. The upper chain keeps the first of
+                    # equal values, the lower one (walking down) the last, so that a tie
+                    # goes to the lowest index, as OpenCV's winner-take-all breaks it.
+                    mA = 0x7FFFFFFF
+                    mB = 0x7FFFFFFF
+                    bA = 0
+                    bB = 0
                     while i < n and x1 >= 0:
-                        Sw[i] = <float>(Sp[i] * (1.0 - lambda_s * e))
+                        f = <float>(Sp[i] * (1.0 - lambda_s * e))
+                        Sw[i] = f
+                        if hs_bits(f) < mA:
+                            mA = hs_bits(f)
+                            bA = i
                         e = e * ratio
                         i = i + 1
-                        Sw[x1] = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        Sw[x1] = f
+                        if hs_bits(f) <= mB:
+                            mB = hs_bits(f)
+                            bB = x1
                         e2 = e2 * ratio
                         x1 = x1 - 1
                     while i < n:
-                        Sw[i] = <float>(Sp[i] * (1.0 - lambda_s * e))
+                        f = <float>(Sp[i] * (1.0 - lambda_s * e))
+                        Sw[i] = f
+                        if hs_bits(f) < mA:
+                            mA = hs_bits(f)
+                            bA = i
                         e = e * ratio
                         i = i + 1
                     while x1 >= 0:
-                        Sw[x1] = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                        Sw[x1] = f
+                        if hs_bits(f) <= mB:
+                            mB = hs_bits(f)
+                            bB = x1
                         e2 = e2 * ratio
                         x1 = x1 - 1
+                    best = bA if mA < mB else bB
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]
-                best = _argmin(Sw, n)
+                    best = hs_argmin_u16(Sp, n)
                 minF = Sw[best]
                 minS = minF
                 if uniqueness_ratio > 0:

@@ -6,6 +6,7 @@
 
 #include <stddef.h>
 #include <stdint.h>
+#include <string.h>
 #include <sched.h>
 
 #define HS_INF (1 << 28)
@@ -200,11 +201,12 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
             const uint16_t *restrict cc = Cp + c;
             int32_t *restrict lc = Lp + c;
             HS_LANES(j) {
-                const int i = shift + c + j;
+                /* 0 <= i < n_q as one unsigned comparison */
+                const unsigned i = (unsigned)(shift + c + j), last = (unsigned)(n_q - 1);
                 const int vm = qc[j - 1], v0 = qc[j], vp = qc[j + 1];
-                const int am = (i - 1 >= 0 && i - 1 < n_q) ? vm : HS_INF;
-                const int a0 = (i >= 0 && i < n_q) ? v0 : HS_INF;
-                const int ap = (i + 1 >= 0 && i + 1 < n_q) ? vp : HS_INF;
+                const int am = i - 1u <= last ? vm : HS_INF;
+                const int a0 = i <= last ? v0 : HS_INF;
+                const int ap = i + 1u <= last ? vp : HS_INF;
                 int m = hs_min(hs_min(a0, hs_min(am, ap) + P1), delta);
                 int L = cc[j] + m - minq;
                 lc[j] = L;
@@ -243,6 +245,23 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
         }
     }
     return best;
+}
+
+/* A non-negative float's bit pattern: such floats order as their patterns do,
+   so comparing patterns is an integer comparison. */
+static inline int32_t hs_bits(float f) {
+    int32_t v;
+    memcpy(&v, &f, sizeof v);
+    return v;
+}
+
+/* The first index of the least of a[0..n), n >= 1 (as OpenCV's winner-take-all
+   breaks ties): a vectorised minimum, then a search for it. */
+static inline int hs_argmin_u16(const uint16_t *restrict a, int n) {
+    int m = 65536;
+    for (int i = 0; i < n; i++) m = a[i] < m ? a[i] : m;
+    for (int i = 0; i < n; i++) if (a[i] == m) return i;
+    return 0;
 }
 
 /* a = min(a, lo), b = max(b, hi) over the non-empty ranges [lo, hi) of a row: one row of

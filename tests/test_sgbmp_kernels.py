@@ -157,6 +157,14 @@ def test_prior_favours_the_guide():
     assert _select([1000] * 21, 40, y=43.0, sigma=2.0) == pytest.approx(43.0, abs=0.5)
 
 
+def test_ties_go_to_the_lowest_disparity_as_in_opencv():
+    # y = 50.5 weights d = 50 and 51 alike, so a flat cost ties them; the lower wins, and
+    # the sub-pixel fit from it gives 50.5 exactly (from 51 it would give 50.5625).
+    assert _select([1000] * 21, 40, y=50.5, sigma=2.0) == 50.5
+    # no prior: the two 5s tie at d = 41 and 42; from 41 the fit gives 41.5 (from 42, 41.5625)
+    assert _select([7, 5, 5, 9], 40, y=0.0, sigma=1.0, prior=False) == 41.5
+
+
 def test_prior_pull_weakens_as_sigma_grows():
     # A cost dip 6 px from y: a confident guide (small sigma) overrules it, an
     # uncertain one (large sigma) does not.
