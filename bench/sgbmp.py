@@ -63,7 +63,10 @@ def make_case(name, cache):
 
 
 def run_one(case_path, method, num, out_path):
-    """Child process: run one method, save its disparity, print time and memory as JSON."""
+    """Child process: run one method twice, save its disparity, print the times and the
+    peak memory as JSON. The first call is the one-shot figure (fresh process: its large
+    buffers cost the kernel's page clearing); the second is what a service that matches
+    pair after pair spends on each (``warm_s``)."""
     data = np.load(case_path)
     left, right = data["left"], data["right"]
     if GREY:
@@ -75,11 +78,12 @@ def run_one(case_path, method, num, out_path):
             P2=PAPER["P2"], disp12MaxDiff=PAPER["disp12_max_diff"], preFilterCap=PAPER["pre_filter_cap"],
             uniquenessRatio=PAPER["uniqueness_ratio"], speckleWindowSize=PAPER["speckle_window_size"],
             speckleRange=PAPER["speckle_range"], mode=OPENCV_MODES[method])
-        t0 = time.perf_counter()
-        raw = sgbm.compute(left, right)
-        wall = time.perf_counter() - t0
-        d = raw.astype(np.float32) / 16
-        d[raw < 0] = np.nan
+
+        def compute():
+            raw = sgbm.compute(left, right)
+            d = raw.astype(np.float32) / 16
+            d[raw < 0] = np.nan
+            return d
     else:
         from hrstereo.sgbmp import SGBMP
         if method == "SGBMP-full":
@@ -87,12 +91,20 @@ def run_one(case_path, method, num, out_path):
         else:
             m = SGBMP(num_disparities=num, prior=(method == "SGBMP"), **PAPER)
             kw = dict(y=data["y"], sigma=data["sigma"])
-        t0 = time.perf_counter()
-        d = m.compute(left, right, **kw)
-        wall = time.perf_counter() - t0
-    peak = peak_rss_mb()
+
+        def compute():
+            return m.compute(left, right, **kw)
+    t0 = time.perf_counter()
+    d = compute()
+    walls = [time.perf_counter() - t0]
+    peak = peak_rss_mb()  # the one-shot call's
     np.save(out_path, d)
-    print(json.dumps({"wall_s": wall, "peak_rss_mb": peak, "compute_extra_mb": peak - base}))
+    del d
+    t0 = time.perf_counter()
+    compute()
+    walls.append(time.perf_counter() - t0)
+    print(json.dumps({"wall_s": walls[0], "warm_s": walls[1], "peak_rss_mb": peak,
+                      "compute_extra_mb": peak - base}))
 
 
 def machine_rates(threads):
@@ -131,7 +143,10 @@ def phase_work(n, cn, E, E_V, E_E, paths):
     widened for the window's rows and columns), ``cn`` channels and ``paths`` directions.
     Row buffers that stay in cache are not counted as memory traffic."""
     k = 2 * cn  # pre-filtered features per pixel: x-derivative and intensity per channel
-    step = 10  # operations of one SGM path step per entry (hs_path_step)
+    # operations of one SGM path step per entry (hs_path_step, reading its neighbour in
+    # place): 3 loads, each with an index test and a blend to INF outside the band, the
+    # 4 minima and 2 sums of the recursion, the store and the running minimum
+    step = 20
     vert = (paths - 2) // 2  # directions in each of the sweeps from above and from below
     return {
         "checks": (0, 0),
@@ -139,7 +154,9 @@ def phase_work(n, cn, E, E_V, E_E, paths):
         "prefilter": (2 * n * cn + 2 * n * k + 8 * n * cn, 24 * n * cn),
         "dilation": (32 * n, 56 * n),
         "offsets and buffers": (32 * n + 2 * E, 3 * n),
-        "block cost": (2 * n * k + 2 * E, 9 * k * E_E + 7 * E_V + 10 * E),
+        # pixel costs over E_E, then the window sums slide: 3 operations an entry in each
+        # direction (the band edges, summed in full, are left out), and the scaled store
+        "block cost": (2 * n * k + 2 * E, 9 * k * E_E + 3 * E_V + 6 * E),
         "aggregation": (18 * E, (paths * step + 10) * E),
         "aggregation: horizontal": (6 * E, 2 * step * E + 2 * E),
         "aggregation: from_above": (6 * E, vert * step * E + 4 * E),
@@ -244,12 +261,13 @@ def run_case(name, methods, num, cache, tmp):
 
 def table(title, rows, ref):
     print(f"\n{title}")
-    head = f"{'method':<16}{'time s':>8}{'x ' + ref:>14}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}{'bad2 %':>8}{'bad2+inv %':>11}{'avgErr':>8}"
+    head = f"{'method':<16}{'time s':>8}{'x ' + ref:>14}{'warm s':>8}{'x ' + ref:>14}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}{'bad2 %':>8}{'bad2+inv %':>11}{'avgErr':>8}"
     print(head)
     print("-" * len(head))
     for name, r in rows.items():
         ratio = r["wall_s"] / rows[ref]["wall_s"]
-        print(f"{name:<16}{r['wall_s']:>8.2f}{ratio:>14.3f}{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.1f}"
+        warm = r["warm_s"] / rows[ref]["warm_s"]
+        print(f"{name:<16}{r['wall_s']:>8.2f}{ratio:>14.3f}{r['warm_s']:>8.2f}{warm:>14.3f}{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.1f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
 
 
@@ -294,17 +312,20 @@ def main(argv=None):
             agree = float((np.abs(a - b)[both] <= 1).mean() * 100)
             print(f"agreement with MODE_HH where both are valid: {agree:.2f}% within 1 px")
             result["hh"] = {"methods": stats, "agreement_within_1px_pct": agree,
-                            "time_ratio_vs_MODE_HH": stats["SGBMP-full"]["wall_s"] / stats["MODE_HH"]["wall_s"]}
+                            "time_ratio_vs_MODE_HH": stats["SGBMP-full"]["wall_s"] / stats["MODE_HH"]["wall_s"],
+                            "warm_time_ratio_vs_MODE_HH":
+                                stats["SGBMP-full"]["warm_s"] / stats["MODE_HH"]["warm_s"]}
         if args.only in (None, "4k"):
             rows = run_case("4k", ["SGBMP", "SGBMP-noprior", "MODE_SGBM", "MODE_SGBM_3WAY"], 1024, cache, tmp)
             stats = {k: v[0] for k, v in rows.items()}
             table(f"4112x3008 {'grey' if args.grey else 'RGB'}, 1024 disparities (SGBMP: guide y +- 3 sigma)",
                   stats, "MODE_SGBM")
             r = {m: stats["SGBMP"]["wall_s"] / stats[m]["wall_s"] for m in ("MODE_SGBM", "MODE_SGBM_3WAY")}
-            print(f"SGBMP time / MODE_SGBM = {r['MODE_SGBM']:.3f} (target <= 0.25); "
-                  f"/ MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f} (target <= 0.5); "
-                  f"peak {stats['SGBMP']['peak_rss_mb'] / 1024:.2f} GiB (target <= 2)")
-            result["4k"] = {"methods": stats, "time_ratio": r}
+            rw = {m: stats["SGBMP"]["warm_s"] / stats[m]["warm_s"] for m in ("MODE_SGBM", "MODE_SGBM_3WAY")}
+            print(f"SGBMP time / MODE_SGBM = {r['MODE_SGBM']:.3f} one-shot, {rw['MODE_SGBM']:.3f} warm "
+                  f"(target {'0.04' if args.grey else '0.05'}); / MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f}; "
+                  f"peak {stats['SGBMP']['peak_rss_mb'] / 1024:.2f} GiB (target <= 1.2 GB)")
+            result["4k"] = {"methods": stats, "time_ratio": r, "warm_time_ratio": rw}
     print()
     write_json(args.json, result)
 

@@ -374,7 +374,26 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef int64_t rowstride = max_row + HS_CHUNK + HS_PAD
     cdef int32_t *mbuf
     cdef int32_t *swp
-    cdef int32_t **bufs
+    cdef int32_t *Lc0
+    cdef int32_t *Lc1
+    cdef int32_t *Lc2
+    cdef int32_t *Lp0
+    cdef int32_t *Lp1
+    cdef int32_t *Lp2
+    cdef int32_t *mc0
+    cdef int32_t *mc1
+    cdef int32_t *mc2
+    cdef int32_t *mp0
+    cdef int32_t *mp1
+    cdef int32_t *mp2
+    cdef const int32_t *lop
+    cdef const int32_t *hip
+    cdef const int32_t *loq_r
+    cdef const int32_t *hiq_r
+    cdef const int64_t *offp
+    cdef const int64_t *offq
+    cdef const cost_t *Cp
+    cdef int sgn
     cdef char *locks
     cdef double t0 = _now()
     if phase_s.shape[0] < 3:
@@ -434,56 +453,89 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         Lbuf = Lbuf0 + HS_PAD
         mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
         tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
-        # per thread: bufs[k] current and bufs[3 + k] previous row of path k,
-        # bufs[6 + k] and bufs[9 + k] their minima per column
-        bufs = <int32_t**>malloc(12 * sizeof(int32_t*))
         for task in prange(2, schedule='dynamic', chunksize=1):
             t_task = _now()
-            for k in range(3):
-                bufs[k] = Lbuf + k * rowstride
-                bufs[3 + k] = Lbuf + (3 + k) * rowstride
-                bufs[6 + k] = mbuf + k * W
-                bufs[9 + k] = mbuf + (3 + k) * W
+            # Each direction's row of path costs and their minima per column, this row's and
+            # the previous one's, in plain locals: kept in an array, every store of a path
+            # cost would make the compiler load them again (the build allows any aliasing).
+            Lc0 = Lbuf
+            Lc1 = Lbuf + rowstride
+            Lc2 = Lbuf + 2 * rowstride
+            Lp0 = Lbuf + 3 * rowstride
+            Lp1 = Lbuf + 4 * rowstride
+            Lp2 = Lbuf + 5 * rowstride
+            mc0 = mbuf
+            mc1 = mbuf + W
+            mc2 = mbuf + 2 * W
+            mp0 = mbuf + 3 * W
+            mp1 = mbuf + 4 * W
+            mp2 = mbuf + 5 * W
+            # the neighbour of column x along direction k is x + sgn * (k - 1)
+            sgn = 1 if task == 0 else -1
             for t in range(H):
                 y = t if task == 0 else H - 1 - t
                 yq = y - 1 if task == 0 else y + 1
                 rb = off[y * W]
-                rbq = off[yq * W] if 0 <= yq < H else 0
+                lop = &lo[y, 0]
+                hip = &hi[y, 0]
+                offp = &off[y * W]
+                if 0 <= yq < H:
+                    rbq = off[yq * W]
+                    loq_r = &lo[yq, 0]
+                    hiq_r = &hi[yq, 0]
+                    offq = &off[yq * W]
                 for x in range(W):
-                    n = hi[y, x] - lo[y, x]
+                    n = hip[x] - lop[x]
                     if n <= 0:
                         continue
-                    for k in range(ndir):
-                        dx = k - 1 if ndir == 3 else 0
-                        xq = x + dx if task == 0 else x - dx
-                        nq = 0
-                        if 0 <= yq < H and 0 <= xq < W:
-                            nq = hi[yq, xq] - lo[yq, xq]
-                        if nq > 0:
-                            bufs[6 + k][x] = hs_path_step(
-                                &C[off[y * W + x]], lo[y, x], n,
-                                bufs[3 + k] + (off[yq * W + xq] - rbq), lo[yq, xq], nq,
-                                bufs[9 + k][xq], P1, P2, tmp, bufs[k] + (off[y * W + x] - rb))
-                        else:
-                            bufs[6 + k][x] = hs_path_step(&C[off[y * W + x]], lo[y, x], n, NULL,
-                                                          0, 0, 0, P1, P2, tmp,
-                                                          bufs[k] + (off[y * W + x] - rb))
+                    Cp = &C[offp[x]]
+                    if ndir == 1:  # straight up or down only
+                        nq = hiq_r[x] - loq_r[x] if 0 <= yq < H else 0
+                        mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[x] - rbq) if nq > 0 else NULL,
+                                              loq_r[x] if nq > 0 else 0, nq if nq > 0 else 0,
+                                              mp1[x] if nq > 0 else 0, P1, P2, tmp, Lc1 + (offp[x] - rb))
+                        continue
+                    xq = x - sgn
+                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H and 0 <= xq < W else 0
+                    mc0[x] = hs_path_step(Cp, lop[x], n, Lp0 + (offq[xq] - rbq) if nq > 0 else NULL,
+                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                                          mp0[xq] if nq > 0 else 0, P1, P2, tmp, Lc0 + (offp[x] - rb))
+                    xq = x
+                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H else 0
+                    mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[xq] - rbq) if nq > 0 else NULL,
+                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                                          mp1[xq] if nq > 0 else 0, P1, P2, tmp, Lc1 + (offp[x] - rb))
+                    xq = x + sgn
+                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H and 0 <= xq < W else 0
+                    mc2[x] = hs_path_step(Cp, lop[x], n, Lp2 + (offq[xq] - rbq) if nq > 0 else NULL,
+                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                                          mp2[xq] if nq > 0 else 0, P1, P2, tmp, Lc2 + (offp[x] - rb))
                 rowlen = off[(y + 1) * W] - rb
                 hs_lock(&locks[y])
                 if ndir == 3:
-                    hs_add_sat3(&S[rb], bufs[0], bufs[1], bufs[2], <int>rowlen)
+                    hs_add_sat3(&S[rb], Lc0, Lc1, Lc2, <int>rowlen)
                 else:
-                    hs_add_sat3(&S[rb], bufs[0], NULL, NULL, <int>rowlen)
+                    hs_add_sat3(&S[rb], Lc1, NULL, NULL, <int>rowlen)
                 hs_unlock(&locks[y])
-                for k in range(ndir):
-                    swp = bufs[3 + k]
-                    bufs[3 + k] = bufs[k]
-                    bufs[k] = swp
-                    swp = bufs[9 + k]
-                    bufs[9 + k] = bufs[6 + k]
-                    bufs[6 + k] = swp
+                swp = Lp0
+                Lp0 = Lc0
+                Lc0 = swp
+                swp = Lp1
+                Lp1 = Lc1
+                Lc1 = swp
+                swp = Lp2
+                Lp2 = Lc2
+                Lc2 = swp
+                swp = mp0
+                mp0 = mc0
+                mc0 = swp
+                swp = mp1
+                mp1 = mc1
+                mc1 = swp
+                swp = mp2
+                mp2 = mc2
+                mc2 = swp
             phase_s[1 + task] = _now() - t_task
-        free(bufs)
         free(Lbuf0)
         free(mbuf)
         free(tmp)

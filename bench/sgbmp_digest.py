@@ -1,0 +1,74 @@
+"""Digests of SGBMP's results on the bench's cases, to show that a speed change left them alone.
+
+For the full-range 1028x752 case and the guided 4K case of ``bench/sgbmp.py``, in RGB and in
+grey, it hashes the disparity and the aggregated cost's evidence (``SGBMP.compute_evidence``:
+the winner, its cost, the runner-up, the curvature and the left-right disagreement), which
+change with any entry of the block cost or of the aggregated cost that reaches a winner.
+
+    python bench/sgbmp_digest.py --save bench/results/sgbmp_digest.json    # record
+    python bench/sgbmp_digest.py --compare bench/results/sgbmp_digest.json # exit 1 if any differs
+
+Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to digest that build.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from _record import commit, machine, write_json
+from sgbmp import PAPER, make_case
+
+CASES = ("hh", "hh-grey", "4k", "4k-grey")
+
+
+def digest(case, cache):
+    from hrstereo.sgbmp import SGBMP
+    name = case.split("-")[0]
+    data = np.load(make_case(name, cache))
+    left, right = data["left"], data["right"]
+    if case.endswith("-grey"):
+        left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
+    if name == "hh":
+        m, kw = SGBMP(num_disparities=256, cost_scale=1, **PAPER), {}
+    else:
+        m, kw = SGBMP(num_disparities=1024, **PAPER), dict(y=data["y"], sigma=data["sigma"])
+    disp, ev = m.compute_evidence(left, right, **kw)
+    h = hashlib.sha256()
+    for k in ("best", "best_cost", "second_cost", "curvature", "lr_diff"):
+        h.update(np.ascontiguousarray(ev[k]).tobytes())
+    return {"disparity": hashlib.sha256(disp.tobytes()).hexdigest(), "evidence": h.hexdigest()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--save", help="write the digests to this JSON file")
+    ap.add_argument("--compare", help="compare with the digests in this JSON file")
+    ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
+    args = ap.parse_args(argv)
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    got = {}
+    for case in CASES:
+        got[case] = digest(case, cache)
+        print(f"{case:<8} disparity {got[case]['disparity'][:16]}  evidence {got[case]['evidence'][:16]}",
+              flush=True)
+    if args.save:
+        write_json(args.save, {"commit": commit(), "machine": machine(), "digests": got})
+    if args.compare:
+        want = json.loads(Path(args.compare).read_text())["digests"]
+        differ = [c for c in CASES if got[c] != want.get(c)]
+        print("identical to " + args.compare if not differ else f"differ from {args.compare}: {differ}")
+        return 1 if differ else 0
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
