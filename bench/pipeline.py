@@ -10,7 +10,8 @@ On the same pair, in the same run, each method in its own process (so peak memor
   1024 disparities.
 
 Reports time and peak RSS per stage of the pipeline (RSS sampled every 5 ms), the methods' times
-as ratios to MODE_SGBM, and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
+as ratios to MODE_SGBM (a fresh process's first pair, and ``warm``: the same pair again in that
+process, as a service's next pair), and valid % / bad1 / bad2 / avgErr against the exact ground truth (valid %
 among the pixels visible in both views), for the pipeline both at the default ``min_confidence``
 and with every matched pixel (the ``dense`` rows: the same run, before the threshold), and the
 figures at other thresholds read off the same run's confidence map. The training process in
@@ -122,6 +123,11 @@ def child(case_path, method, model, out_path):
     sampler.join()
     row.update(wall_s=wall, peak_rss_mb=peak_rss_mb())
     np.save(out_path, d)
+    del r, d
+    # the next pair of a service or a batch: its buffers come from a process that has run one
+    t0 = time.perf_counter()
+    pipe.process(left, right)
+    row["warm_s"] = time.perf_counter() - t0
     print(json.dumps(row))
 
 
@@ -169,14 +175,18 @@ def main(argv=None):
     ref = rows.get("MODE_SGBM")
     for r in rows.values():
         r["x_MODE_SGBM"] = r["wall_s"] / ref["wall_s"] if ref else None
+        r["x_MODE_SGBM_warm"] = r["warm_s"] / ref["warm_s"] if ref else None
     print(f"\n{size[0]}x{size[1]}, seed {args.seed}; training paused: {paused}")
-    head = (f"{'method':<34}{'time s':>8}{'x SGBM':>8}{'peak MB':>9}{'valid %':>9}{'bad1 %':>8}"
+    head = (f"{'method':<34}{'time s':>8}{'x SGBM':>8}{'warm s':>8}{'x SGBM':>8}{'peak MB':>9}"
+            f"{'valid %':>9}{'bad1 %':>8}"
             f"{'bad2 %':>8}{'bad2+inv %':>11}{'avgErr':>8}")
     print(head + "\n" + "-" * len(head))
     for name, r in rows.items():
         label = f"{name} ({r['guide']} guide)" if "guide" in r else name
         ratio = f"{r['x_MODE_SGBM']:.3f}" if r["x_MODE_SGBM"] is not None else "-"
-        print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.2f}"
+        warm = f"{r['x_MODE_SGBM_warm']:.3f}" if r["x_MODE_SGBM_warm"] is not None else "-"
+        print(f"{label:<34}{r['wall_s']:>8.2f}{ratio:>8}{r['warm_s']:>8.2f}{warm:>8}"
+              f"{r['peak_rss_mb']:>9.0f}{r['valid_gt_pct']:>9.2f}"
               f"{r['bad1_pct']:>8.2f}{r['bad2_pct']:>8.2f}{r['bad2_all_pct']:>11.2f}{r['avg_err_px']:>8.3f}")
     for name, sweep in sweeps.items():
         print(f"\n{name}: other min_confidence values on the same run (valid %, bad2 % of "
