@@ -723,6 +723,64 @@ def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, d
                 hi[r, x] = _imax(a, b)
 
 
+def band_offsets(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int64_t[::1] off):
+    """Where each pixel's band starts in the flat cost arrays: off[i] for row-major pixel i,
+    off[H * W] the total (empty bands take no room). Rows in parallel: each row's total
+    first, then each row's running sum from its start. Returns (the largest row total, the
+    widest band)."""
+    cdef int H = lo.shape[0], W = lo.shape[1]
+    cdef int y, x, n, m, best_row = 0, best_w = 0
+    cdef int64_t acc, start = 0
+    cdef int64_t *rowsum = <int64_t*>calloc(H + 1, sizeof(int64_t))
+    cdef int32_t *roww = <int32_t*>calloc(H + 1, sizeof(int32_t))
+    if rowsum == NULL or roww == NULL:
+        free(rowsum)
+        free(roww)
+        raise MemoryError("SGBMP: cannot allocate row totals")
+    if off.shape[0] != <Py_ssize_t>H * W + 1:
+        free(rowsum)
+        free(roww)
+        raise ValueError(f"off needs {H * W + 1} entries, got {off.shape[0]}")
+    with nogil:
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            acc = 0
+            m = 0
+            for x in range(W):
+                n = hi[y, x] - lo[y, x]
+                n = n if n > 0 else 0
+                acc = acc + n
+                m = m if m > n else n
+            rowsum[y] = acc
+            roww[y] = m
+        for y in range(H):
+            acc = rowsum[y]
+            rowsum[y] = start
+            start = start + acc
+            best_row = _imax(best_row, <int>acc)
+            best_w = _imax(best_w, roww[y])
+        off[<Py_ssize_t>H * W] = start
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            acc = rowsum[y]
+            for x in range(W):
+                off[<Py_ssize_t>y * W + x] = acc
+                n = hi[y, x] - lo[y, x]
+                acc = acc + (n if n > 0 else 0)
+    free(rowsum)
+    free(roww)
+    return best_row, best_w
+
+
+def to_float(const int16_t[:, ::1] fixed, int invalid, float[:, ::1] out):
+    """Fixed-point disparities (1/16 px) as float32, NaN where ``invalid``; rows in parallel,
+    one pass (numpy's three passes and two temporaries took as long as SGBMP's median)."""
+    cdef int H = fixed.shape[0], W = fixed.shape[1], y, x
+    cdef float nan = float("nan")
+    with nogil:
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            for x in range(W):
+                out[y, x] = nan if fixed[y, x] == invalid else <float>fixed[y, x] / DISP_SCALE
+
+
 def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, int rx,
                   int32_t[:, ::1] lo_out, int32_t[:, ::1] hi_out):
     """Widen each range to the union (hull) of the non-empty ranges in a

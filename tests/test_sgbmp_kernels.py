@@ -62,6 +62,27 @@ def test_block_cost_matches_reference(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
+def test_band_offsets_are_the_running_sum_of_the_widths():
+    rng = np.random.default_rng(3)
+    lo, hi = _ragged(rng, 13, 17, -5, 40, empty=0.2)
+    hi[4, :] = lo[4, :]  # a row with no band at all
+    off = np.full(lo.size + 1, -7, np.int64)
+    row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
+    np.testing.assert_array_equal(off, _offsets(lo, hi))
+    assert (row_max, max_w) == (_row_max(lo, hi), int(np.maximum(hi - lo, 0).max()))
+    with pytest.raises(ValueError, match="entries"):
+        _sgbmp.band_offsets(lo, hi, np.empty(lo.size, np.int64))
+
+
+def test_to_float_divides_by_16_and_marks_invalid_nan():
+    fixed = np.array([[-16, 0, 1, 17], [8000, -16, -15, 3]], np.int16)
+    out = np.empty(fixed.shape, np.float32)
+    _sgbmp.to_float(fixed, -16, out)
+    want = fixed.astype(np.float32) / 16
+    want[fixed == -16] = np.nan
+    np.testing.assert_array_equal(out, want)
+
+
 def _block_cost(left, right, cn, lo, hi, r, dmin, dmax, **kw):
     fL, fR = S._features(left, 31), S._features(right, 31)
     loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)

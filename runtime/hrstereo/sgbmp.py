@@ -256,17 +256,14 @@ class SGBMP:
         loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
         loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
         lap("dilation")
-        width = (hi - lo).astype(np.int64)
-        off = np.zeros(h * w + 1, np.int64)
-        np.cumsum(width.ravel(), out=off[1:])
+        off = np.empty(h * w + 1, np.int64)
+        row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
         total = int(off[-1])
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
         # block_cost writes every band entry; only the slack the chunked loops read needs zeros
         C = np.empty(total + _sgbmp.CHUNK, np.uint16)
         C[total:] = 0
         S = np.zeros(total, np.uint16)
-        row_max = int(np.diff(off[::w]).max(initial=0))
-        max_w = int(width.max(initial=0))
         lap("offsets and buffers")
         _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
                           float(self.cost_scale), int(lo.min()), int(hi.max()), row_E, row_V)
@@ -305,8 +302,8 @@ class SGBMP:
             cv2.filterSpeckles(fixed, invalid, self.speckle_window_size,
                                DISP_SCALE * self.speckle_range)
         lap("speckle")
-        out = fixed.astype(np.float32) / DISP_SCALE
-        out[fixed == invalid] = np.nan
+        out = np.empty(fixed.shape, np.float32)
+        _sgbmp.to_float(fixed, invalid, out)
         lap("to float")
         return out
 
