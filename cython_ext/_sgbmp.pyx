@@ -51,6 +51,7 @@ cdef extern from "_sgbmp_loops.h" nogil:
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
     int32_t hs_bits(float f)
     int hs_argmin_u16(const uint16_t* a, int n)
+    int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
     void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
     void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)
@@ -105,23 +106,6 @@ cdef inline double _fclamp(double v, double a, double b) noexcept nogil:
 
 cdef inline int _clamp(int v, int a, int b) noexcept nogil:
     return a if v < a else (b if v > b else v)
-
-
-ctypedef fused band_t:
-    float      # select's prior-weighted band
-    cost_t     # cost_evidence reads the aggregated cost as it is
-
-
-cdef inline int _argmin(const band_t* a, int n) noexcept nogil:
-    # first index of the lowest value, as OpenCV's winner-take-all breaks ties (the caller
-    # reads a[best] itself: a value written through a pointer would be shared by the threads)
-    cdef int i, best = 0
-    cdef band_t m = a[0]
-    for i in range(1, n):
-        if a[i] < m:
-            m = a[i]
-            best = i
-    return best
 
 
 cdef inline void _right_winner(float* d2cost, int32_t* d2, int W, int x, int d,
@@ -842,7 +826,7 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, xr, dr
-    cdef float minS, sec, v
+    cdef float minS, v
     cdef float *d2cost
     cdef int32_t *d2
     cdef const cost_t *Sp
@@ -864,15 +848,12 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
                     continue
                 lo_p = lo[y, x]
                 Sp = &S[off[y * W + x]]
-                best = _argmin(Sp, n)
+                best = hs_argmin_u16(Sp, n)
                 minS = Sp[best]
-                sec = 3.0e38
-                for i in range(n):
-                    if (i - best > 1 or best - i > 1) and Sp[i] < sec:
-                        sec = Sp[i]
+                i = hs_min_apart_u16(Sp, n, best)
                 best_d[y, x] = best + lo_p
                 best_cost[y, x] = minS
-                second_cost[y, x] = sec if sec < 1.0e38 else minS
+                second_cost[y, x] = <float>i if i < 65536 else minS
                 if 0 < best < n - 1:
                     v = <float>Sp[best - 1] + <float>Sp[best + 1] - 2 * minS
                     curvature[y, x] = v

@@ -264,6 +264,17 @@ static inline int hs_argmin_u16(const uint16_t *restrict a, int n) {
     return 0;
 }
 
+/* The least of a[i] over the i of [0, n) more than one away from `best`, or
+   65536 where there is none; branch-free, so it vectorises. */
+static inline int hs_min_apart_u16(const uint16_t *restrict a, int n, int best) {
+    int m = 65536;
+    for (int i = 0; i < n; i++) {
+        int v = (i < best - 1 || i > best + 1) ? a[i] : 65536;
+        m = v < m ? v : m;
+    }
+    return m;
+}
+
 /* a = min(a, lo), b = max(b, hi) over the non-empty ranges [lo, hi) of a row: one row of
    the window's hull in dilate_ranges, branch-free so it vectorises. */
 static inline void hs_hull_row(const int32_t *restrict lo, const int32_t *restrict hi,

@@ -83,6 +83,38 @@ def test_to_float_divides_by_16_and_marks_invalid_nan():
     np.testing.assert_array_equal(out, want)
 
 
+def test_cost_evidence_matches_a_plain_reading_of_each_band():
+    rng = np.random.default_rng(5)
+    h, w = 6, 40
+    lo, hi = _ragged(rng, h, w, 0, 12, empty=0.1)
+    off = _offsets(lo, hi)
+    S = rng.integers(0, 40, off[-1]).astype(np.uint16)  # few values: ties are common
+    out = {k: np.empty((h, w), np.float32) for k in ("cost", "second", "curv", "lr")}
+    best = np.empty((h, w), np.int32)
+    _sgbmp.cost_evidence(S, lo, hi, off, best, out["cost"], out["second"], out["curv"], out["lr"])
+    for y in range(h):
+        right = {}  # the right view's winner at xr: the cheapest left pixel landing there,
+        for x in range(w - 1, -1, -1):  # the first seen (right to left) on a tie
+            band = S[off[y * w + x]:off[y * w + x + 1]].astype(np.int64)
+            if band.size == 0:
+                assert best[y, x] == np.iinfo(np.int32).min and np.isnan(out["cost"][y, x])
+                continue
+            b = int(np.argmin(band))  # the first of equal minima
+            apart = [v for i, v in enumerate(band) if abs(i - b) > 1]
+            curv = band[b - 1] + band[b + 1] - 2 * band[b] if 0 < b < band.size - 1 else 0
+            assert (best[y, x], out["cost"][y, x]) == (lo[y, x] + b, band[b]), (y, x)
+            assert out["second"][y, x] == (min(apart) if apart else band[b]), (y, x)
+            assert out["curv"][y, x] == curv, (y, x)
+            xr = x - best[y, x]
+            if 0 <= xr < w and (xr not in right or right[xr][0] > band[b]):
+                right[xr] = (band[b], best[y, x])
+        for x in range(w):
+            if hi[y, x] > lo[y, x]:
+                xr = x - best[y, x]
+                want = abs(best[y, x] - right[xr][1]) if xr in right else -1
+                assert out["lr"][y, x] == want, (y, x)
+
+
 def _block_cost(left, right, cn, lo, hi, r, dmin, dmax, **kw):
     fL, fR = S._features(left, 31), S._features(right, 31)
     loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)
