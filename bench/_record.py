@@ -52,8 +52,13 @@ def peak_rss_mb():
 
 
 def commit():
-    return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+    """HEAD, with "+dirty" when tracked files differ from it (the figures then come from code
+    that no commit holds)."""
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                           cwd=ROOT).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    return head + ("+dirty" if dirty else "")
 
 
 def machine(load=None, **versions):

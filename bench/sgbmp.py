@@ -79,8 +79,10 @@ def run_one(case_path, method, num, out_path):
             uniquenessRatio=PAPER["uniqueness_ratio"], speckleWindowSize=PAPER["speckle_window_size"],
             speckleRange=PAPER["speckle_range"], mode=OPENCV_MODES[method])
 
-        def compute():
-            raw = sgbm.compute(left, right)
+        def compute():  # OpenCV's own call only; the conversion below is not timed
+            return sgbm.compute(left, right)
+
+        def as_float(raw):
             d = raw.astype(np.float32) / 16
             d[raw < 0] = np.nan
             return d
@@ -94,11 +96,14 @@ def run_one(case_path, method, num, out_path):
 
         def compute():
             return m.compute(left, right, **kw)
+
+        def as_float(d):
+            return d
     t0 = time.perf_counter()
     d = compute()
     walls = [time.perf_counter() - t0]
     peak = peak_rss_mb()  # the one-shot call's
-    np.save(out_path, d)
+    np.save(out_path, as_float(d))
     del d
     t0 = time.perf_counter()
     compute()
@@ -324,7 +329,7 @@ def main(argv=None):
             rw = {m: stats["SGBMP"]["warm_s"] / stats[m]["warm_s"] for m in ("MODE_SGBM", "MODE_SGBM_3WAY")}
             print(f"SGBMP time / MODE_SGBM = {r['MODE_SGBM']:.3f} one-shot, {rw['MODE_SGBM']:.3f} warm "
                   f"(target {'0.04' if args.grey else '0.05'}); / MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f}; "
-                  f"peak {stats['SGBMP']['peak_rss_mb'] / 1024:.2f} GiB (target <= 1.2 GB)")
+                  f"peak {stats['SGBMP']['peak_rss_mb'] * 2**20 / 1e9:.2f} GB (target <= 1.2 GB)")
             result["4k"] = {"methods": stats, "time_ratio": r, "warm_time_ratio": rw}
     print()
     write_json(args.json, result)

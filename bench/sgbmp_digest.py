@@ -60,14 +60,17 @@ def main(argv=None):
         got[case] = digest(case, cache)
         print(f"{case:<8} disparity {got[case]['disparity'][:16]}  evidence {got[case]['evidence'][:16]}",
               flush=True)
-    if args.save:
-        write_json(args.save, {"commit": commit(), "machine": machine(), "digests": got})
-    if args.compare:
+    status = 0
+    if args.compare:  # before --save, which may name the same file
         want = json.loads(Path(args.compare).read_text())["digests"]
         differ = [c for c in CASES if got[c] != want.get(c)]
         print("identical to " + args.compare if not differ else f"differ from {args.compare}: {differ}")
-        return 1 if differ else 0
-    return 0
+        status = 1 if differ else 0
+    if args.save:
+        import hrstereo  # the build digested, which PYTHONPATH may point elsewhere than here
+        write_json(args.save, {"commit": commit(), "hrstereo": str(Path(hrstereo.__file__).parent),
+                               "machine": machine(), "digests": got})
+    return status
 
 
 if __name__ == "__main__":

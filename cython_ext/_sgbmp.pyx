@@ -53,6 +53,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     int hs_argmin_u16(const uint16_t* a, int n)
     int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
+    void hs_window_hull(const int32_t* colA, const int32_t* colB, int32_t* a, int32_t* b,
+                        int n, int r)
     void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
     void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)
 
@@ -440,8 +442,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         for task in prange(2, schedule='dynamic', chunksize=1):
             t_task = _now()
             # Each direction's row of path costs and their minima per column, this row's and
-            # the previous one's, in plain locals: kept in an array, every store of a path
-            # cost would make the compiler load them again (the build allows any aliasing).
+            # the previous one's, as plain locals, and the three directions written out, so
+            # that no step indexes an array of pointers by a loop variable.
             Lc0 = Lbuf
             Lc1 = Lbuf + rowstride
             Lc2 = Lbuf + 2 * rowstride
@@ -536,6 +538,8 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     With ``use_prior`` the aggregated cost is weighted by
     w(d) = 1 - lambda_s * exp(-lambda_d * |d - y| / sigma), which is smallest at
     d = y (see hrstereo.sgbmp for why this departs from the paper's printed Eq.).
+    Needs 0 <= lambda_s < 1 (hrstereo.sgbmp.SGBMP checks it): the weighted costs are then
+    non-negative, and their least is found by comparing their bit patterns.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, xr, d0, d1, x0, x1, invalid
@@ -789,19 +793,13 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
                 colB[x] = -INF
             for k in range(_imax(0, r - ry), _imin(H, r + ry + 1)):
                 hs_hull_row(&lo[k, 0], &hi[k, 0], colA, colB, W)
+            hs_window_hull(colA, colB, &lo_out[r, 0], &hi_out[r, 0], W, rx)
             tot = 0
             for x in range(W):
-                a = INF
-                b = -INF
-                for k in range(_imax(0, x - rx), _imin(W, x + rx + 1)):
-                    a = _imin(a, colA[k])
-                    b = _imax(b, colB[k])
-                if b <= a:
-                    a = 0
-                    b = 0
-                lo_out[r, x] = a
-                hi_out[r, x] = b
-                tot = tot + (b - a)
+                if hi_out[r, x] <= lo_out[r, x]:
+                    lo_out[r, x] = 0
+                    hi_out[r, x] = 0
+                tot = tot + (hi_out[r, x] - lo_out[r, x])
             rowmax[r] = <int32_t>tot
         free(colA)
         free(colB)

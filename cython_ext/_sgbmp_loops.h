@@ -286,6 +286,28 @@ static inline void hs_hull_row(const int32_t *restrict lo, const int32_t *restri
     }
 }
 
+/* a[x] = min over colA[x - r .. x + r] and b[x] = max over colB[x - r .. x + r], the
+   window cut at the row's ends: one row of dilate_ranges' horizontal hull. The interior
+   is one vectorised pass per offset; only the 2r end columns loop over their window. */
+static inline void hs_window_hull(const int32_t *restrict colA, const int32_t *restrict colB,
+                                  int32_t *restrict a, int32_t *restrict b, int n, int r) {
+    for (int x = r; x < n - r; x++) { a[x] = colA[x - r]; b[x] = colB[x - r]; }
+    for (int k = -r + 1; k <= r; k++)
+        for (int x = r; x < n - r; x++) {
+            a[x] = hs_min(a[x], colA[x + k]);
+            b[x] = hs_max(b[x], colB[x + k]);
+        }
+    for (int x = 0; x < n; x++) {
+        if (x >= r && x < n - r) continue;
+        int lo = HS_INF, hi = -HS_INF;
+        for (int k = hs_max(0, x - r); k < hs_min(n, x + r + 1); k++) {
+            lo = hs_min(lo, colA[k]);
+            hi = hs_max(hi, colB[k]);
+        }
+        a[x] = lo; b[x] = hi;
+    }
+}
+
 /* The machine's integer rate, for bench/sgbmp.py --profile: o = min(o + a, b) + c, three
    operations per element, over n elements that stay in cache. */
 static inline void hs_rate_i32(int32_t *restrict o, const int32_t *restrict a,

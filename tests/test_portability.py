@@ -59,6 +59,8 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                      " { hs_bt_cost(o, v, v0, v1, 100, u, u0, u1, 50, 6, 3, n); }\n"
                      "void slide(uint16_t *o, const uint16_t *p, const uint16_t *a,"
                      " const uint16_t *b, int n) { hs_slide_u16(o, p, a, b, n); }\n"
+                     "void slide32(int32_t *o, const int32_t *p, const uint16_t *a,"
+                     " const uint16_t *b, int n) { hs_slide_i32(o, p, a, b, n); }\n"
                      "void sat(uint16_t *S, const int32_t *a, const int32_t *b, const int32_t *c,"
                      " int n) { hs_add_sat3(S, a, b, c, n); }\n")
     r = subprocess.run([cross, "-O3", _ORIN, "-fopt-info-vec-optimized", "-c", str(probe),
@@ -78,6 +80,8 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "pixel cost": line_of("HS_LANES(j) acc[j]", "if (k < cn) {"),
               "pixel cost, shifted": line_of("HS_LANES(j) acc[j]", "} else {"),
               "window sums": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
+              "window sums, 32-bit": line_of("HS_FOR_CHUNKS(i, n)",
+                                             "static inline void hs_slide_i32("),
               "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3(")}
     missing = [k for k, line in wanted.items() if line not in vectorised]
     assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])

@@ -62,6 +62,22 @@ def test_block_cost_matches_reference(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
+@pytest.mark.parametrize("ry, rx, w", [(3, 0, 23), (0, 3, 23), (1, 1, 23), (2, 5, 23), (1, 4, 6)])
+def test_dilate_ranges_is_the_hull_of_the_non_empty_ranges_in_the_window(ry, rx, w):
+    # the last case is narrower than the window, so no column has all of its window
+    rng = np.random.default_rng(ry * 10 + rx)
+    h = 9
+    lo, hi = _ragged(rng, h, w, -4, 30, empty=0.3)
+    lo_d, hi_d, row_max = S._dilate_range(lo, hi, ry, rx)
+    for y in range(h):
+        for x in range(w):
+            win = (slice(max(0, y - ry), y + ry + 1), slice(max(0, x - rx), x + rx + 1))
+            ok = hi[win] > lo[win]
+            want = (lo[win][ok].min(), hi[win][ok].max()) if ok.any() else (0, 0)
+            assert (lo_d[y, x], hi_d[y, x]) == want, (y, x)
+    assert row_max == _row_max(lo_d, hi_d)
+
+
 def test_band_offsets_are_the_running_sum_of_the_widths():
     rng = np.random.default_rng(3)
     lo, hi = _ragged(rng, 13, 17, -5, 40, empty=0.2)
@@ -216,6 +232,10 @@ def test_ties_go_to_the_lowest_disparity_as_in_opencv():
     assert _select([1000] * 21, 40, y=50.5, sigma=2.0) == 50.5
     # no prior: the two 5s tie at d = 41 and 42; from 41 the fit gives 41.5 (from 42, 41.5625)
     assert _select([7, 5, 5, 9], 40, y=0.0, sigma=1.0, prior=False) == 41.5
+    # lambda_d = 0 weights every disparity alike: a flat cost ties the whole band, on both
+    # sides of y (each side's walk keeps its own least) and below or above the band
+    for y in (50.0, 30.0, 70.0):
+        assert _select([1000] * 21, 40, y=y, sigma=2.0, lambda_d=0.0) == 40.0, y
 
 
 def test_prior_pull_weakens_as_sigma_grows():
