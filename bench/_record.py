@@ -52,11 +52,13 @@ def peak_rss_mb():
 
 
 def commit():
-    """HEAD, with "+dirty" when tracked files differ from it (the figures then come from code
-    that no commit holds)."""
+    """HEAD, with "+dirty" when tracked code differs from it (the figures then come from code
+    that no commit holds; docs and earlier results do not count)."""
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                           cwd=ROOT).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                            "runtime", "export", "cython_ext", "bench", "setup.py",
+                            "pyproject.toml", ":(exclude)bench/results"],
                            capture_output=True, text=True, cwd=ROOT).stdout.strip()
     return head + ("+dirty" if dirty else "")
 

@@ -1,0 +1,85 @@
+"""Time SGBMP's two big kernels alone, on buffers allocated once, so that the kernel's page
+supply (the first touch of the 0.36 GB cost volume, which `bench/sgbmp.py --profile` counts
+in the block cost) does not hide their own speed.
+
+The guided RGB 4K case of ``bench/sgbmp.py``; ``block_cost`` on its real features and bands,
+then ``aggregate`` on the cost it wrote; each the minimum of ``--repeats`` calls, 2 threads.
+
+    python bench/sgbmp_kernels.py [--json bench/results/sgbmp_kernels.json]
+
+Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to time that build.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _record import commit, machine, write_json
+from sgbmp import PAPER, make_case
+
+
+def best_of(repeats, call):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return min(times), times
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=4)
+    ap.add_argument("--json")
+    ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
+    args = ap.parse_args(argv)
+    import hrstereo
+    from hrstereo import _sgbmp
+    from hrstereo.sgbmp import SGBMP, _dilate_range, _features, set_num_threads
+    set_num_threads(2)
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    data = np.load(make_case("4k", cache))
+    m = SGBMP(num_disparities=1024, **PAPER)
+    h, w = data["y"].shape
+    lo, hi = m.ranges(h, w, data["y"], data["sigma"])
+    r = m.block_size // 2
+    fL, fR = _features(data["left"], m.pre_filter_cap), _features(data["right"], m.pre_filter_cap)
+    loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
+    loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
+    width = np.maximum(hi - lo, 0).astype(np.int64).ravel()
+    off = np.zeros(width.size + 1, np.int64)
+    np.cumsum(width, out=off[1:])
+    total = int(off[-1])
+    C = np.zeros(total + _sgbmp.CHUNK, np.uint16)
+    S = np.zeros(total, np.uint16)
+    C[:] = 1  # touched once, before any timing
+    S[:] = 1
+    block, block_all = best_of(args.repeats, lambda: _sgbmp.block_cost(
+        fL, fR, 3, lo, hi, loV, hiV, loE, hiE, off, C, r, float(m.cost_scale),
+        int(lo.min()), int(hi.max()), row_E, row_V))
+    phases = np.zeros(3)
+
+    def aggregate():
+        S[:] = 0
+        _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, int(np.diff(off[::w]).max()),
+                         int(width.max()), phases)
+    agg, agg_all = best_of(args.repeats, aggregate)
+    built = str(Path(hrstereo.__file__).parent)
+    print(f"{built}: block cost {block:.3f} s {[round(t, 3) for t in block_all]}, "
+          f"aggregation {agg:.3f} s {[round(t, 3) for t in agg_all]} ({total / 1e6:.0f} M entries)")
+    if args.json:
+        write_json(args.json, {"commit": commit(), "hrstereo": built, "machine": machine(),
+                               "entries": total, "block_cost_s": block_all,
+                               "aggregation_s": agg_all})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
