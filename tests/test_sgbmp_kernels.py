@@ -167,6 +167,22 @@ def test_block_cost_matches_reference_across_strips_on_smooth_bands(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
+def _check_aggregate(rng, lo, hi, paths):
+    """aggregate on random costs over the bands [lo, hi), entry by entry against the reference."""
+    h, w = lo.shape
+    off = _offsets(lo, hi)
+    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
+    out = np.zeros_like(C)
+    width = int((hi - lo).max())
+    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
+    bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
+             for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
+    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
+    for (y, x), v in want.items():
+        i = y * w + x
+        np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
+
+
 @pytest.mark.parametrize("paths", [4, 8])
 def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths):
     # Bands that jump by more than the padding a neighbour's band is read within, beside
@@ -177,17 +193,7 @@ def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(path
     lo[:4, :5] = 60 + np.arange(5, dtype=np.int32)
     hi = np.minimum(lo + rng.integers(1, 40, (h, w)), 240).astype(np.int32)
     hi[5, 6] = lo[5, 6]
-    off = _offsets(lo, hi)
-    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
-    out = np.zeros_like(C)
-    width = int((hi - lo).max())
-    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
-    bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
-             for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
-    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
-    for (y, x), v in want.items():
-        i = y * w + x
-        np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
+    _check_aggregate(rng, lo, hi, paths)
 
 
 @pytest.mark.parametrize("paths", [4, 8])
@@ -196,17 +202,7 @@ def test_aggregate_matches_reference_on_ragged_bands(paths):
     h, w = 8, 11
     lo, hi = _ragged(rng, h, w, 0, 20)
     lo[3, 4] = hi[3, 4] = 5  # a pixel with no candidates breaks the paths through it
-    off = _offsets(lo, hi)
-    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
-    out = np.zeros_like(C)
-    width = int((hi - lo).max())
-    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
-    bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
-             for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
-    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
-    for (y, x), v in want.items():
-        i = y * w + x
-        np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
+    _check_aggregate(rng, lo, hi, paths)
 
 
 def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
