@@ -24,6 +24,7 @@ SQUARED_INDEX = (0, 1, 2, 8, 9, 13, 14, 15, 16)
 DEF NF = 26
 DEF NBASE = 17
 DEF R = 3  # window radius: 7x7
+DEF STRIP = 32  # rows a thread takes at a time, its window sums sliding down them
 cdef int[9] SQUARED  # SQUARED_INDEX, for the nogil loops
 for _i, _k in enumerate(SQUARED_INDEX):
     SQUARED[_i] = _k
@@ -62,6 +63,24 @@ cdef inline float _clean(float v) noexcept nogil:
 
 cdef inline float _minf(float a, float b) noexcept nogil:
     return a if a < b else b
+
+
+cdef inline void _add_row(const float *d, const int16_t *gx, double *cv, double *cs, double *cq,
+                          double *ct, int W, double sign) noexcept nogil:
+    """Add (sign 1) or remove (sign -1) one row of the window's column sums: valid count, sum
+    and sum of squares of the disparities, and the gradient. Branch-free, so it vectorises."""
+    cdef int x
+    cdef float dv
+    cdef double dd
+    cdef bint ok
+    for x in range(W):
+        dv = d[x]
+        ok = dv - dv == 0  # finite: NaN and inf are no disparity
+        ct[x] += sign * gx[x]
+        cv[x] += sign * ok
+        dd = dv if ok else 0.0
+        cs[x] += sign * dd
+        cq[x] += sign * dd * dd
 
 
 cdef void _row_features(const float *d, const int32_t *best, const float *best_cost,
@@ -141,7 +160,7 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
     # below what the pipeline has already allocated for SGBMP
     cdef int H = d.shape[0], W = d.shape[1]
     cdef bint want_x = X.shape[0] > 0
-    cdef int r, x, k, k0, k1, a, b, i, xm, xp, rm, rp
+    cdef int r, x, k, k0, k1, a, b, i, xm, xp, rm, rp, st
     cdef int64_t n
     cdef double cnt, s1, s2, tex, npix, m, var
     cdef double *cv
@@ -168,24 +187,25 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
         va_b = <float*>malloc(W * sizeof(float))
         slope_b = <float*>malloc(W * sizeof(float))
         acc = <float*>malloc(W * sizeof(float))
-        for r in prange(H, schedule="static"):
+        for st in prange((H + STRIP - 1) // STRIP, schedule="static"):
+          for r in range(st * STRIP, st * STRIP + STRIP if st * STRIP + STRIP < H else H):
             k0 = r - R if r >= R else 0
             k1 = r + R + 1 if r + R + 1 <= H else H
-            for x in range(W):
-                cv[x] = 0
-                cs[x] = 0
-                cq[x] = 0
-                ct[x] = 0
-            for k in range(k0, k1):
-                for x in range(W):  # branch-free, so that the compiler vectorises it
-                    dv = d[k, x]
-                    ok = dv - dv == 0  # finite: NaN and inf are no disparity
-                    ct[x] += gx[k, x]
-                    cv[x] += ok
-                    dd = dv if ok else 0.0
-                    cs[x] += dd
-                    cq[x] += dd * dd
-            # window statistics along the row: running sums of the column sums
+            if r == st * STRIP:  # a strip's first row sums its window's rows
+                for x in range(W):
+                    cv[x] = 0
+                    cs[x] = 0
+                    cq[x] = 0
+                    ct[x] = 0
+                for k in range(k0, k1):
+                    _add_row(&d[k, 0], &gx[k, 0], cv, cs, cq, ct, W, 1.0)
+            else:
+                # the window slides down a row; the sums stay exact, since disparities are
+                # multiples of 1/16 and these sums are far within a double's mantissa
+                if k1 - 1 == r + R:
+                    _add_row(&d[k1 - 1, 0], &gx[k1 - 1, 0], cv, cs, cq, ct, W, 1.0)
+                if k0 == r - R and k0 > 0:
+                    _add_row(&d[k0 - 1, 0], &gx[k0 - 1, 0], cv, cs, cq, ct, W, -1.0)
             cnt = 0
             s1 = 0
             s2 = 0
