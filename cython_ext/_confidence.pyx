@@ -173,9 +173,7 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
     cdef float *va_b
     cdef float *slope_b
     cdef float *acc
-    cdef float dv, t, q, g0, g1
-    cdef double dd
-    cdef bint ok
+    cdef float t, q, g0, g1
     with nogil, parallel(num_threads=num_threads):
         cv = <double*>malloc(W * sizeof(double))
         cs = <double*>malloc(W * sizeof(double))

@@ -346,7 +346,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int ndir = 3 if paths == 8 else 1
-    cdef int y, x, xq, t, k, n, nq, yq, task, dx, m, mq, loq, cur
+    cdef int y, x, xq, t, n, nq, yq, task, mq, loq, cur
     cdef int64_t rb, rbq, rowlen
     cdef double t_task
     cdef int32_t *tmp
@@ -542,7 +542,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     non-negative, and their least is found by comparing their bit patterns.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
-    cdef int y, x, n, i, best, lo_p, d, xr, d0, d1, x0, x1, invalid
+    cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, ratio, e, e2, minS, sm, sc, spv, denom
     cdef float minF, f
@@ -776,7 +776,7 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
     Returns the largest row total of the widened widths.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
-    cdef int r, x, k, a, b, best = 0
+    cdef int r, x, k, best = 0
     cdef int64_t tot
     cdef int32_t *colA
     cdef int32_t *colB
