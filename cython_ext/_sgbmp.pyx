@@ -590,37 +590,23 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                     mB = 0x7FFFFFFF
                     bA = 0
                     bB = 0
-                    while i < n and x1 >= 0:
-                        f = <float>(Sp[i] * (1.0 - lambda_s * e))
-                        Sw[i] = f
-                        if hs_bits(f) < mA:
-                            mA = hs_bits(f)
-                            bA = i
-                        e = e * ratio
-                        i = i + 1
-                        f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
-                        Sw[x1] = f
-                        if hs_bits(f) <= mB:
-                            mB = hs_bits(f)
-                            bB = x1
-                        e2 = e2 * ratio
-                        x1 = x1 - 1
-                    while i < n:
-                        f = <float>(Sp[i] * (1.0 - lambda_s * e))
-                        Sw[i] = f
-                        if hs_bits(f) < mA:
-                            mA = hs_bits(f)
-                            bA = i
-                        e = e * ratio
-                        i = i + 1
-                    while x1 >= 0:
-                        f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
-                        Sw[x1] = f
-                        if hs_bits(f) <= mB:
-                            mB = hs_bits(f)
-                            bB = x1
-                        e2 = e2 * ratio
-                        x1 = x1 - 1
+                    while i < n or x1 >= 0:  # the two walks side by side while both last
+                        if i < n:
+                            f = <float>(Sp[i] * (1.0 - lambda_s * e))
+                            Sw[i] = f
+                            if hs_bits(f) < mA:
+                                mA = hs_bits(f)
+                                bA = i
+                            e = e * ratio
+                            i = i + 1
+                        if x1 >= 0:
+                            f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
+                            Sw[x1] = f
+                            if hs_bits(f) <= mB:
+                                mB = hs_bits(f)
+                                bB = x1
+                            e2 = e2 * ratio
+                            x1 = x1 - 1
                     best = bA if mA < mB else bB
                 else:
                     for i in range(n):
