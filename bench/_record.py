@@ -63,6 +63,19 @@ def commit():
     return head + ("+dirty" if dirty else "")
 
 
+def build():
+    """Which hrstereo this process imported, without machine paths: its folder relative to this
+    checkout, or for another checkout (a worktree on PYTHONPATH) that checkout's commit."""
+    import hrstereo
+    path = Path(hrstereo.__file__).resolve().parent
+    try:
+        return str(path.relative_to(ROOT))
+    except ValueError:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, cwd=path).stdout.strip()
+        return f"another checkout at {sha or 'an unknown commit'}"
+
+
 def machine(load=None, **versions):
     """CPU, cores, load average at the start and the versions that matter to this benchmark."""
     return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),

@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _record import commit, machine, write_json
+from _record import build, commit, machine, write_json
 from sgbmp import PAPER, make_case
 
 CASES = ("hh", "hh-grey", "4k", "4k-grey")
@@ -66,10 +66,9 @@ def main(argv=None):
         differ = [c for c in CASES if got[c] != want.get(c)]
         print("identical to " + args.compare if not differ else f"differ from {args.compare}: {differ}")
         status = 1 if differ else 0
-    if args.save:
-        import hrstereo  # the build digested, which PYTHONPATH may point elsewhere than here
-        write_json(args.save, {"commit": commit(), "hrstereo": str(Path(hrstereo.__file__).parent),
-                               "machine": machine(), "digests": got})
+    if args.save:  # the build digested, which PYTHONPATH may point elsewhere than here
+        write_json(args.save, {"commit": commit(), "hrstereo": build(), "machine": machine(),
+                               "digests": got})
     return status
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _record import commit, machine, write_json
+from _record import build, commit, machine, write_json
 from sgbmp import PAPER, make_case
 
 
@@ -39,7 +39,6 @@ def main(argv=None):
     ap.add_argument("--json")
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
     args = ap.parse_args(argv)
-    import hrstereo
     from hrstereo import _sgbmp
     from hrstereo.sgbmp import SGBMP, _dilate_range, _features, set_num_threads
     set_num_threads(2)
@@ -53,9 +52,8 @@ def main(argv=None):
     fL, fR = _features(data["left"], m.pre_filter_cap), _features(data["right"], m.pre_filter_cap)
     loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
     loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
-    width = np.maximum(hi - lo, 0).astype(np.int64).ravel()
-    off = np.zeros(width.size + 1, np.int64)
-    np.cumsum(width, out=off[1:])
+    off = np.empty(h * w + 1, np.int64)
+    row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
     total = int(off[-1])
     C = np.zeros(total + _sgbmp.CHUNK, np.uint16)
     S = np.zeros(total, np.uint16)
@@ -68,10 +66,9 @@ def main(argv=None):
 
     def aggregate():
         S[:] = 0
-        _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, int(np.diff(off[::w]).max()),
-                         int(width.max()), phases)
+        _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, row_max, max_w, phases)
     agg, agg_all = best_of(args.repeats, aggregate)
-    built = str(Path(hrstereo.__file__).parent)
+    built = build()
     print(f"{built}: block cost {block:.3f} s {[round(t, 3) for t in block_all]}, "
           f"aggregation {agg:.3f} s {[round(t, 3) for t in agg_all]} ({total / 1e6:.0f} M entries)")
     if args.json:
