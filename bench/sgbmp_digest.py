@@ -8,7 +8,8 @@ change with any entry of the block cost or of the aggregated cost that reaches a
     python bench/sgbmp_digest.py --save bench/results/sgbmp_digest.json    # record
     python bench/sgbmp_digest.py --compare bench/results/sgbmp_digest.json # exit 1 if any differs
 
-Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to digest that build.
+Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to digest that build, and
+with ``--threads`` to show that the results do not depend on how many threads the kernels use.
 """
 from __future__ import annotations
 
@@ -52,7 +53,11 @@ def main(argv=None):
     ap.add_argument("--save", help="write the digests to this JSON file")
     ap.add_argument("--compare", help="compare with the digests in this JSON file")
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
+    ap.add_argument("--threads", type=int, help="threads for the kernels (default: all cores)")
     args = ap.parse_args(argv)
+    if args.threads:
+        from hrstereo.sgbmp import set_num_threads
+        set_num_threads(args.threads)
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     got = {}

@@ -16,6 +16,7 @@ preFilterCap, block size and disp12MaxDiff mean the same thing:
 """
 from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
+from libc.string cimport memcpy
 from libc.math cimport exp, floor, ceil, rint
 from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
 from libc.stddef cimport ptrdiff_t
@@ -29,6 +30,7 @@ ctypedef uint16_t cost_t
 cdef extern from "_sgbmp_loops.h" nogil:
     int HS_CHUNK
     int HS_PAD
+    int HS_ROUND(int n)
     void hs_lock(char* l)
     void hs_unlock(char* l)
     void hs_bt_cost(uint16_t* o, const uint8_t* v, const uint8_t* v0, const uint8_t* v1,
@@ -339,17 +341,20 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
 
     C must have HS_CHUNK entries of slack past its end (the chunked loops read
     past a band). The horizontal paths run in parallel over rows. The other
-    directions form two tasks, from above and from below, each a sequential
-    sweep over the rows that reads C once for all its directions. The two tasks
-    share only S, whose rows are guarded by spin locks, so no thread waits at a
-    per-row barrier for a core that another process has taken.
+    directions form two sweeps, from above and from below, each over the rows in turn,
+    reading C once for all its directions. On up to 2 threads each sweep is one task,
+    and the two share only S, whose rows are guarded by spin locks, so no thread waits
+    at a per-row barrier for a core that another process has taken. With more threads
+    the rows of both sweeps are cut into column blocks that the threads share, row by
+    row (the sums into S are saturating, so their order does not change S).
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int ndir = 3 if paths == 8 else 1
-    cdef int y, x, xq, t, n, nq, yq, task, mq, loq, cur
-    cdef int64_t rb, rbq, rowlen
+    cdef int y, x, t, n, nq, task, mq, loq, cur, nblocks
+    cdef int64_t rb
     cdef double t_task
     cdef int32_t *tmp
+    cdef int32_t *edge
     cdef int32_t *Lrow
     cdef int32_t *Lrow0
     cdef int32_t *Lpix
@@ -359,27 +364,6 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     cdef int64_t pixstride = max_w + HS_CHUNK + HS_PAD
     cdef int64_t rowstride = max_row + HS_CHUNK + HS_PAD
     cdef int32_t *mbuf
-    cdef int32_t *swp
-    cdef int32_t *Lc0
-    cdef int32_t *Lc1
-    cdef int32_t *Lc2
-    cdef int32_t *Lp0
-    cdef int32_t *Lp1
-    cdef int32_t *Lp2
-    cdef int32_t *mc0
-    cdef int32_t *mc1
-    cdef int32_t *mc2
-    cdef int32_t *mp0
-    cdef int32_t *mp1
-    cdef int32_t *mp2
-    cdef const int32_t *lop
-    cdef const int32_t *hip
-    cdef const int32_t *loq_r
-    cdef const int32_t *hiq_r
-    cdef const int64_t *offp
-    cdef const int64_t *offq
-    cdef const cost_t *Cp
-    cdef int sgn
     cdef char *locks
     cdef double t0 = _now()
     if phase_s.shape[0] < 3:
@@ -430,102 +414,140 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         free(Lpix0)
     phase_s[0] = _now() - t0
 
-    # --- vertical and diagonal: task 0 sweeps down, task 1 sweeps up
+    # --- vertical and diagonal: one sweep down, one up, each over every row in turn
     locks = <char*>calloc(H, 1)
-    if locks == NULL:
-        raise MemoryError("SGBMP: cannot allocate row locks")
-    with nogil, parallel(num_threads=_num_threads):
-        Lbuf0 = <int32_t*>calloc(2 * 3 * rowstride + HS_PAD, sizeof(int32_t))
-        Lbuf = Lbuf0 + HS_PAD
-        mbuf = <int32_t*>malloc(2 * 3 * W * sizeof(int32_t))
-        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
-        for task in prange(2, schedule='dynamic', chunksize=1):
-            t_task = _now()
-            # Each direction's row of path costs and their minima per column, this row's and
-            # the previous one's, as plain locals, and the three directions written out, so
-            # that no step indexes an array of pointers by a loop variable.
-            Lc0 = Lbuf
-            Lc1 = Lbuf + rowstride
-            Lc2 = Lbuf + 2 * rowstride
-            Lp0 = Lbuf + 3 * rowstride
-            Lp1 = Lbuf + 4 * rowstride
-            Lp2 = Lbuf + 5 * rowstride
-            mc0 = mbuf
-            mc1 = mbuf + W
-            mc2 = mbuf + 2 * W
-            mp0 = mbuf + 3 * W
-            mp1 = mbuf + 4 * W
-            mp2 = mbuf + 5 * W
-            # the neighbour of column x along direction k is x + sgn * (k - 1)
-            sgn = 1 if task == 0 else -1
-            for t in range(H):
-                y = t if task == 0 else H - 1 - t
-                yq = y - 1 if task == 0 else y + 1
-                rb = off[y * W]
-                lop = &lo[y, 0]
-                hip = &hi[y, 0]
-                offp = &off[y * W]
-                if 0 <= yq < H:
-                    rbq = off[yq * W]
-                    loq_r = &lo[yq, 0]
-                    hiq_r = &hi[yq, 0]
-                    offq = &off[yq * W]
-                for x in range(W):
-                    n = hip[x] - lop[x]
-                    if n <= 0:
-                        continue
-                    Cp = &C[offp[x]]
-                    if ndir == 1:  # straight up or down only
-                        nq = hiq_r[x] - loq_r[x] if 0 <= yq < H else 0
-                        mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[x] - rbq) if nq > 0 else NULL,
-                                              loq_r[x] if nq > 0 else 0, nq if nq > 0 else 0,
-                                              mp1[x] if nq > 0 else 0, P1, P2, tmp, Lc1 + (offp[x] - rb))
-                        continue
-                    xq = x - sgn
-                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H and 0 <= xq < W else 0
-                    mc0[x] = hs_path_step(Cp, lop[x], n, Lp0 + (offq[xq] - rbq) if nq > 0 else NULL,
-                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                                          mp0[xq] if nq > 0 else 0, P1, P2, tmp, Lc0 + (offp[x] - rb))
-                    xq = x
-                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H else 0
-                    mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[xq] - rbq) if nq > 0 else NULL,
-                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                                          mp1[xq] if nq > 0 else 0, P1, P2, tmp, Lc1 + (offp[x] - rb))
-                    xq = x + sgn
-                    nq = hiq_r[xq] - loq_r[xq] if 0 <= yq < H and 0 <= xq < W else 0
-                    mc2[x] = hs_path_step(Cp, lop[x], n, Lp2 + (offq[xq] - rbq) if nq > 0 else NULL,
-                                          loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                                          mp2[xq] if nq > 0 else 0, P1, P2, tmp, Lc2 + (offp[x] - rb))
-                rowlen = off[(y + 1) * W] - rb
-                hs_lock(&locks[y])
-                if ndir == 3:
-                    hs_add_sat3(&S[rb], Lc0, Lc1, Lc2, <int>rowlen)
-                else:
-                    hs_add_sat3(&S[rb], Lc1, NULL, NULL, <int>rowlen)
-                hs_unlock(&locks[y])
-                swp = Lp0
-                Lp0 = Lc0
-                Lc0 = swp
-                swp = Lp1
-                Lp1 = Lc1
-                Lc1 = swp
-                swp = Lp2
-                Lp2 = Lc2
-                Lc2 = swp
-                swp = mp0
-                mp0 = mc0
-                mc0 = swp
-                swp = mp1
-                mp1 = mc1
-                mc1 = swp
-                swp = mp2
-                mp2 = mc2
-                mc2 = swp
-            phase_s[1 + task] = _now() - t_task
+    # each sweep's path costs of a row, for its three directions, and of the row before
+    Lbuf0 = <int32_t*>calloc(2 * 6 * rowstride + 2 * HS_PAD, sizeof(int32_t))
+    # and their minima per column
+    mbuf = <int32_t*>malloc(2 * 6 * W * sizeof(int32_t))
+    if locks == NULL or Lbuf0 == NULL or mbuf == NULL:
+        free(locks)
         free(Lbuf0)
         free(mbuf)
-        free(tmp)
+        raise MemoryError("SGBMP: cannot allocate the vertical sweeps' buffers")
+    Lbuf = Lbuf0 + HS_PAD
+    nblocks = _num_threads
+    if _num_threads <= 2:
+        # Each sweep is one task on one thread, the two sharing only S, whose rows are
+        # guarded by spin locks: no thread waits at a per-row barrier for a core that
+        # another process has taken.
+        with nogil, parallel(num_threads=_num_threads):
+            tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+            for task in prange(2, schedule='dynamic', chunksize=1):
+                t_task = _now()
+                for t in range(H):
+                    _sweep_row(&C[0], &S[0], &lo[0, 0], &hi[0, 0], &off[0], H, W,
+                               t if task == 0 else H - 1 - t, task, 0, W, ndir, t & 1,
+                               Lbuf + task * 6 * rowstride, rowstride, mbuf + task * 6 * W,
+                               P1, P2, tmp, NULL, locks)
+                phase_s[1 + task] = _now() - t_task
+            free(tmp)
+    else:
+        # More threads than sweeps: each row of both sweeps is cut into column blocks, one
+        # thread a block, and all wait for the row to be done before the next.
+        t_task = _now()
+        with nogil, parallel(num_threads=_num_threads):
+            tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+            edge = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+            for t in range(H):
+                for task in prange(2 * nblocks, schedule='dynamic', chunksize=1):
+                    _sweep_row(&C[0], &S[0], &lo[0, 0], &hi[0, 0], &off[0], H, W,
+                               t if task % 2 == 0 else H - 1 - t, task % 2,
+                               (task // 2) * W // nblocks, (task // 2 + 1) * W // nblocks,
+                               ndir, t & 1, Lbuf + (task % 2) * 6 * rowstride, rowstride,
+                               mbuf + (task % 2) * 6 * W, P1, P2, tmp, edge, locks)
+            free(tmp)
+            free(edge)
+        phase_s[1] = phase_s[2] = _now() - t_task
     free(locks)
+    free(Lbuf0)
+    free(mbuf)
+
+
+cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_t* hi,
+                     const int64_t* off, int H, int W, int y, int up, int x0, int x1, int ndir,
+                     int parity, int32_t* Lbuf, int64_t rowstride, int32_t* mbuf, int P1, int P2,
+                     int32_t* tmp, int32_t* edge, char* locks) noexcept nogil:
+    """Row y, columns [x0, x1), of the sweep down (``up`` 0) or up (1) from the row before
+    it: each direction's path costs into its row of ``Lbuf`` (rows 3 * parity + k; the row
+    before is in the others), their minima into ``mbuf``, and their sum into S. Where the
+    row is cut into blocks, a pixel whose chunked writes would reach the next block's
+    writes through ``edge`` instead, and its band alone is copied into the row."""
+    cdef int x, xq, n, nq, yq = y + 1 if up else y - 1
+    cdef int sgn = -1 if up else 1  # the neighbour of x along direction k is x + sgn * (k - 1)
+    cdef bint has_q = 0 <= yq < H
+    cdef int64_t rb = off[y * W], rbq = off[yq * W] if has_q else 0, rowlen
+    cdef const int32_t *lop = lo + y * W
+    cdef const int32_t *hip = hi + y * W
+    cdef const int64_t *offp = off + y * W
+    cdef const int32_t *loq_r = lo + yq * W if has_q else lo
+    cdef const int32_t *hiq_r = hi + yq * W if has_q else hi
+    cdef const int64_t *offq = off + yq * W if has_q else off
+    cdef const cost_t *Cp
+    # Each direction's rows and minima as plain locals, and the three directions written
+    # out, so that no step indexes an array of pointers by a loop variable.
+    cdef int32_t *Lc0 = Lbuf + (3 * parity) * rowstride
+    cdef int32_t *Lc1 = Lbuf + (3 * parity + 1) * rowstride
+    cdef int32_t *Lc2 = Lbuf + (3 * parity + 2) * rowstride
+    cdef int32_t *Lp0 = Lbuf + (3 * (1 - parity)) * rowstride
+    cdef int32_t *Lp1 = Lbuf + (3 * (1 - parity) + 1) * rowstride
+    cdef int32_t *Lp2 = Lbuf + (3 * (1 - parity) + 2) * rowstride
+    cdef int32_t *mc0 = mbuf + (3 * parity) * W
+    cdef int32_t *mc1 = mbuf + (3 * parity + 1) * W
+    cdef int32_t *mc2 = mbuf + (3 * parity + 2) * W
+    cdef int32_t *mp0 = mbuf + (3 * (1 - parity)) * W
+    cdef int32_t *mp1 = mbuf + (3 * (1 - parity) + 1) * W
+    cdef int32_t *mp2 = mbuf + (3 * (1 - parity) + 2) * W
+    cdef int32_t *o0
+    cdef int32_t *o1
+    cdef int32_t *o2
+    cdef bint cut
+    for x in range(x0, x1):
+        n = hip[x] - lop[x]
+        if n <= 0:
+            continue
+        Cp = C + offp[x]
+        cut = x1 < W and offp[x] + HS_ROUND(n) > offp[x1]
+        o0 = edge if cut else Lc0 + (offp[x] - rb)
+        o1 = edge if cut else Lc1 + (offp[x] - rb)
+        o2 = edge if cut else Lc2 + (offp[x] - rb)
+        if ndir == 1:  # straight up or down only
+            nq = hiq_r[x] - loq_r[x] if has_q else 0
+            mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[x] - rbq) if nq > 0 else NULL,
+                                  loq_r[x] if nq > 0 else 0, nq if nq > 0 else 0,
+                                  mp1[x] if nq > 0 else 0, P1, P2, tmp, o1)
+            if cut:
+                memcpy(Lc1 + (offp[x] - rb), edge, n * sizeof(int32_t))
+            continue
+        xq = x - sgn
+        nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
+        mc0[x] = hs_path_step(Cp, lop[x], n, Lp0 + (offq[xq] - rbq) if nq > 0 else NULL,
+                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                              mp0[xq] if nq > 0 else 0, P1, P2, tmp, o0)
+        if cut:
+            memcpy(Lc0 + (offp[x] - rb), edge, n * sizeof(int32_t))
+        xq = x
+        nq = hiq_r[xq] - loq_r[xq] if has_q else 0
+        mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[xq] - rbq) if nq > 0 else NULL,
+                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                              mp1[xq] if nq > 0 else 0, P1, P2, tmp, o1)
+        if cut:
+            memcpy(Lc1 + (offp[x] - rb), edge, n * sizeof(int32_t))
+        xq = x + sgn
+        nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
+        mc2[x] = hs_path_step(Cp, lop[x], n, Lp2 + (offq[xq] - rbq) if nq > 0 else NULL,
+                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                              mp2[xq] if nq > 0 else 0, P1, P2, tmp, o2)
+        if cut:
+            memcpy(Lc2 + (offp[x] - rb), edge, n * sizeof(int32_t))
+    rowlen = offp[x1] - offp[x0]
+    hs_lock(&locks[y])
+    if ndir == 3:
+        hs_add_sat3(S + offp[x0], Lc0 + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
+                    Lc2 + (offp[x0] - rb), <int>rowlen)
+    else:
+        hs_add_sat3(S + offp[x0], Lc1 + (offp[x0] - rb), NULL, NULL, <int>rowlen)
+    hs_unlock(&locks[y])
 
 
 def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,

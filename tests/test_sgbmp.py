@@ -395,3 +395,22 @@ def test_profile_computes_what_compute_does_and_times_every_phase():
     assert all(v >= 0 for v in t.values())
     parts = [t[f"aggregation: {k}"] for k in ("horizontal", "from_above", "from_below")]
     assert parts[0] <= t["aggregation"] and max(parts[1:]) <= t["aggregation"]
+
+
+def test_results_do_not_depend_on_the_thread_count(scene):
+    # Rows, strips and, beyond 2 threads, the vertical sweeps' column blocks are shared out
+    # differently with each count; the disparity and the cost evidence must not change.
+    from hrstereo.sgbmp import set_num_threads
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    runs = {}
+    for threads in (1, 2, 3, 4):
+        set_num_threads(threads)
+        for guided in (False, True):
+            kw = dict(y=y, sigma=sigma) if guided else {}
+            runs[threads, guided] = m.compute_evidence(scene.left, scene.right, **kw)
+    for (threads, guided), (disp, ev) in runs.items():
+        want_disp, want_ev = runs[1, guided]
+        np.testing.assert_array_equal(disp, want_disp, err_msg=f"{threads} threads")
+        for k in ("best", "best_cost", "second_cost", "curvature", "lr_diff"):
+            np.testing.assert_array_equal(ev[k], want_ev[k], err_msg=f"{k}, {threads} threads")

@@ -183,10 +183,17 @@ def _check_aggregate(rng, lo, hi, paths):
         np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
 
 
+# 1 and 2 threads give each vertical sweep its own task; 3 and 5 cut the sweeps' rows into
+# column blocks (of 4 and 2 or 3 columns here), so pixels at a block's edge are on every row.
+THREADS = [1, 2, 3, 5]
+
+
+@pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("paths", [4, 8])
-def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths):
+def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths, threads):
     # Bands that jump by more than the padding a neighbour's band is read within, beside
     # a smooth patch: both ways of reading the neighbour (in place and by a copy).
+    S.set_num_threads(threads)
     rng = np.random.default_rng(10 + paths)
     h, w = 9, 12
     lo = rng.integers(0, 200, (h, w)).astype(np.int32)
@@ -196,13 +203,27 @@ def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(path
     _check_aggregate(rng, lo, hi, paths)
 
 
+@pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("paths", [4, 8])
-def test_aggregate_matches_reference_on_ragged_bands(paths):
+def test_aggregate_matches_reference_on_ragged_bands(paths, threads):
+    S.set_num_threads(threads)
     rng = np.random.default_rng(paths)
     h, w = 8, 11
     lo, hi = _ragged(rng, h, w, 0, 20)
     lo[3, 4] = hi[3, 4] = 5  # a pixel with no candidates breaks the paths through it
     _check_aggregate(rng, lo, hi, paths)
+
+
+@pytest.mark.parametrize("threads", [3, 4])
+def test_aggregate_in_column_blocks_matches_reference_on_every_row(threads):
+    # Blocks run at once, so a block whose last pixel's chunked writes reach into the next
+    # block's row of path costs corrupts it only when that block got there first: many rows
+    # and blocks make that near certain for such a bug (a mutation that dropped the guard
+    # failed one case or both in 10 runs of 10; the small cases above, in about half their runs).
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(threads)
+    lo, hi = _ragged(rng, 40, 64, 0, 30)
+    _check_aggregate(rng, lo, hi, 8)
 
 
 def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):

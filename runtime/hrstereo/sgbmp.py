@@ -226,7 +226,8 @@ class SGBMP:
     def profile(self, left, right, y=None, sigma=None):
         """:meth:`compute`, and the seconds of each of its phases in order (a dict; the
         aggregation's ``horizontal``, ``from_above`` and ``from_below`` are its parts, the
-        last two overlapping), for ``bench/sgbmp.py --profile``."""
+        last two overlapping; on more than 2 threads, where the two sweeps share out their
+        rows' column blocks, each is the two sweeps' time), for ``bench/sgbmp.py --profile``."""
         timings = {}
         return self._run(left, right, y, sigma, False, timings)[0], timings
 
