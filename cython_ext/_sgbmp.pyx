@@ -777,6 +777,106 @@ def to_float(const int16_t[:, ::1] fixed, int invalid, float[:, ::1] out):
                 out[y, x] = nan if fixed[y, x] == invalid else <float>fixed[y, x] / DISP_SCALE
 
 
+# speckle_filter's labels: a region's root holds minus its size, any other pixel of it the
+# index of a pixel nearer the root, and a pixel outside every region _NO_REGION.
+DEF _NO_REGION = -2147483648
+
+
+cdef inline int32_t _root(int32_t* lab, int32_t p) noexcept nogil:
+    """p's root, halving the path as it goes (only where one thread owns the pixels)."""
+    while lab[p] >= 0:
+        if lab[lab[p]] >= 0:
+            lab[p] = lab[lab[p]]
+        p = lab[p]
+    return p
+
+
+cdef inline int32_t _root_ro(const int32_t* lab, int32_t p) noexcept nogil:
+    while lab[p] >= 0:
+        p = lab[p]
+    return p
+
+
+cdef inline int32_t _join(int32_t* lab, int32_t a, int32_t b) noexcept nogil:
+    """Merge the regions with roots a and b under the lower of the two; returns it."""
+    if a == b:
+        return a
+    if b < a:
+        a, b = b, a
+    lab[a] += lab[b]
+    lab[b] = a
+    return a
+
+
+def speckle_filter(int16_t[:, ::1] disp, int new_val, int max_size, int max_diff,
+                   int32_t[::1] labels):
+    """``cv2.filterSpeckles`` in place, on all threads: every 4-connected region of pixels
+    other than ``new_val``, neighbours joined where they differ by at most ``max_diff``, of
+    at most ``max_size`` pixels becomes ``new_val``.
+
+    The regions are those of the joining relation alone, so any labelling finds OpenCV's
+    (its flood fill paints as it goes, but only pixels it has labelled already). Strips of
+    rows are labelled in parallel with union-find, the strips' regions are joined across
+    their borders in one short serial pass, and the pixels of small regions are then set
+    in parallel. ``labels`` is scratch of H * W entries.
+    """
+    cdef int H = disp.shape[0], W = disp.shape[1]
+    cdef int nstrips = _imin(H, 8 * _num_threads), s, y, x, y0, y1, v
+    cdef int32_t p, r, ru
+    cdef bint left, up
+    cdef int16_t *row
+    cdef const int16_t *above
+    cdef int32_t *lab
+    if <int64_t>H * W >= 1 << 31:
+        raise ValueError(f"speckle_filter: {W}x{H} has too many pixels")
+    if H == 0 or W == 0:
+        return
+    if labels.shape[0] < <int64_t>H * W:
+        raise ValueError(f"labels needs {H * W} entries, got {labels.shape[0]}")
+    lab = &labels[0]
+    with nogil:
+        for s in prange(nstrips, schedule='dynamic', chunksize=1, num_threads=_num_threads):
+            y0 = s * H // nstrips
+            y1 = (s + 1) * H // nstrips
+            for y in range(y0, y1):
+                row = &disp[y, 0]
+                above = &disp[y - 1, 0] if y > y0 else row
+                for x in range(W):
+                    p = y * W + x
+                    v = row[x]
+                    if v == new_val:
+                        lab[p] = _NO_REGION
+                        continue
+                    left = x > 0 and lab[p - 1] != _NO_REGION and abs(v - row[x - 1]) <= max_diff
+                    up = y > y0 and lab[p - W] != _NO_REGION and abs(v - above[x]) <= max_diff
+                    # every pixel links straight to a root, so roots are a step or two away
+                    if left:
+                        r = _root(lab, p - 1)
+                        if up:
+                            r = _join(lab, r, _root(lab, p - W))
+                    elif up:
+                        r = _root(lab, p - W)
+                    else:
+                        lab[p] = -1
+                        continue
+                    lab[p] = r
+                    lab[r] -= 1
+        for s in range(1, nstrips):
+            y = s * H // nstrips
+            row = &disp[y, 0]
+            above = &disp[y - 1, 0]
+            for x in range(W):
+                p = y * W + x
+                if (lab[p] != _NO_REGION and lab[p - W] != _NO_REGION
+                        and abs(row[x] - above[x]) <= max_diff):
+                    _join(lab, _root(lab, p), _root(lab, p - W))
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            for x in range(W):
+                p = y * W + x
+                if lab[p] != _NO_REGION and -lab[_root_ro(lab, p)] <= max_size:
+                    disp[y, x] = <int16_t>new_val
+
+
 def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, int rx,
                   int32_t[:, ::1] lo_out, int32_t[:, ::1] hi_out):
     """Widen each range to the union (hull) of the non-empty ranges in a

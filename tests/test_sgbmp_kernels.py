@@ -226,6 +226,29 @@ def test_aggregate_in_column_blocks_matches_reference_on_every_row(threads):
     _check_aggregate(rng, lo, hi, 8)
 
 
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_speckle_filter_matches_opencv(threads):
+    # cv2.filterSpeckles is the reference: random maps of few levels, so that regions of
+    # every size and shape meet, with invalid pixels, on images from one row to 60, so that
+    # regions cross the strips' borders (up to 8 strips a thread).
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(threads)
+    for _ in range(150):
+        h, w = (int(v) for v in rng.integers(1, 61, 2))
+        if rng.random() < 0.5:
+            img = rng.integers(0, 8, (h, w)) * int(rng.integers(1, 6))
+        else:  # blocks of 3x3, so that most regions are larger than a pixel or two
+            img = np.kron(rng.integers(0, 6, (h // 3 + 1, w // 3 + 1)), np.ones((3, 3), int))[:h, :w] * 3
+        img = img.astype(np.int16)
+        img[rng.random((h, w)) < 0.1] = -16
+        max_size, max_diff = int(rng.integers(0, 30)), int(rng.integers(0, 5))
+        want = img.copy()
+        cv2.filterSpeckles(want, -16, max_size, max_diff)
+        got = img.copy()
+        _sgbmp.speckle_filter(got, -16, max_size, max_diff, np.empty(img.size, np.int32))
+        np.testing.assert_array_equal(got, want, err_msg=f"{w}x{h}, {max_size}, {max_diff}")
+
+
 def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
     n = len(Sband)
     lo_a = np.array([[lo]], np.int32)

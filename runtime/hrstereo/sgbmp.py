@@ -299,9 +299,9 @@ class SGBMP:
         invalid = (self.min_disparity - 1) * DISP_SCALE
         fixed = cv2.medianBlur(fixed, 3)
         lap("median")
-        if self.speckle_window_size > 0:
-            cv2.filterSpeckles(fixed, invalid, self.speckle_window_size,
-                               DISP_SCALE * self.speckle_range)
+        if self.speckle_window_size > 0:  # cv2.filterSpeckles' result, on all threads
+            _sgbmp.speckle_filter(fixed, invalid, self.speckle_window_size,
+                                  DISP_SCALE * self.speckle_range, np.empty(fixed.size, np.int32))
         lap("speckle")
         out = np.empty(fixed.shape, np.float32)
         _sgbmp.to_float(fixed, invalid, out)
