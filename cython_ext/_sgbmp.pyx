@@ -52,6 +52,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
     int32_t hs_bits(float f)
+    void hs_band_row(const float* y, const float* sigma, int guided, double lambda_b, int max_band,
+                     int dmin, int dmax, double big, int W, int32_t* lo, int32_t* hi)
     int hs_argmin_u16(const uint16_t* a, int n)
     int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
@@ -692,31 +694,12 @@ def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, d
     Pixels with NaN y or sigma, or all pixels when not guided, get [dmin, dmax).
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
-    cdef int r, x, a, b, c
-    cdef double yv, sv, big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
+    cdef int r
+    cdef double big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
     with nogil:
         for r in prange(H, schedule='static', num_threads=_num_threads):
-            for x in range(W):
-                a = dmin
-                b = dmax
-                if guided:
-                    yv = y[r, x]
-                    sv = sigma[r, x]
-                    if yv == yv and sv == sv and yv - yv == 0 and sv - sv == 0:
-                        # clamp first so the casts below cannot overflow
-                        yv = _fclamp(yv, -big, big)
-                        sv = _fclamp(sv * lambda_b, 0, big)
-                        a = <int>floor(yv - sv)
-                        b = <int>ceil(yv + sv) + 1
-                        if b - a > max_band:
-                            a = <int>rint(yv) - max_band // 2
-                            b = a + max_band
-                        a = _clamp(a, dmin, dmax)
-                        b = _clamp(b, dmin, dmax)
-                a = _imax(a, x - W + 1)
-                b = _imin(b, x + 1)
-                lo[r, x] = a
-                hi[r, x] = _imax(a, b)
+            hs_band_row(&y[r if guided else 0, 0], &sigma[r if guided else 0, 0], guided,
+                        lambda_b, max_band, dmin, dmax, big, W, &lo[r, 0], &hi[r, 0])
 
 
 def band_offsets(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int64_t[::1] off):

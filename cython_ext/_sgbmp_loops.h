@@ -8,6 +8,7 @@
 #include <stdint.h>
 #include <string.h>
 #include <sched.h>
+#include <math.h>
 
 #define HS_INF (1 << 28)
 /* Bands are short (a few dozen disparities), so a loop's scalar remainder
@@ -245,6 +246,34 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
         }
     }
     return best;
+}
+
+/* One row of band_ranges (see there), branch-free so that it vectorises: y and sigma are
+   clamped to +-big before their casts, so that no cast overflows, and a pixel without a
+   finite y and sigma (or every pixel, unguided, where y and sigma are not read) gets
+   [dmin, dmax). */
+static inline void hs_band_row(const float *restrict y, const float *restrict sigma, int guided,
+                               double lambda_b, int max_band, int dmin, int dmax, double big,
+                               int W, int32_t *restrict lo, int32_t *restrict hi) {
+    for (int x = 0; x < W; x++) {
+        double yv = guided ? y[x] : 0.0, sv = guided ? sigma[x] : 0.0;
+        const int ok = guided && yv - yv == 0 && sv - sv == 0;  /* both finite */
+        yv = ok ? yv : 0.0;
+        sv = ok ? sv * lambda_b : 0.0;
+        yv = yv < -big ? -big : (yv > big ? big : yv);
+        sv = sv < 0 ? 0 : (sv > big ? big : sv);
+        int a = (int)floor(yv - sv), b = (int)ceil(yv + sv) + 1;
+        const int c = (int)rint(yv) - max_band / 2;
+        const int wide = b - a > max_band;
+        a = wide ? c : a;
+        b = wide ? c + max_band : b;
+        a = ok ? hs_min(hs_max(a, dmin), dmax) : dmin;
+        b = ok ? hs_min(hs_max(b, dmin), dmax) : dmax;
+        a = hs_max(a, x - W + 1);
+        b = hs_min(b, x + 1);
+        lo[x] = a;
+        hi[x] = hs_max(a, b);
+    }
 }
 
 /* A non-negative float's bit pattern: such floats order as their patterns do,

@@ -319,6 +319,9 @@ def test_band_ranges_hand_values():
         152: (10.0, 40.0, -2, 22),      # wide: round(10) - 12 .. + 12
         153: (np.nan, 1.0, -2, 48),     # no guide here: the full range
         154: (20.0, np.inf, -2, 48),
+        157: (np.inf, 1.0, -2, 48),      # no finite guide: the full range
+        158: (-1e30, 1.0, -2, -2),      # far below dmin: clamped before the cast, empty
+        159: (1e30, 1.0, 48, 48),       # far above: empty at the top
         155: (45.0, 2.0, 39, 48),       # ceil(51) + 1 = 52, clipped to the range
         156: (-3.0, 0.1, -2, -1),       # floor(-3.3) = -4, clipped up to dmin; hi = ceil(-2.7) + 1
         5: (10.0, 1.0, 7, 7),           # beyond the column (d <= 5): empty
