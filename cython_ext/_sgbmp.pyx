@@ -52,6 +52,9 @@ cdef extern from "_sgbmp_loops.h" nogil:
     int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
                      int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
     int32_t hs_bits(float f)
+    void hs_channel(const uint8_t* row, int cn, int c, int W, uint8_t* o)
+    void hs_sobel_x(const uint8_t* a, const uint8_t* b, const uint8_t* c, int W, int ftzero,
+                    uint8_t* o)
     void hs_band_row(const float* y, const float* sigma, int guided, double lambda_b, int max_band,
                      int dmin, int dmax, double big, int W, int32_t* lo, int32_t* hi)
     int hs_argmin_u16(const uint16_t* a, int n)
@@ -1026,27 +1029,22 @@ def prefilter(const uint8_t[:, ::1] img, int cn, int ftzero, uint8_t[:, :, ::1] 
     ftzero, channels [cn, 2 cn) the intensity; the first and last columns hold ftzero in
     every channel. ``img`` is (H, W * cn), channels interleaved. Rows run in parallel."""
     cdef int H = feat.shape[0], W = feat.shape[2]
-    cdef int y, x, c, k, dx
-    cdef const uint8_t *r0
-    cdef const uint8_t *r1
-    cdef const uint8_t *r2
-    cdef uint8_t *o
-    cdef uint8_t *v
+    cdef int y, c, k
     with nogil:
+        # the intensities first, one plane a channel, so that the derivative reads
+        # contiguous rows and vectorises
         for y in prange(H, schedule='static', num_threads=_num_threads):
-            r0 = &img[_imax(y - 1, 0), 0]
-            r1 = &img[y, 0]
-            r2 = &img[_imin(y + 1, H - 1), 0]
             for c in range(cn):
-                o = &feat[y, c, 0]
-                v = &feat[y, cn + c, 0]
-                for x in range(1, W - 1):
-                    k = x * cn + c
-                    dx = (r0[k + cn] - r0[k - cn]) + 2 * (r1[k + cn] - r1[k - cn]) \
-                        + (r2[k + cn] - r2[k - cn])
-                    o[x] = <uint8_t>(_clamp(dx, -ftzero, ftzero) + ftzero)
-                for x in range(W):
-                    v[x] = r1[x * cn + c]
+                hs_channel(&img[y, 0], cn, c, W, &feat[y, cn + c, 0])
+        for y in prange(H, schedule='static', num_threads=_num_threads):
+            for c in range(cn):
+                hs_sobel_x(&feat[_imax(y - 1, 0), cn + c, 0], &feat[y, cn + c, 0],
+                           &feat[_imin(y + 1, H - 1), cn + c, 0], W, ftzero, &feat[y, c, 0])
+        # only now, as the derivative read the intensities there
+        for y in range(H):
+            for k in range(cn, 2 * cn):
+                feat[y, k, 0] = <uint8_t>ftzero
+                feat[y, k, W - 1] = <uint8_t>ftzero
             for k in range(2 * cn):
                 feat[y, k, 0] = <uint8_t>ftzero
                 feat[y, k, W - 1] = <uint8_t>ftzero

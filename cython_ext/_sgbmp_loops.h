@@ -248,6 +248,29 @@ static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
     return best;
 }
 
+/* o[x] = row[x * cn + c]: channel c of a row of interleaved pixels, as a plane. */
+static inline void hs_channel(const uint8_t *restrict row, int cn, int c, int W,
+                              uint8_t *restrict o) {
+    if (cn == 1) { memcpy(o, row, (size_t)W); return; }
+    if (cn == 3) { for (int x = 0; x < W; x++) o[x] = row[3 * x + c]; return; }
+    for (int x = 0; x < W; x++) o[x] = row[x * cn + c];
+}
+
+/* The pre-filter's derivative of row b from the rows a above and c below it: the 3x3 Sobel
+   x-derivative clipped to [-ftzero, ftzero] and shifted by ftzero; the first and last
+   columns hold ftzero, as OpenCV leaves them. */
+static inline void hs_sobel_x(const uint8_t *restrict a, const uint8_t *restrict b,
+                              const uint8_t *restrict c, int W, int ftzero,
+                              uint8_t *restrict o) {
+    for (int x = 1; x < W - 1; x++) {
+        int d = (a[x + 1] - a[x - 1]) + 2 * (b[x + 1] - b[x - 1]) + (c[x + 1] - c[x - 1]);
+        d = d < -ftzero ? -ftzero : (d > ftzero ? ftzero : d);
+        o[x] = (uint8_t)(d + ftzero);
+    }
+    o[0] = (uint8_t)ftzero;
+    o[W - 1] = (uint8_t)ftzero;
+}
+
 /* One row of band_ranges (see there), branch-free so that it vectorises: y and sigma are
    clamped to +-big before their casts, so that no cast overflows, and a pixel without a
    finite y and sigma (or every pixel, unguided, where y and sigma are not read) gets
