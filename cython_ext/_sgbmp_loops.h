@@ -278,9 +278,18 @@ static inline void hs_sobel_x(const uint8_t *restrict a, const uint8_t *restrict
 static inline void hs_band_row(const float *restrict y, const float *restrict sigma, int guided,
                                double lambda_b, int max_band, int dmin, int dmax, double big,
                                int W, int32_t *restrict lo, int32_t *restrict hi) {
+    if (!guided) {  /* apart, so that the loop below loads unconditionally (NEON has no
+                       masked loads) */
+        for (int x = 0; x < W; x++) {
+            lo[x] = hs_max(dmin, x - W + 1);
+            hi[x] = hs_max(lo[x], hs_min(dmax, x + 1));
+        }
+        return;
+    }
+    /* guided */
     for (int x = 0; x < W; x++) {
-        double yv = guided ? y[x] : 0.0, sv = guided ? sigma[x] : 0.0;
-        const int ok = guided && yv - yv == 0 && sv - sv == 0;  /* both finite */
+        double yv = y[x], sv = sigma[x];
+        const int ok = yv - yv == 0 && sv - sv == 0;  /* both finite */
         yv = ok ? yv : 0.0;
         sv = ok ? sv * lambda_b : 0.0;
         yv = yv < -big ? -big : (yv > big ? big : yv);

@@ -62,8 +62,14 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                      "void slide32(int32_t *o, const int32_t *p, const uint16_t *a,"
                      " const uint16_t *b, int n) { hs_slide_i32(o, p, a, b, n); }\n"
                      "void sat(uint16_t *S, const int32_t *a, const int32_t *b, const int32_t *c,"
-                     " int n) { hs_add_sat3(S, a, b, c, n); }\n")
-    r = subprocess.run([cross, "-O3", _ORIN, "-fopt-info-vec-optimized", "-c", str(probe),
+                     " int n) { hs_add_sat3(S, a, b, c, n); }\n"
+                     "void band(const float *y, const float *s, int32_t *lo, int32_t *hi, int W)"
+                     " { hs_band_row(y, s, 1, 3.0, 128, 0, 1024, 2000.0, W, lo, hi); }\n"
+                     "void plane(const uint8_t *r, uint8_t *o, int W) { hs_channel(r, 3, 1, W, o); }\n"
+                     "void sobel(const uint8_t *a, const uint8_t *b, const uint8_t *c, uint8_t *o,"
+                     " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n")
+    r = subprocess.run([cross, "-O3", _ORIN, "-fno-math-errno", "-fno-trapping-math",  # setup.py's
+                        "-fopt-info-vec-optimized", "-c", str(probe),
                         "-I", str(_EXT), "-o", str(tmp_path / "probe.o")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -75,13 +81,18 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
         start = next(i for i, l in enumerate(lines) if after in l)
         return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
     # the path recursion's lanes (reading the neighbour in place), the Birchfield-Tomasi
-    # costs of both shifts, the sliding window sums and the saturating sum into S
+    # costs of both shifts, the sliding window sums, the saturating sum into S, the band
+    # ranges and the pre-filter's planes and derivative
     wanted = {"path step": line_of("HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
               "pixel cost": line_of("HS_LANES(j) acc[j]", "if (k < cn) {"),
               "pixel cost, shifted": line_of("HS_LANES(j) acc[j]", "} else {"),
               "window sums": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
               "window sums, 32-bit": line_of("HS_FOR_CHUNKS(i, n)",
                                              "static inline void hs_slide_i32("),
-              "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3(")}
+              "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3("),
+              "band ranges": line_of("for (int x = 0; x < W; x++)", "/* guided */"),
+              "RGB planes": line_of("if (cn == 3)", "static inline void hs_channel("),
+              "derivative": line_of("for (int x = 1; x < W - 1; x++)",
+                                    "static inline void hs_sobel_x(")}
     missing = [k for k, line in wanted.items() if line not in vectorised]
     assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])
