@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _record import commit, machine, peak_rss_mb, write_json
+from _record import build, commit, machine, peak_rss_mb, write_json
 
 PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
              uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
@@ -211,7 +211,7 @@ def profile_child(case_path, threads, out_json):
 
 def run_profile(threads_list, cache, json_path):
     case = make_case("4k", cache)
-    result = {"input": "grey" if GREY else "RGB", "commit": commit(),
+    result = {"input": "grey" if GREY else "RGB", "commit": commit(), "hrstereo": build(),
               "machine": machine(opencv=cv2.__version__), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         for t in threads_list:
