@@ -469,6 +469,25 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     free(mbuf)
 
 
+cdef inline int _step(const cost_t* Cp, int lo_p, int n, int xq, bint has_q, int W,
+                      const int32_t* loq_r, const int32_t* hiq_r, const int64_t* offq, int64_t rbq,
+                      const int32_t* Lq, const int32_t* mq, int P1, int P2, int32_t* tmp,
+                      int32_t* out, int32_t* row, bint cut) noexcept nogil:
+    """One direction's path step at a pixel from xq in the row before (whose path costs are in
+    ``Lq`` and minima in ``mq``; none where xq is off the row or there is no row before), into
+    ``out``, whose band is copied into ``row`` where ``cut``. Returns the step's minimum."""
+    cdef int nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
+    cdef int m
+    if nq > 0:
+        m = hs_path_step(Cp, lo_p, n, Lq + (offq[xq] - rbq), loq_r[xq], nq, mq[xq], P1, P2,
+                         tmp, out)
+    else:
+        m = hs_path_step(Cp, lo_p, n, NULL, 0, 0, 0, P1, P2, tmp, out)
+    if cut:
+        memcpy(row, out, n * sizeof(int32_t))
+    return m
+
+
 cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_t* hi,
                      const int64_t* off, int H, int W, int y, int up, int x0, int x1, int ndir,
                      int parity, int32_t* Lbuf, int64_t rowstride, int32_t* mbuf, int P1, int P2,
@@ -478,7 +497,7 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
     before is in the others), their minima into ``mbuf``, and their sum into S. Where the
     row is cut into blocks, a pixel whose chunked writes would reach the next block's
     writes through ``edge`` instead, and its band alone is copied into the row."""
-    cdef int x, xq, n, nq, yq = y + 1 if up else y - 1
+    cdef int x, n, yq = y + 1 if up else y - 1
     cdef int sgn = -1 if up else 1  # the neighbour of x along direction k is x + sgn * (k - 1)
     cdef bint has_q = 0 <= yq < H
     cdef int64_t rb = off[y * W], rbq = off[yq * W] if has_q else 0, rowlen
@@ -489,23 +508,17 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
     cdef const int32_t *hiq_r = hi + yq * W if has_q else hi
     cdef const int64_t *offq = off + yq * W if has_q else off
     cdef const cost_t *Cp
-    # Each direction's rows and minima as plain locals, and the three directions written
-    # out, so that no step indexes an array of pointers by a loop variable.
-    cdef int32_t *Lc0 = Lbuf + (3 * parity) * rowstride
-    cdef int32_t *Lc1 = Lbuf + (3 * parity + 1) * rowstride
-    cdef int32_t *Lc2 = Lbuf + (3 * parity + 2) * rowstride
-    cdef int32_t *Lp0 = Lbuf + (3 * (1 - parity)) * rowstride
-    cdef int32_t *Lp1 = Lbuf + (3 * (1 - parity) + 1) * rowstride
-    cdef int32_t *Lp2 = Lbuf + (3 * (1 - parity) + 2) * rowstride
-    cdef int32_t *mc0 = mbuf + (3 * parity) * W
-    cdef int32_t *mc1 = mbuf + (3 * parity + 1) * W
-    cdef int32_t *mc2 = mbuf + (3 * parity + 2) * W
-    cdef int32_t *mp0 = mbuf + (3 * (1 - parity)) * W
-    cdef int32_t *mp1 = mbuf + (3 * (1 - parity) + 1) * W
-    cdef int32_t *mp2 = mbuf + (3 * (1 - parity) + 2) * W
-    cdef int32_t *o0
-    cdef int32_t *o1
-    cdef int32_t *o2
+    # Each direction's row as a plain pointer and the three directions written out, so that
+    # no step indexes an array of pointers by a loop variable. Minima: mc[k * W + x].
+    cdef int32_t *Lc = Lbuf + 3 * parity * rowstride  # this row's, then the row before's
+    cdef int32_t *Lp = Lbuf + 3 * (1 - parity) * rowstride
+    cdef int32_t *mc = mbuf + 3 * parity * W
+    cdef int32_t *mp = mbuf + 3 * (1 - parity) * W
+    cdef int32_t *Lc1 = Lc + rowstride
+    cdef int32_t *Lc2 = Lc + 2 * rowstride
+    cdef int32_t *Lp1 = Lp + rowstride
+    cdef int32_t *Lp2 = Lp + 2 * rowstride
+    cdef int64_t o
     cdef bint cut
     for x in range(x0, x1):
         n = hip[x] - lop[x]
@@ -513,42 +526,21 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
             continue
         Cp = C + offp[x]
         cut = x1 < W and offp[x] + HS_ROUND(n) > offp[x1]
-        o0 = edge if cut else Lc0 + (offp[x] - rb)
-        o1 = edge if cut else Lc1 + (offp[x] - rb)
-        o2 = edge if cut else Lc2 + (offp[x] - rb)
+        o = offp[x] - rb
         if ndir == 1:  # straight up or down only
-            nq = hiq_r[x] - loq_r[x] if has_q else 0
-            mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[x] - rbq) if nq > 0 else NULL,
-                                  loq_r[x] if nq > 0 else 0, nq if nq > 0 else 0,
-                                  mp1[x] if nq > 0 else 0, P1, P2, tmp, o1)
-            if cut:
-                memcpy(Lc1 + (offp[x] - rb), edge, n * sizeof(int32_t))
+            mc[W + x] = _step(Cp, lop[x], n, x, has_q, W, loq_r, hiq_r, offq, rbq, Lp1, mp + W,
+                              P1, P2, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
             continue
-        xq = x - sgn
-        nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
-        mc0[x] = hs_path_step(Cp, lop[x], n, Lp0 + (offq[xq] - rbq) if nq > 0 else NULL,
-                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                              mp0[xq] if nq > 0 else 0, P1, P2, tmp, o0)
-        if cut:
-            memcpy(Lc0 + (offp[x] - rb), edge, n * sizeof(int32_t))
-        xq = x
-        nq = hiq_r[xq] - loq_r[xq] if has_q else 0
-        mc1[x] = hs_path_step(Cp, lop[x], n, Lp1 + (offq[xq] - rbq) if nq > 0 else NULL,
-                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                              mp1[xq] if nq > 0 else 0, P1, P2, tmp, o1)
-        if cut:
-            memcpy(Lc1 + (offp[x] - rb), edge, n * sizeof(int32_t))
-        xq = x + sgn
-        nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
-        mc2[x] = hs_path_step(Cp, lop[x], n, Lp2 + (offq[xq] - rbq) if nq > 0 else NULL,
-                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                              mp2[xq] if nq > 0 else 0, P1, P2, tmp, o2)
-        if cut:
-            memcpy(Lc2 + (offp[x] - rb), edge, n * sizeof(int32_t))
+        mc[x] = _step(Cp, lop[x], n, x - sgn, has_q, W, loq_r, hiq_r, offq, rbq, Lp, mp,
+                      P1, P2, tmp, edge if cut else Lc + o, Lc + o, cut)
+        mc[W + x] = _step(Cp, lop[x], n, x, has_q, W, loq_r, hiq_r, offq, rbq, Lp1, mp + W,
+                          P1, P2, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
+        mc[2 * W + x] = _step(Cp, lop[x], n, x + sgn, has_q, W, loq_r, hiq_r, offq, rbq, Lp2,
+                              mp + 2 * W, P1, P2, tmp, edge if cut else Lc2 + o, Lc2 + o, cut)
     rowlen = offp[x1] - offp[x0]
     hs_lock(&locks[y])
     if ndir == 3:
-        hs_add_sat3(S + offp[x0], Lc0 + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
+        hs_add_sat3(S + offp[x0], Lc + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
                     Lc2 + (offp[x0] - rb), <int>rowlen)
     else:
         hs_add_sat3(S + offp[x0], Lc1 + (offp[x0] - rb), NULL, NULL, <int>rowlen)
