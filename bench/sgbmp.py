@@ -193,6 +193,15 @@ def profile_child(case_path, threads, out_json):
     E, E_V, E_E = (int(np.maximum(b - a, 0).sum(dtype=np.int64)) for a, b in
                    ((lo, hi), (loV, hiV), (loE, hiE)))
     work = phase_work(h * w, 1 if left.ndim == 2 else 3, E, E_V, E_E, m.paths)
+    if threads > 2:  # the two sweeps share their rows' blocks: one time for both
+        vertical, merged = "aggregation: vertical, both sweeps", {}
+        for k, v in work.items():
+            if k == "aggregation: from_above":
+                merged[vertical] = tuple(map(sum, zip(v, work["aggregation: from_below"])))
+            elif k != "aggregation: from_below":
+                merged[k] = v
+        work = merged
+        timings[vertical] = timings["aggregation: from_above"]
     rows = {}
     for name, (nbytes, ops) in work.items():
         t = timings.get(name, 0.0)

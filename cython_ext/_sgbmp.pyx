@@ -342,7 +342,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     """Sum the SGM path costs over 4 (horizontal, vertical) or 8 directions into S.
 
     ``phase_s`` (3 entries) receives the seconds of the horizontal pass and of the
-    sweeps from above and from below (each its own thread's time; they overlap).
+    sweeps from above and from below (on up to 2 threads each its own thread's time, and
+    they overlap; beyond, where the sweeps share their rows, both are the two sweeps' time).
 
     C must have HS_CHUNK entries of slack past its end (the chunked loops read
     past a band). The horizontal paths run in parallel over rows. The other
@@ -444,12 +445,14 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                     _sweep_row(&C[0], &S[0], &lo[0, 0], &hi[0, 0], &off[0], H, W,
                                t if task == 0 else H - 1 - t, task, 0, W, ndir, t & 1,
                                Lbuf + task * 6 * rowstride, rowstride, mbuf + task * 6 * W,
-                               P1, P2, tmp, NULL, locks)
+                               P1, P2, tmp, NULL, locks, True)
                 phase_s[1 + task] = _now() - t_task
             free(tmp)
     else:
-        # More threads than sweeps: each row of both sweeps is cut into column blocks, one
-        # thread a block, and all wait for the row to be done before the next.
+        # More threads than sweeps: each row of both sweeps is cut into column blocks that
+        # the threads share, and all wait for the row to be done before the next. Blocks of
+        # one row add to disjoint parts of S; the two sweeps meet on one row only, the middle
+        # one of an odd H, which alone needs the lock.
         t_task = _now()
         with nogil, parallel(num_threads=_num_threads):
             tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
@@ -460,7 +463,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                                t if task % 2 == 0 else H - 1 - t, task % 2,
                                (task // 2) * W // nblocks, (task // 2 + 1) * W // nblocks,
                                ndir, t & 1, Lbuf + (task % 2) * 6 * rowstride, rowstride,
-                               mbuf + (task % 2) * 6 * W, P1, P2, tmp, edge, locks)
+                               mbuf + (task % 2) * 6 * W, P1, P2, tmp, edge, locks,
+                               2 * t + 1 == H)
             free(tmp)
             free(edge)
         phase_s[1] = phase_s[2] = _now() - t_task
@@ -477,12 +481,10 @@ cdef inline int _step(const cost_t* Cp, int lo_p, int n, int xq, bint has_q, int
     ``Lq`` and minima in ``mq``; none where xq is off the row or there is no row before), into
     ``out``, whose band is copied into ``row`` where ``cut``. Returns the step's minimum."""
     cdef int nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
-    cdef int m
-    if nq > 0:
-        m = hs_path_step(Cp, lo_p, n, Lq + (offq[xq] - rbq), loq_r[xq], nq, mq[xq], P1, P2,
-                         tmp, out)
-    else:
-        m = hs_path_step(Cp, lo_p, n, NULL, 0, 0, 0, P1, P2, tmp, out)
+    # one call, its arguments chosen: the step is inlined, and twice would bloat the loop
+    cdef int m = hs_path_step(Cp, lo_p, n, Lq + (offq[xq] - rbq) if nq > 0 else NULL,
+                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                              mq[xq] if nq > 0 else 0, P1, P2, tmp, out)
     if cut:
         memcpy(row, out, n * sizeof(int32_t))
     return m
@@ -491,12 +493,13 @@ cdef inline int _step(const cost_t* Cp, int lo_p, int n, int xq, bint has_q, int
 cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_t* hi,
                      const int64_t* off, int H, int W, int y, int up, int x0, int x1, int ndir,
                      int parity, int32_t* Lbuf, int64_t rowstride, int32_t* mbuf, int P1, int P2,
-                     int32_t* tmp, int32_t* edge, char* locks) noexcept nogil:
+                     int32_t* tmp, int32_t* edge, char* locks, bint lock) noexcept nogil:
     """Row y, columns [x0, x1), of the sweep down (``up`` 0) or up (1) from the row before
     it: each direction's path costs into its row of ``Lbuf`` (rows 3 * parity + k; the row
-    before is in the others), their minima into ``mbuf``, and their sum into S. Where the
-    row is cut into blocks, a pixel whose chunked writes would reach the next block's
-    writes through ``edge`` instead, and its band alone is copied into the row."""
+    before is in the others), their minima into ``mbuf``, and their sum into S, under the
+    row's lock where ``lock``. Where the row is cut into blocks, a pixel whose chunked
+    writes would reach into the next block's part of the row writes into ``edge`` instead,
+    and only its band is copied into the row."""
     cdef int x, n, yq = y + 1 if up else y - 1
     cdef int sgn = -1 if up else 1  # the neighbour of x along direction k is x + sgn * (k - 1)
     cdef bint has_q = 0 <= yq < H
@@ -538,13 +541,15 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
         mc[2 * W + x] = _step(Cp, lop[x], n, x + sgn, has_q, W, loq_r, hiq_r, offq, rbq, Lp2,
                               mp + 2 * W, P1, P2, tmp, edge if cut else Lc2 + o, Lc2 + o, cut)
     rowlen = offp[x1] - offp[x0]
-    hs_lock(&locks[y])
+    if lock:
+        hs_lock(&locks[y])
     if ndir == 3:
         hs_add_sat3(S + offp[x0], Lc + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
                     Lc2 + (offp[x0] - rb), <int>rowlen)
     else:
         hs_add_sat3(S + offp[x0], Lc1 + (offp[x0] - rb), NULL, NULL, <int>rowlen)
-    hs_unlock(&locks[y])
+    if lock:
+        hs_unlock(&locks[y])
 
 
 def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
@@ -760,6 +765,10 @@ def to_float(const int16_t[:, ::1] fixed, int invalid, float[:, ::1] out):
 DEF _NO_REGION = -2147483648
 
 
+cdef inline int _iabs(int v) noexcept nogil:
+    return -v if v < 0 else v
+
+
 cdef inline int32_t _root(int32_t* lab, int32_t p) noexcept nogil:
     """p's root, halving the path as it goes (only where one thread owns the pixels)."""
     while lab[p] >= 0:
@@ -825,9 +834,10 @@ def speckle_filter(int16_t[:, ::1] disp, int new_val, int max_size, int max_diff
                     if v == new_val:
                         lab[p] = _NO_REGION
                         continue
-                    left = x > 0 and lab[p - 1] != _NO_REGION and abs(v - row[x - 1]) <= max_diff
-                    up = y > y0 and lab[p - W] != _NO_REGION and abs(v - above[x]) <= max_diff
-                    # every pixel links straight to a root, so roots are a step or two away
+                    left = x > 0 and lab[p - 1] != _NO_REGION and _iabs(v - row[x - 1]) <= max_diff
+                    up = y > y0 and lab[p - W] != _NO_REGION and _iabs(v - above[x]) <= max_diff
+                    # every pixel links straight to a root when it is labelled, which keeps the
+                    # walks short
                     if left:
                         r = _root(lab, p - 1)
                         if up:
@@ -846,7 +856,7 @@ def speckle_filter(int16_t[:, ::1] disp, int new_val, int max_size, int max_diff
             for x in range(W):
                 p = y * W + x
                 if (lab[p] != _NO_REGION and lab[p - W] != _NO_REGION
-                        and abs(row[x] - above[x]) <= max_diff):
+                        and _iabs(row[x] - above[x]) <= max_diff):
                     _join(lab, _root(lab, p), _root(lab, p - W))
         for y in prange(H, schedule='static', num_threads=_num_threads):
             for x in range(W):
@@ -1035,8 +1045,5 @@ def prefilter(const uint8_t[:, ::1] img, int cn, int ftzero, uint8_t[:, :, ::1] 
         # only now, as the derivative read the intensities there
         for y in range(H):
             for k in range(cn, 2 * cn):
-                feat[y, k, 0] = <uint8_t>ftzero
-                feat[y, k, W - 1] = <uint8_t>ftzero
-            for k in range(2 * cn):
                 feat[y, k, 0] = <uint8_t>ftzero
                 feat[y, k, W - 1] = <uint8_t>ftzero

@@ -15,7 +15,8 @@
    would cost as much as its vector body. Loops that only write scratch memory
    therefore run in whole chunks of HS_CHUNK and may run past n: every scratch
    buffer has HS_CHUNK entries of slack, and what lands past a band is either
-   overwritten by the next pixel or never read as a result. */
+   overwritten by the next pixel or never read as a result. (Where the vertical sweeps cut
+   a row into blocks, a block's last pixels write into scratch instead: aggregate.) */
 #define HS_CHUNK 16
 #define HS_ROUND(n) (((n) + HS_CHUNK - 1) & ~(HS_CHUNK - 1))
 /* Walk n entries in whole chunks: `c` is the chunk's first index and the body
@@ -26,7 +27,7 @@
 /* The same walk as one flat loop; gcc vectorises simple bodies better so. */
 #define HS_FOR_CHUNKS(i, n) for (int i = 0, i##_end = HS_ROUND(n); i < i##_end; i++)
 
-/* A row lock, held only while one task adds its row into S. */
+/* A row lock, held only while one task (or block) adds its row (or part) into S. */
 static inline void hs_lock(char *l) {
     while (__atomic_test_and_set(l, __ATOMIC_ACQUIRE)) sched_yield();
 }

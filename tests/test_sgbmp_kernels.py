@@ -322,6 +322,8 @@ def test_band_ranges_hand_values():
         157: (np.inf, 1.0, -2, 48),      # no finite guide: the full range
         158: (-1e30, 1.0, -2, -2),      # far below dmin: clamped before the cast, empty
         159: (1e30, 1.0, 48, 48),       # far above: empty at the top
+        160: (12.5, 40.0, 0, 24),       # wide, centred on rint(12.5) = 12 (ties to even)
+        161: (10.5, 11 / 3, -1, 23),    # exactly max_band wide (24) is not cut down
         155: (45.0, 2.0, 39, 48),       # ceil(51) + 1 = 52, clipped to the range
         156: (-3.0, 0.1, -2, -1),       # floor(-3.3) = -4, clipped up to dmin; hi = ceil(-2.7) + 1
         5: (10.0, 1.0, 7, 7),           # beyond the column (d <= 5): empty
