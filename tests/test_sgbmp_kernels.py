@@ -249,6 +249,17 @@ def test_speckle_filter_matches_opencv(threads):
         np.testing.assert_array_equal(got, want, err_msg=f"{w}x{h}, {max_size}, {max_diff}")
 
 
+@pytest.mark.parametrize("threads", [8, 16])
+@pytest.mark.parametrize("shape", [(1, 7), (5, 2), (3, 1), (7, 30)])
+def test_aggregate_in_more_blocks_than_columns(shape, threads):
+    # one row, images narrower than the blocks (empty blocks), an odd height (the row both
+    # sweeps meet on)
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(shape[0] * 100 + shape[1])
+    lo, hi = _ragged(rng, *shape, 0, 25)
+    _check_aggregate(rng, lo, hi, 8)
+
+
 def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
     n = len(Sband)
     lo_a = np.array([[lo]], np.int32)
