@@ -60,7 +60,7 @@ cdef extern from "_sgbmp_loops.h" nogil:
     int hs_argmin_u16(const uint16_t* a, int n)
     int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
-    void hs_window_hull(const int32_t* colA, const int32_t* colB, int32_t* a, int32_t* b,
+    void hs_window_hull(int32_t* colA, int32_t* colB, int32_t* a, int32_t* b,
                         int n, int r)
     void hs_rate_i32(int32_t* o, const int32_t* a, const int32_t* b, int c, int n)
     void hs_rate_i16(int16_t* o, const int16_t* a, const int16_t* b, int c, int n)

@@ -349,24 +349,33 @@ static inline void hs_hull_row(const int32_t *restrict lo, const int32_t *restri
 }
 
 /* a[x] = min over colA[x - r .. x + r] and b[x] = max over colB[x - r .. x + r], the
-   window cut at the row's ends: one row of dilate_ranges' horizontal hull. The interior
-   is one vectorised pass per offset; only the 2r end columns loop over their window. */
-static inline void hs_window_hull(const int32_t *restrict colA, const int32_t *restrict colB,
+   window cut at the row's ends: one row of dilate_ranges' horizontal hull. colA and colB
+   are scratch and are overwritten. The 2r end columns go first, each over its window.
+   Then colA[x] becomes the least of colA[x .. x + p) for doubling p, one vectorised pass
+   a doubling, and two such spans cover each interior window. */
+static inline void hs_window_hull(int32_t *restrict colA, int32_t *restrict colB,
                                   int32_t *restrict a, int32_t *restrict b, int n, int r) {
-    for (int x = r; x < n - r; x++) { a[x] = colA[x - r]; b[x] = colB[x - r]; }
-    for (int k = -r + 1; k <= r; k++)
-        for (int x = r; x < n - r; x++) {
-            a[x] = hs_min(a[x], colA[x + k]);
-            b[x] = hs_max(b[x], colB[x + k]);
-        }
     for (int x = 0; x < n; x++) {
-        if (x >= r && x < n - r) continue;
+        if (x == r && n - r > r) {  /* skip the interior */
+            x = n - r - 1;
+            continue;
+        }
         int lo = HS_INF, hi = -HS_INF;
         for (int k = hs_max(0, x - r); k < hs_min(n, x + r + 1); k++) {
             lo = hs_min(lo, colA[k]);
             hi = hs_max(hi, colB[k]);
         }
         a[x] = lo; b[x] = hi;
+    }
+    int p = 1;
+    for (; 2 * p <= 2 * r + 1; p *= 2)
+        for (int x = 0; x + p < n; x++) {  /* spans cut at the row's end stay exact */
+            colA[x] = hs_min(colA[x], colA[x + p]);
+            colB[x] = hs_max(colB[x], colB[x + p]);
+        }
+    for (int x = r; x < n - r; x++) {
+        a[x] = hs_min(colA[x - r], colA[x + r - p + 1]);
+        b[x] = hs_max(colB[x - r], colB[x + r - p + 1]);
     }
 }
 

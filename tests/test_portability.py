@@ -67,7 +67,9 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                      " { hs_band_row(y, s, 1, 3.0, 128, 0, 1024, 2000.0, W, lo, hi); }\n"
                      "void plane(const uint8_t *r, uint8_t *o, int W) { hs_channel(r, 3, 1, W, o); }\n"
                      "void sobel(const uint8_t *a, const uint8_t *b, const uint8_t *c, uint8_t *o,"
-                     " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n")
+                     " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n"
+                     "void hull(int32_t *A, int32_t *B, int32_t *a, int32_t *b, int n)"
+                     " { hs_window_hull(A, B, a, b, n, 3); }\n")
     r = subprocess.run([cross, "-O3", _ORIN, "-fno-math-errno", "-fno-trapping-math",  # setup.py's
                         "-fopt-info-vec-optimized", "-c", str(probe),
                         "-I", str(_EXT), "-o", str(tmp_path / "probe.o")],
@@ -82,7 +84,7 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
         return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
     # the path recursion's lanes (reading the neighbour in place), the Birchfield-Tomasi
     # costs of both shifts, the sliding window sums, the saturating sum into S, the band
-    # ranges and the pre-filter's planes and derivative
+    # ranges, the pre-filter's planes and derivative, and the range dilation's spans
     wanted = {"path step": line_of("HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
               "pixel cost": line_of("HS_LANES(j) acc[j]", "if (k < cn) {"),
               "pixel cost, shifted": line_of("HS_LANES(j) acc[j]", "} else {"),
@@ -93,6 +95,8 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "band ranges": line_of("for (int x = 0; x < W; x++)", "/* guided */"),
               "RGB planes": line_of("if (cn == 3)", "static inline void hs_channel("),
               "derivative": line_of("for (int x = 1; x < W - 1; x++)",
-                                    "static inline void hs_sobel_x(")}
+                                    "static inline void hs_sobel_x("),
+              "window hull's spans": line_of("for (int x = 0; x + p < n; x++)",
+                                             "static inline void hs_window_hull(")}
     missing = [k for k, line in wanted.items() if line not in vectorised]
     assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])

@@ -62,7 +62,8 @@ def test_block_cost_matches_reference(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
-@pytest.mark.parametrize("ry, rx, w", [(3, 0, 23), (0, 3, 23), (1, 1, 23), (2, 5, 23), (1, 4, 6)])
+@pytest.mark.parametrize("ry, rx, w", [(3, 0, 23), (0, 3, 23), (1, 1, 23), (2, 5, 23), (0, 8, 40),
+                                      (1, 4, 6)])
 def test_dilate_ranges_is_the_hull_of_the_non_empty_ranges_in_the_window(ry, rx, w):
     # the last case is narrower than the window, so no column has all of its window
     rng = np.random.default_rng(ry * 10 + rx)
