@@ -1,9 +1,13 @@
-"""Time SGBMP's two big kernels alone, on buffers allocated once, so that the kernel's page
-supply (the first touch of the 0.36 GB cost volume, which `bench/sgbmp.py --profile` counts
-in the block cost) does not hide their own speed.
+"""Time SGBMP's kernels alone, on buffers allocated once, so that the kernel's page supply
+(the first touch of the 0.36 GB cost volume, which `bench/sgbmp.py --profile` counts in the
+block cost) does not hide their own speed.
 
 The guided RGB 4K case of ``bench/sgbmp.py``; ``block_cost`` on its real features and bands,
 then ``aggregate`` on the cost it wrote; each the minimum of ``--repeats`` calls, 2 threads.
+Then the smaller phases on the same data: the band ranges, the pre-filter of one view, both
+passes of the range dilation, and the speckle filter on the selection's median-filtered
+disparity (``_sgbmp.speckle_filter`` where the build has it, else ``cv2.filterSpeckles``,
+which such a build calls).
 
     python bench/sgbmp_kernels.py [--json bench/results/sgbmp_kernels.json]
 
@@ -71,11 +75,51 @@ def main(argv=None):
     built = build()
     print(f"{built}: block cost {block:.3f} s {[round(t, 3) for t in block_all]}, "
           f"aggregation {agg:.3f} s {[round(t, 3) for t in agg_all]} ({total / 1e6:.0f} M entries)")
+    small = small_phases(m, data, lo, hi, S, off, max_w, r, args.repeats)
+    for name, times in small.items():
+        print(f"  {name:<22} {min(times):.4f} s {[round(t, 4) for t in times]}")
     if args.json:
         write_json(args.json, {"commit": commit(), "hrstereo": built, "machine": machine(),
                                "entries": total, "block_cost_s": block_all,
-                               "aggregation_s": agg_all})
+                               "aggregation_s": agg_all, "small_phases_s": small})
     return 0
+
+
+def small_phases(m, data, lo, hi, S, off, max_w, r, repeats):
+    """{phase: the seconds of each call}, every output allocated and touched once."""
+    import cv2
+    from hrstereo import _sgbmp
+    y = np.ascontiguousarray(data["y"], np.float32)
+    sigma = np.ascontiguousarray(data["sigma"], np.float32)
+    h, w = lo.shape
+    lo2, hi2, a, b, c, d = (np.ones_like(lo) for _ in range(6))
+    left = np.ascontiguousarray(data["left"])
+    feat = np.ones((h, 6, w), np.uint8)
+    disp = np.empty((h, w), np.int16)
+    _sgbmp.select(S, lo, hi, off, y, sigma, True, m.lambda_s, m.lambda_d, 0, m.disp12_max_diff,
+                  m.min_disparity, disp, max_w)
+    fixed = cv2.medianBlur(disp, 3)
+    invalid = (m.min_disparity - 1) * 16
+    labels = np.ones(fixed.size, np.int32)
+    work = fixed.copy()
+
+    def speckle():
+        work[...] = fixed  # a copy of 25 MB inside the timing, the same for either filter
+        if hasattr(_sgbmp, "speckle_filter"):
+            _sgbmp.speckle_filter(work, invalid, m.speckle_window_size, 16 * m.speckle_range,
+                                  labels)
+        else:
+            cv2.filterSpeckles(work, invalid, m.speckle_window_size, 16 * m.speckle_range)
+    calls = {
+        "band ranges": lambda: _sgbmp.band_ranges(y, sigma, True, m.lambda_b, m.max_band,
+                                                  m.min_disparity, m.max_disparity, lo2, hi2),
+        "pre-filter, one view": lambda: _sgbmp.prefilter(left.reshape(h, w * 3), 3,
+                                                         max(m.pre_filter_cap, 15) | 1, feat),
+        "range dilation": lambda: (_sgbmp.dilate_ranges(lo, hi, r, 0, a, b),
+                                   _sgbmp.dilate_ranges(a, b, 0, r, c, d)),
+        "speckle filter": speckle,
+    }
+    return {name: best_of(repeats, call)[1] for name, call in calls.items()}
 
 
 if __name__ == "__main__":
