@@ -29,6 +29,7 @@ ctypedef uint16_t cost_t
 # auto-vectorise them on x86-64 and aarch64 alike.
 cdef extern from "_sgbmp_loops.h" nogil:
     int HS_CHUNK
+    int HS_BT_CHUNK
     int HS_PAD
     int HS_ROUND(int n)
     void hs_lock(char* l)
@@ -244,12 +245,12 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
 
     with nogil, parallel(num_threads=_num_threads):
         # every scratch buffer gets HS_CHUNK entries of slack for chunked loops
-        rv = <uint8_t*>malloc(3 * K * Wp + HS_CHUNK)
+        rv = <uint8_t*>malloc(3 * K * Wp + HS_BT_CHUNK)
         rv0 = rv + K * Wp
         rv1 = rv0 + K * Wp
         u0b = <uint8_t*>malloc(2 * K * W)
         u1b = u0b + K * W
-        cE = <cost_t*>malloc((max_row_E + HS_CHUNK) * sizeof(cost_t))
+        cE = <cost_t*>malloc((max_row_E + HS_BT_CHUNK) * sizeof(cost_t))
         hx = <cost_t*>malloc(nring * hstride * sizeof(cost_t))
         offE = <int32_t*>malloc((W + 1) * sizeof(int32_t))
         offV = <int32_t*>malloc(nring * (W + 1) * sizeof(int32_t))

@@ -19,6 +19,9 @@
    a row into blocks, a block's last pixels write into scratch instead: aggregate.) */
 #define HS_CHUNK 16
 #define HS_ROUND(n) (((n) + HS_CHUNK - 1) & ~(HS_CHUNK - 1))
+/* The pixel costs' chunk: 32 bytes of 8-bit lanes fill an AVX2 register; their buffers have
+   HS_BT_CHUNK entries of slack. */
+#define HS_BT_CHUNK 32
 /* Walk n entries in whole chunks: `c` is the chunk's first index and the body
    runs `j` over a fixed HS_CHUNK, so the compiler emits straight vector code
    and no remainder loop. Bodies index through per-chunk pointers. */
@@ -89,21 +92,23 @@ static inline void hs_bt_cost(uint16_t *restrict o, const uint8_t *restrict v,
                               ptrdiff_t vs, const uint8_t *restrict u,
                               const uint8_t *restrict u0, const uint8_t *restrict u1,
                               ptrdiff_t us, int K, int cn, int n) {
-    HS_CHUNKS(c, n) {
-        uint16_t acc[HS_CHUNK];
-        HS_LANES(j) acc[j] = 0;
+    for (int c = 0; c < n; c += HS_BT_CHUNK) {
+        uint16_t acc[HS_BT_CHUNK];
+        for (int j = 0; j < HS_BT_CHUNK; j++) acc[j] = 0;
         for (int k = 0; k < K; k++) {
             const uint8_t U = u[k * us], U0 = u0[k * us], U1 = u1[k * us];
             const uint8_t *restrict a = v + k * vs + c, *restrict a0 = v0 + k * vs + c,
                           *restrict a1 = v1 + k * vs + c;
             if (k < cn) {
-                HS_LANES(j) acc[j] = (uint16_t)(acc[j] + hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]));
+                for (int j = 0; j < HS_BT_CHUNK; j++)
+                    acc[j] = (uint16_t)(acc[j] + hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]));
             } else {
-                HS_LANES(j) acc[j] = (uint16_t)(acc[j] + (hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]) >> 2));
+                for (int j = 0; j < HS_BT_CHUNK; j++)
+                    acc[j] = (uint16_t)(acc[j] + (hs_bt_u8(U, U0, U1, a[j], a0[j], a1[j]) >> 2));
             }
         }
         uint16_t *restrict oc = o + c;
-        HS_LANES(j) oc[j] = acc[j];
+        for (int j = 0; j < HS_BT_CHUNK; j++) oc[j] = acc[j];
     }
 }
 

@@ -86,8 +86,9 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
     # costs of both shifts, the sliding window sums, the saturating sum into S, the band
     # ranges, the pre-filter's planes and derivative, and the range dilation's spans
     wanted = {"path step": line_of("HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
-              "pixel cost": line_of("HS_LANES(j) acc[j]", "if (k < cn) {"),
-              "pixel cost, shifted": line_of("HS_LANES(j) acc[j]", "} else {"),
+              "pixel cost": line_of("for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
+              "pixel cost, shifted": line_of("for (int j = 0; j < HS_BT_CHUNK; j++)",
+                                             "} else {"),
               "window sums": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
               "window sums, 32-bit": line_of("HS_FOR_CHUNKS(i, n)",
                                              "static inline void hs_slide_i32("),
