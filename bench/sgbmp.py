@@ -112,10 +112,11 @@ def run_one(case_path, method, num, out_path):
                       "compute_extra_mb": peak - base}))
 
 
-def machine_rates(threads):
+def machine_rates(threads, path_bits=16):
     """This machine's roofs with ``threads`` threads, measured now: memory copy bandwidth
-    (bytes read + written per second, numpy copies of 256 MiB per thread) and the integer
-    rate (``_sgbmp.integer_rate``: operations per second of a vectorised loop in cache)."""
+    (bytes read + written per second, numpy copies of 256 MiB per thread), the integer
+    rate (``_sgbmp.integer_rate``: operations per second of a vectorised loop in cache) in
+    32- and 16-bit lanes, and the path steps of ``path_bits`` one thread makes in cache."""
     import threading
     from hrstereo import _sgbmp
     n = 256 << 20
@@ -139,7 +140,8 @@ def machine_rates(threads):
     return {"bandwidth_bytes_per_s": 2 * 4 * n * threads / copy_s,
             "integer_ops_per_s": float(sum(rates)),
             "integer_ops_per_s_16bit": float(sum(rates16)),
-            "path_steps_per_s_one_thread": _sgbmp.path_step_rate()}
+            "path_steps_per_s_one_thread": _sgbmp.path_step_rate(bits=path_bits),
+            "path_bits": path_bits}
 
 
 def phase_work(n, cn, E, E_V, E_E, paths):
@@ -182,9 +184,10 @@ def profile_child(case_path, threads, out_json):
     if GREY:
         left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
     m = SGBMP(num_disparities=1024, **PAPER)
-    roofs = machine_rates(threads)
     runs = [m.profile(left, right, y, sigma)[1] for _ in range(2)]
     timings = {k: min(r[k] for r in runs) for k in runs[0]}
+    bits = int(timings.pop("aggregation: path cost bits"))
+    roofs = machine_rates(threads, bits)
     h, w = left.shape[:2]
     lo, hi = m.ranges(h, w, y, sigma)
     r = m.block_size // 2
@@ -205,11 +208,14 @@ def profile_child(case_path, threads, out_json):
     rows = {}
     for name, (nbytes, ops) in work.items():
         t = timings.get(name, 0.0)
-        bound = max(nbytes / roofs["bandwidth_bytes_per_s"], ops / roofs["integer_ops_per_s"])
+        # the aggregation's lanes are as wide as its path costs
+        rate = roofs["integer_ops_per_s_16bit" if bits == 16 and name.startswith("aggregation")
+                     else "integer_ops_per_s"]
+        bound = max(nbytes / roofs["bandwidth_bytes_per_s"], ops / rate)
         rows[name] = {"seconds": t, "bytes": nbytes, "ops": ops, "bound_s": bound,
                       "x_bound": t / bound if bound else None,
                       "limit": "memory" if nbytes / roofs["bandwidth_bytes_per_s"]
-                      >= ops / roofs["integer_ops_per_s"] else "arithmetic"}
+                      >= ops / rate else "arithmetic"}
     agg = [k for k in rows if k.startswith("aggregation: ")]
     total = sum(v for k, v in timings.items() if ": " not in k)
     Path(out_json).write_text(json.dumps({
@@ -234,8 +240,9 @@ def run_profile(threads_list, cache, json_path):
         print(f"\n4112x3008 {result['input']}, guided (mean band {run['mean_band']:.1f}), "
               f"{run['threads']} thread(s): SGBMP {run['total_s']:.2f} s; memory "
               f"{roofs['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s, integer "
-              f"{roofs['integer_ops_per_s'] / 1e9:.1f} Gop/s, path steps "
-              f"{roofs['path_steps_per_s_one_thread'] / 1e9:.2f} G/s per thread")
+              f"{roofs['integer_ops_per_s'] / 1e9:.1f} Gop/s (16-bit "
+              f"{roofs['integer_ops_per_s_16bit'] / 1e9:.1f}), {roofs.get('path_bits', 32)}-bit "
+              f"path steps {roofs['path_steps_per_s_one_thread'] / 1e9:.2f} G/s per thread")
         head = f"{'phase':<26}{'s':>8}{'% ':>6}{'GB':>8}{'Gop':>8}{'bound s':>9}{'x bound':>9}  limit"
         print(head)
         print("-" * len(head))

@@ -70,7 +70,8 @@ def main(argv=None):
 
     def aggregate():
         S[:] = 0
-        _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, row_max, max_w, phases)
+        _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, row_max, max_w, int(C.max()),
+                         phases)
     agg, agg_all = best_of(args.repeats, aggregate)
     built = build()
     print(f"{built}: block cost {block:.3f} s {[round(t, 3) for t in block_all]}, "

@@ -18,7 +18,7 @@ from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
 from libc.string cimport memcpy
 from libc.math cimport exp, floor, ceil, rint
-from libc.stdint cimport uint8_t, uint16_t, int16_t, int32_t, int64_t
+from libc.stdint cimport uint8_t, uint16_t, uint32_t, int16_t, int32_t, int64_t
 from libc.stddef cimport ptrdiff_t
 from posix.time cimport clock_gettime, timespec, CLOCK_MONOTONIC
 
@@ -47,11 +47,19 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_add_u16(uint16_t* o, const uint16_t* a, int n)
     void hs_set_i32_u16(int32_t* o, const uint16_t* a, int n)
     void hs_add_i32_u16(int32_t* o, const uint16_t* a, int n)
-    void hs_add_i32(int32_t* o, const int32_t* a, int n)
-    void hs_store_scaled(uint16_t* o, const int32_t* a, float scale, int n)
-    void hs_add_sat3(uint16_t* S, const int32_t* a, const int32_t* b, const int32_t* c, int n)
-    int hs_path_step(const uint16_t* Cp, int lo_p, int n_p, const int32_t* Lq, int lo_q, int n_q,
-                     int minq, int P1, int P2, int32_t* tmp, int32_t* Lp)
+    int hs_store_scaled(uint16_t* o, const int32_t* a, float scale, int n)
+    int hs_path_step_u16(const uint16_t* Cp, int lo_p, int n_p, const uint16_t* Lq, int lo_q,
+                         int n_q, int minq, int P1, int P2, uint16_t inf, uint16_t* tmp,
+                         uint16_t* Lp)
+    int hs_path_step_u32(const uint16_t* Cp, int lo_p, int n_p, const uint32_t* Lq, int lo_q,
+                         int n_q, int minq, int P1, int P2, uint32_t inf, uint32_t* tmp,
+                         uint32_t* Lp)
+    void hs_adds_u16(uint16_t* o, const uint16_t* a, int n)
+    void hs_adds_u32(uint32_t* o, const uint32_t* a, int n)
+    void hs_add_sat3_u16(uint16_t* S, const uint16_t* a, const uint16_t* b, const uint16_t* c,
+                         int n)
+    void hs_add_sat3_u32(uint16_t* S, const uint32_t* a, const uint32_t* b, const uint32_t* c,
+                         int n)
     int32_t hs_bits(float f)
     void hs_channel(const uint8_t* row, int cn, int c, int W, uint8_t* o)
     void hs_sobel_x(const uint8_t* a, const uint8_t* b, const uint8_t* c, int W, int ftzero,
@@ -215,6 +223,9 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     window's sum is its neighbour's plus the entering entry minus the leaving one,
     where the two bands overlap. Strips of rows run in parallel; each keeps the
     horizontal sums of the 2 radius + 2 rows its vertical sums need in a ring.
+
+    Returns the largest entry written, which tells ``aggregate`` whether its path costs fit
+    in 16 bits.
     """
     cdef int H = featL.shape[0], K = featL.shape[1], W = featL.shape[2]
     cdef int P = _imax(0, -dmin_all) + 2
@@ -242,6 +253,11 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef cost_t **srcp
     cdef int64_t rb, rbp
     cdef float scale = <float>cost_scale
+    cdef int tid, smax, cmax = 0
+    # each thread's largest entry, a cache line apart
+    cdef int* tmax = <int*>calloc(16 * _imax(_num_threads, 1), sizeof(int))
+    if tmax == NULL:
+        raise MemoryError("SGBMP: out of memory in block_cost")
 
     with nogil, parallel(num_threads=_num_threads):
         # every scratch buffer gets HS_CHUNK entries of slack for chunked loops
@@ -257,9 +273,11 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         acc = <int32_t*>malloc(2 * astride * sizeof(int32_t))  # this row's and the last
         srclo = <int32_t*>malloc(win * sizeof(int32_t))
         srcp = <cost_t**>malloc(win * sizeof(cost_t*))
+        tid = threadid()
         for s in prange(nstrips, schedule='dynamic'):
             y0 = s * strip
             y1 = _imin(H, y0 + strip)
+            smax = 0  # the strip's largest entry, in a register
             nxt = _imax(0, y0 - radius)  # the next row whose horizontal sums are due
             cur = 0
             for y in range(y0, y1):
@@ -324,8 +342,9 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                             srcp[dy + radius] = hx + k * hstride + offV[k * (W + 1) + x]
                             srclo[dy + radius] = loV[yy, x]
                         _full_sums(srcp, srclo, win, lo[y, x], hi[y, x], a, b, NULL, o32)
-                    hs_store_scaled(&C[off[y * W + x]], o32, scale, n)
+                    smax = _imax(smax, hs_store_scaled(&C[off[y * W + x]], o32, scale, n))
                 cur = 1 - cur
+            tmax[16 * tid] = _imax(tmax[16 * tid], smax)
         free(rv)
         free(u0b)
         free(cE)
@@ -335,11 +354,16 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         free(acc)
         free(srclo)
         free(srcp)
+    for tid in range(_imax(_num_threads, 1)):
+        cmax = _imax(cmax, tmax[16 * tid])
+    free(tmax)
+    return cmax
 
 
 def aggregate(const cost_t[::1] C, cost_t[::1] S,
               const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, const int64_t[::1] off,
-              int P1, int P2, int paths, int max_row, int max_w, double[::1] phase_s):
+              int P1, int P2, int paths, int max_row, int max_w, int max_cost,
+              double[::1] phase_s):
     """Sum the SGM path costs over 4 (horizontal, vertical) or 8 directions into S.
 
     ``phase_s`` (3 entries) receives the seconds of the horizontal pass and of the
@@ -354,35 +378,83 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     at a per-row barrier for a core that another process has taken. With more threads
     the rows of both sweeps are cut into column blocks that the threads share, row by
     row (the sums into S are saturating, so their order does not change S).
+
+    The path costs are 16-bit where they provably fit: ``max_cost`` (at least the largest
+    entry of C, as block_cost returns) + 2 P2 + P1 at most 65535. A path cost is at most
+    C + P2, and the stand-in for "outside the band" must be at least that + P2 and leave
+    room for + P1. Otherwise they are 32-bit. S is the same either way. Returns the bits
+    used.
     """
+    if phase_s.shape[0] < 3:
+        raise ValueError(f"phase_s needs 3 entries, got {phase_s.shape[0]}")
+    if max_cost + 2 * P2 + P1 <= 65535 and max_w + 2 * HS_PAD + HS_CHUNK < 65535:
+        _aggregate(<uint16_t>(65535 - P1), C, S, lo, hi, off, P1, P2, paths, max_row, max_w,
+                   phase_s)
+        return 16
+    _aggregate(<uint32_t>INF, C, S, lo, hi, off, P1, P2, paths, max_row, max_w, phase_s)
+    return 32
+
+
+ctypedef fused path_t:
+    uint16_t
+    uint32_t
+
+
+cdef inline int _path_step(const cost_t* Cp, int lo_p, int n_p, const path_t* Lq, int lo_q,
+                           int n_q, int minq, int P1, int P2, path_t inf, path_t* tmp,
+                           path_t* Lp) noexcept nogil:
+    if path_t is uint16_t:
+        return hs_path_step_u16(Cp, lo_p, n_p, Lq, lo_q, n_q, minq, P1, P2, inf, tmp, Lp)
+    else:
+        return hs_path_step_u32(Cp, lo_p, n_p, Lq, lo_q, n_q, minq, P1, P2, inf, tmp, Lp)
+
+
+cdef inline void _adds(path_t* o, const path_t* a, int n) noexcept nogil:
+    if path_t is uint16_t:
+        hs_adds_u16(o, a, n)
+    else:
+        hs_adds_u32(o, a, n)
+
+
+cdef inline void _add_sat3(cost_t* S, const path_t* a, const path_t* b, const path_t* c,
+                           int n) noexcept nogil:
+    if path_t is uint16_t:
+        hs_add_sat3_u16(S, a, b, c, n)
+    else:
+        hs_add_sat3_u32(S, a, b, c, n)
+
+
+cdef int _aggregate(path_t inf, const cost_t[::1] C, cost_t[::1] S,
+                    const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, const int64_t[::1] off,
+                    int P1, int P2, int paths, int max_row, int max_w,
+                    double[::1] phase_s) except -1:
+    """aggregate, its path costs of type path_t; ``inf`` stands for "outside the band"."""
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int ndir = 3 if paths == 8 else 1
     cdef int y, x, t, n, nq, task, mq, loq, cur, nblocks
     cdef int64_t rb
     cdef double t_task
-    cdef int32_t *tmp
-    cdef int32_t *edge
-    cdef int32_t *Lrow
-    cdef int32_t *Lrow0
-    cdef int32_t *Lpix
-    cdef int32_t *Lpix0
-    cdef int32_t *Lbuf
-    cdef int32_t *Lbuf0
+    cdef path_t *tmp
+    cdef path_t *edge
+    cdef path_t *Lrow
+    cdef path_t *Lrow0
+    cdef path_t *Lpix
+    cdef path_t *Lpix0
+    cdef path_t *Lbuf
+    cdef path_t *Lbuf0
     cdef int64_t pixstride = max_w + HS_CHUNK + HS_PAD
     cdef int64_t rowstride = max_row + HS_CHUNK + HS_PAD
     cdef int32_t *mbuf
     cdef char *locks
     cdef double t0 = _now()
-    if phase_s.shape[0] < 3:
-        raise ValueError(f"phase_s needs 3 entries, got {phase_s.shape[0]}")
 
     # --- horizontal: left->right into a row buffer, then right->left added to it
     with nogil, parallel(num_threads=_num_threads):
-        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+        tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))
         # neighbour bands need HS_PAD readable entries around them (hs_path_step)
-        Lrow0 = <int32_t*>calloc(max_row + HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
+        Lrow0 = <path_t*>calloc(max_row + HS_CHUNK + 2 * HS_PAD, sizeof(path_t))
         Lrow = Lrow0 + HS_PAD
-        Lpix0 = <int32_t*>calloc(2 * pixstride + HS_PAD, sizeof(int32_t))
+        Lpix0 = <path_t*>calloc(2 * pixstride + HS_PAD, sizeof(path_t))
         Lpix = Lpix0 + HS_PAD
         for y in prange(H, schedule='dynamic'):
             rb = off[y * W]
@@ -395,9 +467,9 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                     nq = 0
                     continue
                 # chunked writes past this band land on the next pixels, not yet done
-                mq = hs_path_step(&C[off[y * W + x]], lo[y, x], n,
-                                  Lrow + (off[y * W + x - 1] - rb) if nq > 0 else Lrow,
-                                  loq, nq, mq, P1, P2, tmp, Lrow + (off[y * W + x] - rb))
+                mq = _path_step(&C[off[y * W + x]], lo[y, x], n,
+                                Lrow + (off[y * W + x - 1] - rb) if nq > 0 else Lrow,
+                                loq, nq, mq, P1, P2, inf, tmp, Lrow + (off[y * W + x] - rb))
                 nq = n
                 loq = lo[y, x]
             nq = 0
@@ -408,14 +480,14 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
                 if n <= 0:
                     nq = 0
                     continue
-                mq = hs_path_step(&C[off[y * W + x]], lo[y, x], n,
-                                  Lpix + cur * pixstride, loq, nq, mq, P1, P2, tmp,
-                                  Lpix + (1 - cur) * pixstride)
+                mq = _path_step(&C[off[y * W + x]], lo[y, x], n,
+                                Lpix + cur * pixstride, loq, nq, mq, P1, P2, inf, tmp,
+                                Lpix + (1 - cur) * pixstride)
                 cur = 1 - cur
-                hs_add_i32(Lrow + (off[y * W + x] - rb), Lpix + cur * pixstride, n)
+                _adds(Lrow + (off[y * W + x] - rb), Lpix + cur * pixstride, n)
                 nq = n
                 loq = lo[y, x]
-            hs_add_sat3(&S[rb], Lrow, NULL, NULL, <int>(off[(y + 1) * W] - rb))
+            _add_sat3(&S[rb], Lrow, <path_t*>NULL, <path_t*>NULL, <int>(off[(y + 1) * W] - rb))
         free(tmp)
         free(Lrow0)
         free(Lpix0)
@@ -424,7 +496,7 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     # --- vertical and diagonal: one sweep down, one up, each over every row in turn
     locks = <char*>calloc(H, 1)
     # each sweep's path costs of a row, for its three directions, and of the row before
-    Lbuf0 = <int32_t*>calloc(2 * 6 * rowstride + 2 * HS_PAD, sizeof(int32_t))
+    Lbuf0 = <path_t*>calloc(2 * 6 * rowstride + 2 * HS_PAD, sizeof(path_t))
     # and their minima per column
     mbuf = <int32_t*>malloc(2 * 6 * W * sizeof(int32_t))
     if locks == NULL or Lbuf0 == NULL or mbuf == NULL:
@@ -439,14 +511,14 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         # guarded by spin locks: no thread waits at a per-row barrier for a core that
         # another process has taken.
         with nogil, parallel(num_threads=_num_threads):
-            tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+            tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))
             for task in prange(2, schedule='dynamic', chunksize=1):
                 t_task = _now()
                 for t in range(H):
                     _sweep_row(&C[0], &S[0], &lo[0, 0], &hi[0, 0], &off[0], H, W,
                                t if task == 0 else H - 1 - t, task, 0, W, ndir, t & 1,
                                Lbuf + task * 6 * rowstride, rowstride, mbuf + task * 6 * W,
-                               P1, P2, tmp, NULL, locks, True)
+                               P1, P2, inf, tmp, <path_t*>NULL, locks, True)
                 phase_s[1 + task] = _now() - t_task
             free(tmp)
     else:
@@ -456,15 +528,15 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
         # one of an odd H, which alone needs the lock.
         t_task = _now()
         with nogil, parallel(num_threads=_num_threads):
-            tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
-            edge = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))
+            tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))
+            edge = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))
             for t in range(H):
                 for task in prange(2 * nblocks, schedule='dynamic', chunksize=1):
                     _sweep_row(&C[0], &S[0], &lo[0, 0], &hi[0, 0], &off[0], H, W,
                                t if task % 2 == 0 else H - 1 - t, task % 2,
                                (task // 2) * W // nblocks, (task // 2 + 1) * W // nblocks,
                                ndir, t & 1, Lbuf + (task % 2) * 6 * rowstride, rowstride,
-                               mbuf + (task % 2) * 6 * W, P1, P2, tmp, edge, locks,
+                               mbuf + (task % 2) * 6 * W, P1, P2, inf, tmp, edge, locks,
                                2 * t + 1 == H)
             free(tmp)
             free(edge)
@@ -472,29 +544,31 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
     free(locks)
     free(Lbuf0)
     free(mbuf)
+    return 0
 
 
 cdef inline int _step(const cost_t* Cp, int lo_p, int n, int xq, bint has_q, int W,
                       const int32_t* loq_r, const int32_t* hiq_r, const int64_t* offq, int64_t rbq,
-                      const int32_t* Lq, const int32_t* mq, int P1, int P2, int32_t* tmp,
-                      int32_t* out, int32_t* row, bint cut) noexcept nogil:
+                      const path_t* Lq, const int32_t* mq, int P1, int P2, path_t inf,
+                      path_t* tmp, path_t* out, path_t* row, bint cut) noexcept nogil:
     """One direction's path step at a pixel from xq in the row before (whose path costs are in
     ``Lq`` and minima in ``mq``; none where xq is off the row or there is no row before), into
     ``out``, whose band is copied into ``row`` where ``cut``. Returns the step's minimum."""
     cdef int nq = hiq_r[xq] - loq_r[xq] if has_q and 0 <= xq < W else 0
     # one call, its arguments chosen: the step is inlined, and twice would bloat the loop
-    cdef int m = hs_path_step(Cp, lo_p, n, Lq + (offq[xq] - rbq) if nq > 0 else NULL,
-                              loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
-                              mq[xq] if nq > 0 else 0, P1, P2, tmp, out)
+    cdef int m = _path_step(Cp, lo_p, n, Lq + (offq[xq] - rbq) if nq > 0 else NULL,
+                            loq_r[xq] if nq > 0 else 0, nq if nq > 0 else 0,
+                            mq[xq] if nq > 0 else 0, P1, P2, inf, tmp, out)
     if cut:
-        memcpy(row, out, n * sizeof(int32_t))
+        memcpy(row, out, n * sizeof(path_t))
     return m
 
 
 cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_t* hi,
                      const int64_t* off, int H, int W, int y, int up, int x0, int x1, int ndir,
-                     int parity, int32_t* Lbuf, int64_t rowstride, int32_t* mbuf, int P1, int P2,
-                     int32_t* tmp, int32_t* edge, char* locks, bint lock) noexcept nogil:
+                     int parity, path_t* Lbuf, int64_t rowstride, int32_t* mbuf, int P1, int P2,
+                     path_t inf, path_t* tmp, path_t* edge, char* locks,
+                     bint lock) noexcept nogil:
     """Row y, columns [x0, x1), of the sweep down (``up`` 0) or up (1) from the row before
     it: each direction's path costs into its row of ``Lbuf`` (rows 3 * parity + k; the row
     before is in the others), their minima into ``mbuf``, and their sum into S, under the
@@ -514,14 +588,14 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
     cdef const cost_t *Cp
     # Each direction's row as a plain pointer and the three directions written out, so that
     # no step indexes an array of pointers by a loop variable. Minima: mc[k * W + x].
-    cdef int32_t *Lc = Lbuf + 3 * parity * rowstride  # this row's, then the row before's
-    cdef int32_t *Lp = Lbuf + 3 * (1 - parity) * rowstride
+    cdef path_t *Lc = Lbuf + 3 * parity * rowstride  # this row's, then the row before's
+    cdef path_t *Lp = Lbuf + 3 * (1 - parity) * rowstride
     cdef int32_t *mc = mbuf + 3 * parity * W
     cdef int32_t *mp = mbuf + 3 * (1 - parity) * W
-    cdef int32_t *Lc1 = Lc + rowstride
-    cdef int32_t *Lc2 = Lc + 2 * rowstride
-    cdef int32_t *Lp1 = Lp + rowstride
-    cdef int32_t *Lp2 = Lp + 2 * rowstride
+    cdef path_t *Lc1 = Lc + rowstride
+    cdef path_t *Lc2 = Lc + 2 * rowstride
+    cdef path_t *Lp1 = Lp + rowstride
+    cdef path_t *Lp2 = Lp + 2 * rowstride
     cdef int64_t o
     cdef bint cut
     for x in range(x0, x1):
@@ -533,22 +607,24 @@ cdef void _sweep_row(const cost_t* C, cost_t* S, const int32_t* lo, const int32_
         o = offp[x] - rb
         if ndir == 1:  # straight up or down only
             mc[W + x] = _step(Cp, lop[x], n, x, has_q, W, loq_r, hiq_r, offq, rbq, Lp1, mp + W,
-                              P1, P2, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
+                              P1, P2, inf, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
             continue
         mc[x] = _step(Cp, lop[x], n, x - sgn, has_q, W, loq_r, hiq_r, offq, rbq, Lp, mp,
-                      P1, P2, tmp, edge if cut else Lc + o, Lc + o, cut)
+                      P1, P2, inf, tmp, edge if cut else Lc + o, Lc + o, cut)
         mc[W + x] = _step(Cp, lop[x], n, x, has_q, W, loq_r, hiq_r, offq, rbq, Lp1, mp + W,
-                          P1, P2, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
+                          P1, P2, inf, tmp, edge if cut else Lc1 + o, Lc1 + o, cut)
         mc[2 * W + x] = _step(Cp, lop[x], n, x + sgn, has_q, W, loq_r, hiq_r, offq, rbq, Lp2,
-                              mp + 2 * W, P1, P2, tmp, edge if cut else Lc2 + o, Lc2 + o, cut)
+                              mp + 2 * W, P1, P2, inf, tmp, edge if cut else Lc2 + o, Lc2 + o,
+                              cut)
     rowlen = offp[x1] - offp[x0]
     if lock:
         hs_lock(&locks[y])
     if ndir == 3:
-        hs_add_sat3(S + offp[x0], Lc + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
-                    Lc2 + (offp[x0] - rb), <int>rowlen)
+        _add_sat3(S + offp[x0], Lc + (offp[x0] - rb), Lc1 + (offp[x0] - rb),
+                  Lc2 + (offp[x0] - rb), <int>rowlen)
     else:
-        hs_add_sat3(S + offp[x0], Lc1 + (offp[x0] - rb), NULL, NULL, <int>rowlen)
+        _add_sat3(S + offp[x0], Lc1 + (offp[x0] - rb), <path_t*>NULL, <path_t*>NULL,
+                  <int>rowlen)
     if lock:
         hs_unlock(&locks[y])
 
@@ -969,24 +1045,33 @@ def cost_evidence(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:
         free(d2)
 
 
-def path_step_rate(int band=26, int width=1024, int reps=200):
+def path_step_rate(int band=26, int width=1024, int reps=200, int bits=16):
     """Path steps per second of one thread on data that stays in cache: the compute roof of
     the aggregation (a row of ``width`` pixels with bands of ``band`` disparities, swept
-    ``reps`` times), for bench/sgbmp.py --profile."""
+    ``reps`` times), with ``bits``-bit path costs, for bench/sgbmp.py --profile."""
+    if bits == 16:
+        return _step_rate(<uint16_t>(65535 - 90), band, width, reps)
+    return _step_rate(<uint32_t>INF, band, width, reps)
+
+
+cdef double _step_rate(path_t inf, int band, int width, int reps) except -1:
     cdef int64_t n = <int64_t>band * width
     cdef uint16_t *C = <uint16_t*>calloc(n + HS_CHUNK, sizeof(uint16_t))
-    cdef int32_t *La0 = <int32_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
-    cdef int32_t *Lb0 = <int32_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(int32_t))
-    cdef int32_t *La = La0 + HS_PAD if La0 != NULL else NULL
-    cdef int32_t *Lb = Lb0 + HS_PAD if Lb0 != NULL else NULL
-    cdef int32_t *tmp = <int32_t*>calloc(band + 4 * HS_CHUNK, sizeof(int32_t))
-    cdef int32_t *swp
-    cdef int r, x, m = 0
+    cdef path_t *La0 = <path_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(path_t))
+    cdef path_t *Lb0 = <path_t*>calloc(n + 2 * HS_CHUNK + 2 * HS_PAD, sizeof(path_t))
+    cdef path_t *tmp = <path_t*>calloc(band + 4 * HS_CHUNK, sizeof(path_t))
+    cdef int *mins = <int*>calloc(width, sizeof(int))  # each band's minimum, as a sweep keeps
+    cdef path_t *La
+    cdef path_t *Lb
+    cdef path_t *swp
+    cdef int r, x
     cdef int64_t i
     cdef double t0, t
-    if C == NULL or La0 == NULL or Lb0 == NULL or tmp == NULL:
-        free(C); free(La0); free(Lb0); free(tmp)
+    if C == NULL or La0 == NULL or Lb0 == NULL or tmp == NULL or mins == NULL:
+        free(C); free(La0); free(Lb0); free(tmp); free(mins)
         raise MemoryError("path_step_rate: out of memory")
+    La = La0 + HS_PAD
+    Lb = Lb0 + HS_PAD
     for i in range(n):
         C[i] = <uint16_t>((i * 2654435761) >> 20 & 1023)
     with nogil:
@@ -994,13 +1079,13 @@ def path_step_rate(int band=26, int width=1024, int reps=200):
         for r in range(reps):
             for x in range(width):
                 # each pixel's band one disparity above its neighbour's, as on a slanted plane
-                m = hs_path_step(C + x * band, x + 1, band, La + x * band, x, band, m & 1023,
-                                 90, 700, tmp, Lb + x * band)
+                mins[x] = _path_step(C + x * band, x + 1, band, La + x * band, x, band, mins[x],
+                                     90, 700, inf, tmp, Lb + x * band)
             swp = La
             La = Lb
             Lb = swp
         t = _now() - t0
-    free(C); free(La - HS_PAD); free(Lb - HS_PAD); free(tmp)  # swapped or not, both padded
+    free(C); free(La0); free(Lb0); free(tmp); free(mins)
     return n * reps / t
 
 

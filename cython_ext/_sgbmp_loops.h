@@ -141,118 +141,34 @@ static inline void hs_add_u16(uint16_t *restrict o, const uint16_t *restrict a, 
     HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(o[i] + a[i]);
 }
 
-/* The loops below write shared output and so run exactly n. */
-static inline void hs_add_i32(int32_t *restrict o, const int32_t *restrict a, int n) {
-    for (int i = 0; i < n; i++) o[i] += a[i];
-}
-
-/* o = saturate_u16(a * scale + 0.5) */
-static inline void hs_store_scaled(uint16_t *restrict o, const int32_t *restrict a,
-                                   float scale, int n) {
+/* The loop below writes shared output and so runs exactly n. o = saturate_u16(a * scale +
+   0.5); returns the largest entry written (0 where n is 0). */
+static inline int hs_store_scaled(uint16_t *restrict o, const int32_t *restrict a,
+                                  float scale, int n) {
+    int m = 0;
     for (int i = 0; i < n; i++) {
         float v = (float)a[i] * scale + 0.5f;
-        o[i] = (uint16_t)(v < 65535.0f ? (int32_t)v : 65535);
+        const int s = v < 65535.0f ? (int32_t)v : 65535;
+        o[i] = (uint16_t)s;
+        m = s > m ? s : m;
     }
+    return m;
 }
 
-/* S = saturate_u16(S + a [+ b + c]); b and c are both NULL or both set. */
-static inline void hs_add_sat3(uint16_t *restrict S, const int32_t *restrict a,
-                               const int32_t *restrict b, const int32_t *restrict c, int n) {
-    if (b == NULL) {
-        for (int i = 0; i < n; i++) {
-            int v = S[i] + a[i];
-            S[i] = (uint16_t)(v < 65535 ? v : 65535);
-        }
-    } else {
-        for (int i = 0; i < n; i++) {
-            int v = S[i] + a[i] + b[i] + c[i];
-            S[i] = (uint16_t)(v < 65535 ? v : 65535);
-        }
-    }
-}
-
-/* Entries that every neighbour band Lq given to hs_path_step must have readable
+/* Entries that every neighbour band Lq given to a path step must have readable
    before and after it (its buffer's padding, or the bands beside it). */
 #define HS_PAD 48
 
-/* One step of the SGM recursion from neighbour q to pixel p:
-     L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1) + P1, min L(q) + P2) - min L(q)
-   where L(q, .) outside q's band counts as infinite and the P2 jump from q's
-   minimum always applies. With no neighbour (n_q <= 0) the path starts:
-   L = C. Writes Lp (chunked) and returns min_d L(p, d) over the band.
-   tmp needs HS_ROUND(n_p + 2) + HS_CHUNK entries; Lq must have HS_PAD
-   readable entries before and after its band. */
-static inline int hs_path_step(const uint16_t *restrict Cp, int lo_p, int n_p,
-                               const int32_t *restrict Lq, int lo_q, int n_q, int minq,
-                               int P1, int P2, int32_t *restrict tmp, int32_t *restrict Lp) {
-    int best = HS_INF;
-    if (n_q <= 0) {
-        HS_CHUNKS(c, n_p) {
-            const uint16_t *restrict cc = Cp + c;
-            int32_t *restrict lc = Lp + c;
-            HS_LANES(j) {
-                lc[j] = cc[j];
-                best = hs_min(best, c + j < n_p ? cc[j] : HS_INF);
-            }
-        }
-        return best;
-    }
-    const int delta = minq + P2;
-    const int shift = lo_p - lo_q;  /* L(p's d) sits at Lq[shift + (d - lo_p)] */
-    if (shift - 1 >= -HS_PAD && shift + HS_ROUND(n_p) + 1 <= n_q + HS_PAD) {
-        /* Read q's band in place, the entries outside it masked to INF: every
-           read stays within the padding, and no freshly stored copy is read back
-           (a load across recent stores stalls the pipeline). */
-        HS_CHUNKS(c, n_p) {
-            const int32_t *restrict qc = Lq + shift + c;
-            const uint16_t *restrict cc = Cp + c;
-            int32_t *restrict lc = Lp + c;
-            HS_LANES(j) {
-                /* 0 <= i < n_q as one unsigned comparison */
-                const unsigned i = (unsigned)(shift + c + j), last = (unsigned)(n_q - 1);
-                const int vm = qc[j - 1], v0 = qc[j], vp = qc[j + 1];
-                const int am = i - 1u <= last ? vm : HS_INF;
-                const int a0 = i <= last ? v0 : HS_INF;
-                const int ap = i + 1u <= last ? vp : HS_INF;
-                int m = hs_min(hs_min(a0, hs_min(am, ap) + P1), delta);
-                int L = cc[j] + m - minq;
-                lc[j] = L;
-                best = hs_min(best, c + j < n_p ? L : HS_INF);
-            }
-        }
-        return best;
-    }
-    /* Bands far apart: tmp[i + 1] holds L(q, lo_p + i) for i in [-1, n_p]; the rest is INF */
-    int lo_i = hs_max(lo_q, lo_p - 1);
-    int hi_i = hs_min(lo_q + n_q, lo_p + n_p + 1);
-    if (hi_i < lo_i) { lo_i = lo_p + n_p + 1; hi_i = lo_i; }  /* no overlap */
-    /* The copy is chunked: it may read past q's band (its padding) and write past
-       the overlap, which the INF tail then covers up to n_p + 2; lanes past that
-       only feed lanes past n_p. */
-    for (int i = 0; i < lo_i - lo_p + 1; i++) tmp[i] = HS_INF;
-    {
-        int32_t *restrict t = tmp + (lo_i - lo_p + 1);
-        const int32_t *restrict q = Lq + (lo_i - lo_q);
-        HS_CHUNKS(c, hi_i - lo_i) {
-            int32_t *restrict tc = t + c;
-            const int32_t *restrict qc = q + c;
-            HS_LANES(j) tc[j] = qc[j];
-        }
-    }
-    for (int i = hi_i - lo_p + 1; i < n_p + 2; i++) tmp[i] = HS_INF;
-    HS_CHUNKS(c, n_p) {
-        const int32_t *restrict tc = tmp + c;
-        const uint16_t *restrict cc = Cp + c;
-        int32_t *restrict lc = Lp + c;
-        HS_LANES(j) {
-            int m = hs_min(hs_min(tc[j + 1], hs_min(tc[j], tc[j + 2]) + P1), delta);
-            int L = cc[j] + m - minq;
-            lc[j] = L;
-            best = hs_min(best, c + j < n_p ? L : HS_INF);
-        }
-    }
-    return best;
-}
+#define HS_T uint16_t
+#define HS_FN(name) name##_u16
+#include "_sgbmp_path.h"
+#undef HS_T
+#undef HS_FN
+#define HS_T uint32_t
+#define HS_FN(name) name##_u32
+#include "_sgbmp_path.h"
+#undef HS_T
+#undef HS_FN
 
 /* o[x] = row[x * cn + c]: channel c of a row of interleaved pixels, as a plane. */
 static inline void hs_channel(const uint8_t *restrict row, int cn, int c, int W,

@@ -395,6 +395,10 @@ def test_profile_computes_what_compute_does_and_times_every_phase():
     assert all(v >= 0 for v in t.values())
     parts = [t[f"aggregation: {k}"] for k in ("horizontal", "from_above", "from_below")]
     assert parts[0] <= t["aggregation"] and max(parts[1:]) <= t["aggregation"]
+    # the defaults' costs fit 16-bit path costs (the fast one); a P2 this large does not
+    assert t["aggregation: path cost bits"] == 16
+    m32 = SGBMP(num_disparities=48, P2=30000)
+    assert m32.profile(sc.left, sc.right, y, sigma)[1]["aggregation: path cost bits"] == 32
 
 
 def test_results_do_not_depend_on_the_thread_count(scene):

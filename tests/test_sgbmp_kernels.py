@@ -52,8 +52,9 @@ def test_block_cost_matches_reference(cn, block):
     assert (row_V, row_E) == (_row_max(loV, hiV), _row_max(loE, hiE))
     off = _offsets(lo, hi)
     C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
-    _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
-                      dmin, dmax, row_E, row_V)
+    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
+                                dmin, dmax, row_E, row_V)
+    assert biggest == C.max()  # what tells the aggregation whether 16 bits suffice
     dense = ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
     for y in range(h):
         for x in range(w):
@@ -138,8 +139,9 @@ def _block_cost(left, right, cn, lo, hi, r, dmin, dmax, **kw):
     loE, hiE, row_E = S._dilate_range(loV, hiV, 0, r)
     off = _offsets(lo, hi)
     C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
-    _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
-                      dmin, dmax, row_E, row_V, **kw)
+    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
+                                dmin, dmax, row_E, row_V, **kw)
+    assert biggest == C.max()  # each thread's largest, joined
     return C, off, ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
 
 
@@ -168,17 +170,23 @@ def test_block_cost_matches_reference_across_strips_on_smooth_bands(cn, block):
             np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
 
 
-def _check_aggregate(rng, lo, hi, paths):
-    """aggregate on random costs over the bands [lo, hi), entry by entry against the reference."""
+def _check_aggregate(rng, lo, hi, paths, bits=16, costs=(0, 3000), P1=90, P2=700):
+    """aggregate on random costs in [costs[0], costs[1]] over the bands [lo, hi), entry by
+    entry against the reference, where it must take path costs of ``bits``: given the
+    costs' true largest, or, for 32, a bound too loose for 16 bits."""
     h, w = lo.shape
     off = _offsets(lo, hi)
-    C = rng.integers(0, 3000, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
+    C = rng.integers(costs[0], costs[1] + 1, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
+    C[rng.integers(0, off[-1], 3)] = costs[1]  # the bound is met
+    C[off[-1]:] = 0
     out = np.zeros_like(C)
     width = int((hi - lo).max())
-    _sgbmp.aggregate(C, out, lo, hi, off, 90, 700, paths, _row_max(lo, hi), width, np.zeros(3))
+    max_cost = 65535 if bits == 32 else costs[1]
+    assert _sgbmp.aggregate(C, out, lo, hi, off, P1, P2, paths, _row_max(lo, hi), width,
+                            max_cost, np.zeros(3)) == bits
     bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
              for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
-    want = ref.aggregate(bands, lo, hi, 90, 700, paths)
+    want = ref.aggregate(bands, lo, hi, P1, P2, paths)
     for (y, x), v in want.items():
         i = y * w + x
         np.testing.assert_array_equal(out[off[i]:off[i + 1]], v, err_msg=f"pixel {(y, x)}")
@@ -189,9 +197,10 @@ def _check_aggregate(rng, lo, hi, paths):
 THREADS = [1, 2, 3, 5]
 
 
+@pytest.mark.parametrize("bits", [16, 32])
 @pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("paths", [4, 8])
-def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths, threads):
+def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(paths, threads, bits):
     # Bands that jump by more than the padding a neighbour's band is read within, beside
     # a smooth patch: both ways of reading the neighbour (in place and by a copy).
     S.set_num_threads(threads)
@@ -201,18 +210,37 @@ def test_aggregate_matches_reference_where_neighbouring_bands_are_far_apart(path
     lo[:4, :5] = 60 + np.arange(5, dtype=np.int32)
     hi = np.minimum(lo + rng.integers(1, 40, (h, w)), 240).astype(np.int32)
     hi[5, 6] = lo[5, 6]
-    _check_aggregate(rng, lo, hi, paths)
+    _check_aggregate(rng, lo, hi, paths, bits)
 
 
+@pytest.mark.parametrize("bits", [16, 32])
 @pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("paths", [4, 8])
-def test_aggregate_matches_reference_on_ragged_bands(paths, threads):
+def test_aggregate_matches_reference_on_ragged_bands(paths, threads, bits):
     S.set_num_threads(threads)
     rng = np.random.default_rng(paths)
     h, w = 8, 11
     lo, hi = _ragged(rng, h, w, 0, 20)
     lo[3, 4] = hi[3, 4] = 5  # a pixel with no candidates breaks the paths through it
-    _check_aggregate(rng, lo, hi, paths)
+    _check_aggregate(rng, lo, hi, paths, bits)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+@pytest.mark.parametrize("P1, P2", [(90, 700), (1000, 4000)])
+def test_aggregate_in_16_bits_is_exact_up_to_its_bound(P1, P2, threads):
+    # Costs up to the largest that 16-bit path costs take (65535 - 2 P2 - P1): there the
+    # stand-in for "outside the band" plus P1 reaches 65535, and the sums into S saturate.
+    # One more, and the aggregation must fall back to 32 bits.
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(P1 + threads)
+    lo, hi = _ragged(rng, 12, 16, 0, 20)
+    top = 65535 - 2 * P2 - P1
+    _check_aggregate(rng, lo, hi, 8, 16, (top - 3000, top), P1, P2)
+    _check_aggregate(rng, lo, hi, 8, 16, (0, top), P1, P2)
+    lo1, hi1 = lo[:1, :2], lo[:1, :2] + 1
+    assert _sgbmp.aggregate(np.zeros(2 + _sgbmp.CHUNK, np.uint16), np.zeros(2, np.uint16),
+                            lo1, hi1, np.arange(3), P1, P2, 8, 2, 1, top + 1, np.zeros(3)) == 32
+    _check_aggregate(rng, lo, hi, 8, 32, (0, 65535), P1, P2)
 
 
 @pytest.mark.parametrize("threads", [3, 4])
@@ -225,6 +253,7 @@ def test_aggregate_in_column_blocks_matches_reference_on_every_row(threads):
     rng = np.random.default_rng(threads)
     lo, hi = _ragged(rng, 40, 64, 0, 30)
     _check_aggregate(rng, lo, hi, 8)
+    _check_aggregate(rng, lo, hi, 8, 32)
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])

@@ -227,7 +227,8 @@ class SGBMP:
         """:meth:`compute`, and the seconds of each of its phases in order (a dict; the
         aggregation's ``horizontal``, ``from_above`` and ``from_below`` are its parts, the
         last two overlapping; on more than 2 threads, where the two sweeps share out their
-        rows' column blocks, each is the two sweeps' time), for ``bench/sgbmp.py --profile``."""
+        rows' column blocks, each is the two sweeps' time), for ``bench/sgbmp.py --profile``.
+        ``aggregation: path cost bits`` is not a time: the width of the path costs, 16 or 32."""
         timings = {}
         return self._run(left, right, y, sigma, False, timings)[0], timings
 
@@ -266,14 +267,17 @@ class SGBMP:
         C[total:] = 0
         S = np.zeros(total, np.uint16)
         lap("offsets and buffers")
-        _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
-                          float(self.cost_scale), int(lo.min()), int(hi.max()), row_E, row_V)
+        max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
+                                     float(self.cost_scale), int(lo.min()), int(hi.max()),
+                                     row_E, row_V)
         lap("block cost")
         del featL, featR, loV, hiV, loE, hiE
         phase = np.zeros(3)
-        _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
-                         row_max, max_w, phase)
-        lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2])
+        bits = _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
+                                row_max, max_w, max_cost, phase)
+        _log.debug("SGBMP: %d-bit path costs (largest block cost %d)", bits, max_cost)
+        lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2],
+            **{"path cost bits": bits})
         del C
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
