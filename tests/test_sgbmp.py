@@ -397,7 +397,7 @@ def test_profile_computes_what_compute_does_and_times_every_phase():
     assert parts[0] <= t["aggregation"] and max(parts[1:]) <= t["aggregation"]
     # the defaults' costs fit 16-bit path costs (the fast one); a P2 this large does not
     assert t["aggregation: path cost bits"] == 16
-    m32 = SGBMP(num_disparities=48, P2=30000)
+    m32 = SGBMP(num_disparities=48, P2=40000)
     assert m32.profile(sc.left, sc.right, y, sigma)[1]["aggregation: path cost bits"] == 32
 
 
