@@ -48,56 +48,91 @@ def test_each_kernel_compiles_for_aarch64(cross, name, tmp_path):
     assert head[:4] == b"\x7fELF" and int.from_bytes(head[18:20], "little") == 183  # EM_AARCH64
 
 
-def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
-    # every loop function of the header, instantiated, with gcc's own report
+def _vectorised(cross, tmp_path, calls):
+    """The lines of each header that gcc reports as vectorised loops, from a probe that
+    instantiates ``calls`` (C function definitions)."""
     probe = tmp_path / "probe.c"
-    probe.write_text('#include "_sgbmp_loops.h"\n'
-                     "int step(const uint16_t *C, const int32_t *Lq, int32_t *tmp, int32_t *Lp,"
-                     " int n) { return hs_path_step(C, 0, n, Lq, 0, n, 0, 90, 700, tmp, Lp); }\n"
-                     "void bt(uint16_t *o, const uint8_t *v, const uint8_t *v0, const uint8_t *v1,"
-                     " const uint8_t *u, const uint8_t *u0, const uint8_t *u1, int n)"
-                     " { hs_bt_cost(o, v, v0, v1, 100, u, u0, u1, 50, 6, 3, n); }\n"
-                     "void slide(uint16_t *o, const uint16_t *p, const uint16_t *a,"
-                     " const uint16_t *b, int n) { hs_slide_u16(o, p, a, b, n); }\n"
-                     "void slide32(int32_t *o, const int32_t *p, const uint16_t *a,"
-                     " const uint16_t *b, int n) { hs_slide_i32(o, p, a, b, n); }\n"
-                     "void sat(uint16_t *S, const int32_t *a, const int32_t *b, const int32_t *c,"
-                     " int n) { hs_add_sat3(S, a, b, c, n); }\n"
-                     "void band(const float *y, const float *s, int32_t *lo, int32_t *hi, int W)"
-                     " { hs_band_row(y, s, 1, 3.0, 128, 0, 1024, 2000.0, W, lo, hi); }\n"
-                     "void plane(const uint8_t *r, uint8_t *o, int W) { hs_channel(r, 3, 1, W, o); }\n"
-                     "void sobel(const uint8_t *a, const uint8_t *b, const uint8_t *c, uint8_t *o,"
-                     " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n"
-                     "void hull(int32_t *A, int32_t *B, int32_t *a, int32_t *b, int n)"
-                     " { hs_window_hull(A, B, a, b, n, 3); }\n")
+    probe.write_text('#include "_sgbmp_loops.h"\n' + calls)
     r = subprocess.run([cross, "-O3", _ORIN, "-fno-math-errno", "-fno-trapping-math",  # setup.py's
                         "-fopt-info-vec-optimized", "-c", str(probe),
                         "-I", str(_EXT), "-o", str(tmp_path / "probe.o")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
-    vectorised = {int(m.group(1)) for m in
-                  re.finditer(r"_sgbmp_loops\.h:(\d+):\d+: optimized: loop vectorized", r.stderr)}
-    lines = (_EXT / "_sgbmp_loops.h").read_text().splitlines()
+    found = {}
+    for m in re.finditer(r"(_sgbmp_\w+\.h):(\d+):\d+: optimized: loop vectorized", r.stderr):
+        found.setdefault(m.group(1), set()).add(int(m.group(2)))
+    return found, r.stderr
 
-    def line_of(text, after):
-        start = next(i for i, l in enumerate(lines) if after in l)
-        return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
-    # the path recursion's lanes (reading the neighbour in place), the Birchfield-Tomasi
-    # costs of both shifts, the sliding window sums, the saturating sum into S, the band
-    # ranges, the pre-filter's planes and derivative, and the range dilation's spans
-    wanted = {"path step": line_of("HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
-              "pixel cost": line_of("for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
-              "pixel cost, shifted": line_of("for (int j = 0; j < HS_BT_CHUNK; j++)",
-                                             "} else {"),
-              "window sums": line_of("HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
-              "window sums, 32-bit": line_of("HS_FOR_CHUNKS(i, n)",
-                                             "static inline void hs_slide_i32("),
-              "sum into S": line_of("for (int i = 0; i < n; i++)", "static inline void hs_add_sat3("),
-              "band ranges": line_of("for (int x = 0; x < W; x++)", "/* guided */"),
-              "RGB planes": line_of("if (cn == 3)", "static inline void hs_channel("),
-              "derivative": line_of("for (int x = 1; x < W - 1; x++)",
-                                    "static inline void hs_sobel_x("),
-              "window hull's spans": line_of("for (int x = 0; x + p < n; x++)",
-                                             "static inline void hs_window_hull(")}
-    missing = [k for k, line in wanted.items() if line not in vectorised]
-    assert missing == [], (missing, sorted(vectorised), r.stderr[-3000:])
+
+def _line_of(header, text, after):
+    lines = (_EXT / header).read_text().splitlines()
+    start = next(i for i, l in enumerate(lines) if after in l)
+    return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
+
+
+@pytest.mark.parametrize("bits", [16, 32])
+def test_the_path_loops_vectorise_for_neon(cross, tmp_path, bits):
+    # the template is included once for each width, so each is probed alone
+    t = f"uint{bits}_t"
+    found, err = _vectorised(cross, tmp_path,
+                             f"int step(const uint16_t *C, const {t} *Lq, {t} *tmp, {t} *Lp, int n)"
+                             f" {{ return hs_path_step_u{bits}(C, 0, n, Lq, 0, n, 0, 90, 700, 6000,"
+                             f" tmp, Lp); }}\n"
+                             f"void sat(uint16_t *S, const {t} *a, const {t} *b, const {t} *c,"
+                             f" int n) {{ hs_add_sat3_u{bits}(S, a, b, c, n); }}\n"
+                             f"void adds({t} *o, const {t} *a, int n) {{ hs_adds_u{bits}(o, a, n); }}\n")
+    path = "_sgbmp_path.h"
+    # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
+    # the lanes that read it; the saturating sums into S (of one direction and of three)
+    # and of the two horizontal directions
+    wanted = {"path step": _line_of(path, "HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
+              "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
+              "path step, far apart": _line_of(path, "HS_LANES(j) {",
+                                               "for (int i = hi_i - lo_p + 1;"),
+              "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),
+              "sum of three into S": _line_of(path, "for (int i = 0; i < n; i++)", "} else {"),
+              "horizontal sum": _line_of(path, "for (int i = 0; i < n; i++)",
+                                         "HS_FN(hs_adds)")}
+    missing = [k for k, line in wanted.items() if line not in found.get(path, set())]
+    assert missing == [], (missing, found, err[-3000:])
+
+
+def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
+    # every other loop function of the header, instantiated, with gcc's own report
+    found, err = _vectorised(cross, tmp_path,
+                             "void bt(uint16_t *o, const uint8_t *v, const uint8_t *v0, const uint8_t *v1,"
+                             " const uint8_t *u, const uint8_t *u0, const uint8_t *u1, int n)"
+                             " { hs_bt_cost(o, v, v0, v1, 100, u, u0, u1, 50, 6, 3, n); }\n"
+                             "void slide(uint16_t *o, const uint16_t *p, const uint16_t *a,"
+                             " const uint16_t *b, int n) { hs_slide_u16(o, p, a, b, n); }\n"
+                             "void slide32(int32_t *o, const int32_t *p, const uint16_t *a,"
+                             " const uint16_t *b, int n) { hs_slide_i32(o, p, a, b, n); }\n"
+                             "int store(uint16_t *o, const int32_t *a, int n)"
+                             " { return hs_store_scaled(o, a, 0.25f, n); }\n"
+                             "void band(const float *y, const float *s, int32_t *lo, int32_t *hi, int W)"
+                             " { hs_band_row(y, s, 1, 3.0, 128, 0, 1024, 2000.0, W, lo, hi); }\n"
+                             "void plane(const uint8_t *r, uint8_t *o, int W) { hs_channel(r, 3, 1, W, o); }\n"
+                             "void sobel(const uint8_t *a, const uint8_t *b, const uint8_t *c, uint8_t *o,"
+                             " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n"
+                             "void hull(int32_t *A, int32_t *B, int32_t *a, int32_t *b, int n)"
+                             " { hs_window_hull(A, B, a, b, n, 3); }\n")
+    h = "_sgbmp_loops.h"
+    # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
+    # of the block costs, the band ranges, the pre-filter's planes and derivative, and the
+    # range dilation's spans
+    wanted = {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
+              "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
+                                              "} else {"),
+              "window sums": _line_of(h, "HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
+              "window sums, 32-bit": _line_of(h, "HS_FOR_CHUNKS(i, n)",
+                                              "static inline void hs_slide_i32("),
+              "scaled store": _line_of(h, "for (int i = 0; i < n; i++)",
+                                       "static inline int hs_store_scaled("),
+              "band ranges": _line_of(h, "for (int x = 0; x < W; x++)", "/* guided */"),
+              "RGB planes": _line_of(h, "if (cn == 3)", "static inline void hs_channel("),
+              "derivative": _line_of(h, "for (int x = 1; x < W - 1; x++)",
+                                     "static inline void hs_sobel_x("),
+              "window hull's spans": _line_of(h, "for (int x = 0; x + p < n; x++)",
+                                              "static inline void hs_window_hull(")}
+    missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
+    assert missing == [], (missing, found, err[-3000:])
