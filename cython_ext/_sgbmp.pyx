@@ -66,6 +66,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
                     uint8_t* o)
     void hs_band_row(const float* y, const float* sigma, int guided, double lambda_b, int max_band,
                      int dmin, int dmax, double big, int W, int32_t* lo, int32_t* hi)
+    int hs_prior_walk(const uint16_t* Sp, int n, int i, int x1, double e, double e2,
+                      double ratio, double lambda_s, float* Sw)
     int hs_argmin_u16(const uint16_t* a, int n)
     int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
@@ -646,9 +648,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, ratio, e, e2, minS, sm, sc, spv, denom
-    cdef float minF, f
-    cdef int32_t mA, mB
-    cdef int bA, bB
+    cdef float minF
     cdef float *Sw
     cdef float *d2cost
     cdef int32_t *d2
@@ -672,9 +672,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 yp = prior_y[y, x]
                 sp = prior_sigma[y, x]
                 if use_prior and yp == yp and sp == sp and sp > 0:
-                    # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y.
-                    # The two sides' chains of products are independent: walked together,
-                    # each hides the other's multiplication latency (same products, same order).
+                    # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y
                     ratio = exp(-lambda_d / sp)
                     d = _imax(<int>ceil(yp), lo_p)
                     i = d - lo_p
@@ -682,33 +680,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                     d1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1)
                     x1 = d1 - lo_p
                     e2 = exp(-lambda_d * (yp - d1) / sp) if x1 >= 0 else 0.0
-                    # Each chain keeps its own least weighted cost as it goes (reading Sw back
-                    # would wait on the stores just made), compared as bit patterns, which
-                    # order as these positive floats do. The upper chain keeps the first of
-                    # equal values, the lower one (walking down) the last, so that a tie
-                    # goes to the lowest index, as OpenCV's winner-take-all breaks it.
-                    mA = 0x7FFFFFFF
-                    mB = 0x7FFFFFFF
-                    bA = 0
-                    bB = 0
-                    while i < n or x1 >= 0:  # the two walks side by side while both last
-                        if i < n:
-                            f = <float>(Sp[i] * (1.0 - lambda_s * e))
-                            Sw[i] = f
-                            if hs_bits(f) < mA:
-                                mA = hs_bits(f)
-                                bA = i
-                            e = e * ratio
-                            i = i + 1
-                        if x1 >= 0:
-                            f = <float>(Sp[x1] * (1.0 - lambda_s * e2))
-                            Sw[x1] = f
-                            if hs_bits(f) <= mB:
-                                mB = hs_bits(f)
-                                bB = x1
-                            e2 = e2 * ratio
-                            x1 = x1 - 1
-                    best = bA if mA < mB else bB
+                    best = hs_prior_walk(Sp, n, i, x1, e, e2, ratio, lambda_s, Sw)
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]

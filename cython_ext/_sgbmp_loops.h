@@ -95,6 +95,9 @@ static inline void hs_bt_cost(uint16_t *restrict o, const uint8_t *restrict v,
     for (int c = 0; c < n; c += HS_BT_CHUNK) {
         uint16_t acc[HS_BT_CHUNK];
         for (int j = 0; j < HS_BT_CHUNK; j++) acc[j] = 0;
+        /* unrolled, so that the sums stay in registers across the channels (gcc leaves a
+           loop of this size rolled, its sums on the stack) */
+#pragma GCC unroll 8
         for (int k = 0; k < K; k++) {
             const uint8_t U = u[k * us], U0 = u0[k * us], U1 = u1[k * us];
             const uint8_t *restrict a = v + k * vs + c, *restrict a0 = v0 + k * vs + c,
@@ -236,6 +239,45 @@ static inline int32_t hs_bits(float f) {
     int32_t v;
     memcpy(&v, &f, sizeof v);
     return v;
+}
+
+/* The prior's walks over a band of S (n entries): w(d) = 1 - lambda_s * e(d), where e is
+   geometric in d on each side of y: up from index i (e, times ratio each step) and down
+   from index x1 (e2). Writes the weighted costs Sw and returns the index of their least,
+   the lowest of equal ones, as OpenCV's winner-take-all breaks ties. The two chains are
+   independent, so walking them side by side hides each one's multiplication latency.
+   Each keeps its least as a bit pattern (such positive floats order as their patterns do)
+   without a branch: the winner's index is data and would mispredict. The upper walk keeps
+   the first of equal values, the lower one (walking down) the last. */
+static inline int hs_prior_walk(const uint16_t *restrict Sp, int n, int i, int x1, double e,
+                                double e2, double ratio, double lambda_s,
+                                float *restrict Sw) {
+    int32_t mA = INT32_MAX, mB = INT32_MAX;
+    int bA = 0, bB = 0;
+#define HS_UP do { \
+        const float f = (float)(Sp[i] * (1.0 - lambda_s * e)); \
+        const int32_t v = hs_bits(f); \
+        Sw[i] = f; \
+        bA = v < mA ? i : bA; \
+        mA = v < mA ? v : mA; \
+        e = e * ratio; \
+        i++; \
+    } while (0)
+#define HS_DOWN do { \
+        const float f = (float)(Sp[x1] * (1.0 - lambda_s * e2)); \
+        const int32_t v = hs_bits(f); \
+        Sw[x1] = f; \
+        bB = v <= mB ? x1 : bB; \
+        mB = v <= mB ? v : mB; \
+        e2 = e2 * ratio; \
+        x1--; \
+    } while (0)
+    while (i < n && x1 >= 0) { HS_UP; HS_DOWN; }
+    while (i < n) HS_UP;
+    while (x1 >= 0) HS_DOWN;
+#undef HS_UP
+#undef HS_DOWN
+    return mA < mB ? bA : bB;
 }
 
 /* The first index of the least of a[0..n), n >= 1 (as OpenCV's winner-take-all
