@@ -69,14 +69,18 @@ static inline void hs_reverse_padded(const uint8_t *restrict row, int W, int P, 
     for (; i < n; i++) out[i] = row[0];
 }
 
-static inline uint8_t hs_subs_u8(uint8_t a, uint8_t b) { return a > b ? a - b : 0; }
 static inline uint8_t hs_max_u8(uint8_t a, uint8_t b) { return a > b ? a : b; }
 static inline uint8_t hs_min_u8(uint8_t a, uint8_t b) { return a < b ? a : b; }
 
+/* Birchfield-Tomasi: min(max(0, u - v1, v0 - u), max(0, v - u1, u0 - v)), where [v0, v1]
+   and [u0, u1] are the samples' half-pixel ranges (v0 <= v1, u0 <= u1). Since the range is
+   ordered, the distance of u from it is max(u, v0) - min(u, v1): three operations where
+   two saturating subtractions and their maximum take nine (gcc 12 spells each such
+   subtraction in four). */
 static inline uint8_t hs_bt_u8(uint8_t u, uint8_t u0, uint8_t u1,
                                uint8_t v, uint8_t v0, uint8_t v1) {
-    uint8_t c0 = hs_max_u8(hs_subs_u8(u, v1), hs_subs_u8(v0, u));
-    uint8_t c1 = hs_max_u8(hs_subs_u8(v, u1), hs_subs_u8(u0, v));
+    uint8_t c0 = (uint8_t)(hs_max_u8(u, v0) - hs_min_u8(u, v1));
+    uint8_t c1 = (uint8_t)(hs_max_u8(v, u0) - hs_min_u8(v, u1));
     return hs_min_u8(c0, c1);
 }
 
@@ -85,8 +89,7 @@ static inline uint8_t hs_bt_u8(uint8_t u, uint8_t u0, uint8_t u1,
    and the left sample's u0/u1. Channel k's right samples start at v + k * vs
    and its left sample is u[k * us]. One pass over the band with the channels
    inside, so a pixel pays one loop, not one per channel; callers pass K and cn
-   as constants so that the channel loop unrolls. All in 8 bits (a saturating
-   subtraction stands for max(0, a - b)), summed in 16. Chunked. */
+   as constants so that the channel loop unrolls. All in 8 bits, summed in 16. Chunked. */
 static inline void hs_bt_cost(uint16_t *restrict o, const uint8_t *restrict v,
                               const uint8_t *restrict v0, const uint8_t *restrict v1,
                               ptrdiff_t vs, const uint8_t *restrict u,
