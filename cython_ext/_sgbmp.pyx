@@ -252,6 +252,7 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef int32_t *offV
     cdef int32_t *acc
     cdef int32_t *srclo
+    cdef int32_t *ring
     cdef cost_t **srcp
     cdef int64_t rb, rbp
     cdef float scale = <float>cost_scale
@@ -274,6 +275,7 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         offV = <int32_t*>malloc(nring * (W + 1) * sizeof(int32_t))
         acc = <int32_t*>malloc(2 * astride * sizeof(int32_t))  # this row's and the last
         srclo = <int32_t*>malloc(win * sizeof(int32_t))
+        ring = <int32_t*>malloc(2 * win * sizeof(int32_t))  # a row's window: rows, ring slots
         srcp = <cost_t**>malloc(win * sizeof(cost_t*))
         tid = threadid()
         for s in prange(nstrips, schedule='dynamic'):
@@ -318,7 +320,13 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                 rb = off[y * W]
                 rbp = off[(y - 1) * W] if y > y0 else 0
                 ya = _imin(H - 1, y + radius)
+                for dy in range(-radius, radius + 1):  # once a row, not once a pixel
+                    yy = _clamp(y + dy, 0, H - 1)
+                    ring[dy + radius] = yy
+                    ring[win + dy + radius] = yy % nring
                 yl = _imax(0, y - 1 - radius)
+                ka = ya % nring
+                kl = yl % nring
                 for x in range(W):
                     n = hi[y, x] - lo[y, x]
                     if n <= 0:
@@ -329,8 +337,6 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                     if y > y0:
                         b = _overlap(lo[y, x], hi[y, x], lo[y - 1, x], hi[y - 1, x], &a)
                     if b > a:  # chunked: may write past b, which _full_sums then mends
-                        ka = ya % nring
-                        kl = yl % nring
                         hs_slide_i32(o32 + (a - lo[y, x]),
                                      acc + (1 - cur) * astride + (off[(y - 1) * W + x] - rbp)
                                      + (a - lo[y - 1, x]),
@@ -338,11 +344,10 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                                      hx + kl * hstride + offV[kl * (W + 1) + x] + (a - loV[yl, x]),
                                      b - a)
                     if a > lo[y, x] or b < hi[y, x]:
-                        for dy in range(-radius, radius + 1):
-                            yy = _clamp(y + dy, 0, H - 1)
-                            k = yy % nring
-                            srcp[dy + radius] = hx + k * hstride + offV[k * (W + 1) + x]
-                            srclo[dy + radius] = loV[yy, x]
+                        for dy in range(win):
+                            k = ring[win + dy]
+                            srcp[dy] = hx + k * hstride + offV[k * (W + 1) + x]
+                            srclo[dy] = loV[ring[dy], x]
                         _full_sums(srcp, srclo, win, lo[y, x], hi[y, x], a, b, NULL, o32)
                     smax = _imax(smax, hs_store_scaled(&C[off[y * W + x]], o32, scale, n))
                 cur = 1 - cur
@@ -355,6 +360,7 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         free(offV)
         free(acc)
         free(srclo)
+        free(ring)
         free(srcp)
     for tid in range(_imax(_num_threads, 1)):
         cmax = _imax(cmax, tmax[16 * tid])
