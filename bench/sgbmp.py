@@ -159,11 +159,12 @@ def phase_work(n, cn, E, E_V, E_E, paths):
         "checks": (0, 0),
         "band ranges": (16 * n, 12 * n),
         "prefilter": (2 * n * cn + 2 * n * k + 8 * n * cn, 24 * n * cn),
-        "dilation": (32 * n, 56 * n),
         "offsets and buffers": (32 * n + 2 * E, 3 * n),
-        # pixel costs over E_E, then the window sums slide: 3 operations an entry in each
-        # direction (the band edges, summed in full, are left out), and the scaled store
-        "block cost": (2 * n * k + 2 * E, 9 * k * E_E + 3 * E_V + 6 * E),
+        # the bands dilated row by row (the hull of 2 r + 1 rows, then of a row's windows:
+        # 56 operations a pixel), pixel costs over E_E, then the window sums slide: 3
+        # operations an entry in each direction (the band edges, summed in full, are left
+        # out), and the scaled store
+        "block cost": (2 * n * k + 2 * E, 56 * n + 9 * k * E_E + 3 * E_V + 6 * E),
         "aggregation": (18 * E, (paths * step + 10) * E),
         "aggregation: horizontal": (6 * E, 2 * step * E + 2 * E),
         "aggregation: from_above": (6 * E, vert * step * E + 4 * E),

@@ -5,13 +5,15 @@ block cost) does not hide their own speed.
 The guided RGB 4K case of ``bench/sgbmp.py``; ``block_cost`` on its real features and bands,
 then ``aggregate`` on the cost it wrote; each the minimum of ``--repeats`` calls, 2 threads.
 Then the smaller phases on the same data: the band ranges, the pre-filter of one view, both
-passes of the range dilation, and the speckle filter on the selection's median-filtered
+passes of the range dilation (which the block cost now makes row by row, included in its
+time), and the speckle filter on the selection's median-filtered
 disparity (``_sgbmp.speckle_filter`` where the build has it, else ``cv2.filterSpeckles``,
 which such a build calls).
 
     python bench/sgbmp_kernels.py [--json bench/results/sgbmp_kernels.json]
 
-Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to time that build.
+Run it with ``PYTHONPATH`` pointing at another build's ``runtime/`` to time that build (with
+that checkout's copy of this script, which calls that build's kernels).
 """
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ def main(argv=None):
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"))
     args = ap.parse_args(argv)
     from hrstereo import _sgbmp
-    from hrstereo.sgbmp import SGBMP, _dilate_range, _features, set_num_threads
+    from hrstereo.sgbmp import SGBMP, _features, set_num_threads
     set_num_threads(2)
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -54,8 +56,6 @@ def main(argv=None):
     lo, hi = m.ranges(h, w, data["y"], data["sigma"])
     r = m.block_size // 2
     fL, fR = _features(data["left"], m.pre_filter_cap), _features(data["right"], m.pre_filter_cap)
-    loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
-    loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
     off = np.empty(h * w + 1, np.int64)
     row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
     total = int(off[-1])
@@ -64,8 +64,8 @@ def main(argv=None):
     C[:] = 1  # touched once, before any timing
     S[:] = 1
     block, block_all = best_of(args.repeats, lambda: _sgbmp.block_cost(
-        fL, fR, 3, lo, hi, loV, hiV, loE, hiE, off, C, r, float(m.cost_scale),
-        int(lo.min()), int(hi.max()), row_E, row_V))
+        fL, fR, 3, lo, hi, off, C, r, float(m.cost_scale), int(lo.min()), int(hi.max()),
+        row_max))
     phases = np.zeros(3)
 
     def aggregate():

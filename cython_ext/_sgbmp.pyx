@@ -209,13 +209,20 @@ cdef inline void _full_sums(cost_t** src, const int32_t* src_lo, int nsrc, int l
         d = d + 1
 
 
+cdef inline cost_t* _room(cost_t* buf, int64_t* cap, int64_t need) noexcept nogil:
+    """``buf`` with room for ``need`` entries (its contents dropped where it grows)."""
+    if need > cap[0]:
+        free(buf)
+        cap[0] = need + need // 4
+        buf = <cost_t*>malloc(cap[0] * sizeof(cost_t))
+    return buf
+
+
 def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, int cn,
                const int32_t[:, ::1] lo, const int32_t[:, ::1] hi,
-               const int32_t[:, ::1] loV, const int32_t[:, ::1] hiV,
-               const int32_t[:, ::1] loE, const int32_t[:, ::1] hiE,
                const int64_t[::1] off, cost_t[::1] C,
-               int radius, double cost_scale, int dmin_all, int dmax_all,
-               int max_row_E, int max_row_V, int strip=64):
+               int radius, double cost_scale, int dmin_all, int dmax_all, int max_row,
+               int strip=64):
     """Windowed matching cost C over each pixel's band.
 
     The window sum is separable: pixel costs over the band dilated by the window
@@ -224,7 +231,11 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     neighbour has the disparities the centre pixel needs. Both sums slide: a
     window's sum is its neighbour's plus the entering entry minus the leaving one,
     where the two bands overlap. Strips of rows run in parallel; each keeps the
-    horizontal sums of the 2 radius + 2 rows its vertical sums need in a ring.
+    horizontal sums of the 2 radius + 2 rows its vertical sums need in a ring, with their
+    V bands. The dilated bands are made a row at a time as the ring takes the row (as
+    dilate_ranges would make them), so that they never fill whole images: at 4K that is
+    four 50 MB arrays of fresh memory fewer. ``max_row``: the largest row total of the
+    bands' widths (band_offsets).
 
     Returns the largest entry written, which tells ``aggregate`` whether its path costs fit
     in 16 bits.
@@ -235,9 +246,8 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef int nstrips = (H + strip - 1) // strip
     cdef int nring = 2 * radius + 2
     cdef int win = 2 * radius + 1
-    cdef int64_t hstride = max_row_V + HS_CHUNK
-    cdef int64_t astride = max_row_V + HS_CHUNK
-    cdef int s, y0, y1, y, yy, x, dx, dy, xs, n, slot, nxt, cur, ya, yl, xa, xl, k, ka, kl, a, b
+    cdef int64_t astride = max_row + HS_CHUNK
+    cdef int s, y0, y1, y, x, dx, dy, xs, n, slot, nxt, cur, xa, xl, k, ka, kl, a, b, j
     cdef uint16_t *o16
     cdef int32_t *o32
     cdef uint8_t *rv
@@ -246,10 +256,20 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef uint8_t *u0b
     cdef uint8_t *u1b
     cdef cost_t *cE
-    cdef cost_t *hx
+    cdef cost_t **hx
     cdef cost_t *hrow
+    cdef int64_t *caps
     cdef int32_t *offE
     cdef int32_t *offV
+    cdef int32_t *offVr
+    cdef int32_t *loV
+    cdef int32_t *loVr
+    cdef int32_t *hiVr
+    cdef int32_t *hiV
+    cdef int32_t *loE
+    cdef int32_t *hiE
+    cdef int32_t *colA
+    cdef int32_t *colB
     cdef int32_t *acc
     cdef int32_t *srclo
     cdef int32_t *ring
@@ -269,10 +289,18 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         rv1 = rv0 + K * Wp
         u0b = <uint8_t*>malloc(2 * K * W)
         u1b = u0b + K * W
-        cE = <cost_t*>malloc((max_row_E + HS_BT_CHUNK) * sizeof(cost_t))
-        hx = <cost_t*>malloc(nring * hstride * sizeof(cost_t))
-        offE = <int32_t*>malloc((W + 1) * sizeof(int32_t))
+        # the ring's rows: horizontal sums (each slot's buffer grows with its rows), their
+        # V bands and offsets; this row's E band, offsets and pixel costs (which grow too)
+        hx = <cost_t**>calloc(nring + 1, sizeof(cost_t*))  # and the pixel costs, at nring
+        caps = <int64_t*>calloc(nring + 1, sizeof(int64_t))
+        loV = <int32_t*>malloc(2 * nring * W * sizeof(int32_t))
+        hiV = loV + nring * W
         offV = <int32_t*>malloc(nring * (W + 1) * sizeof(int32_t))
+        loE = <int32_t*>malloc(4 * W * sizeof(int32_t))
+        hiE = loE + W
+        colA = hiE + W
+        colB = colA + W
+        offE = <int32_t*>malloc((W + 1) * sizeof(int32_t))
         acc = <int32_t*>malloc(2 * astride * sizeof(int32_t))  # this row's and the last
         srclo = <int32_t*>malloc(win * sizeof(int32_t))
         ring = <int32_t*>malloc(2 * win * sizeof(int32_t))  # a row's window: rows, ring slots
@@ -287,46 +315,48 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
             for y in range(y0, y1):
                 while nxt <= _imin(H - 1, y + radius):
                     slot = nxt % nring
-                    _row_offsets(&loE[nxt, 0], &hiE[nxt, 0], W, offE)
+                    loVr = loV + slot * W
+                    hiVr = hiV + slot * W
+                    offVr = offV + slot * (W + 1)
+                    _hull_row(&lo[0, 0], &hi[0, 0], H, W, nxt, radius, 0, colA, colB, loVr, hiVr)
+                    _hull_row(loVr, hiVr, 1, W, 0, 0, radius, colA, colB, loE, hiE)
+                    _row_offsets(loE, hiE, W, offE)
+                    hx[nring] = _room(hx[nring], &caps[nring], offE[W] + HS_BT_CHUNK)
+                    cE = hx[nring]
                     _pixel_cost_row(&featL[nxt, 0, 0], &featR[nxt, 0, 0], K, cn, W,
-                                    &loE[nxt, 0], &hiE[nxt, 0], offE, P, Wp,
-                                    rv, rv0, rv1, u0b, u1b, cE)
-                    _row_offsets(&loV[nxt, 0], &hiV[nxt, 0], W, offV + slot * (W + 1))
-                    hrow = hx + slot * hstride
+                                    loE, hiE, offE, P, Wp, rv, rv0, rv1, u0b, u1b, cE)
+                    _row_offsets(loVr, hiVr, W, offVr)
+                    hx[slot] = _room(hx[slot], &caps[slot], offVr[W] + HS_CHUNK)
+                    hrow = hx[slot]
                     for x in range(W):
-                        n = hiV[nxt, x] - loV[nxt, x]
+                        n = hiVr[x] - loVr[x]
                         if n <= 0:
                             continue
-                        o16 = hrow + offV[slot * (W + 1) + x]
-                        a = hiV[nxt, x]
+                        o16 = hrow + offVr[x]
+                        a = hiVr[x]
                         b = a
                         if x > 0:
-                            b = _overlap(loV[nxt, x], hiV[nxt, x], loV[nxt, x - 1],
-                                         hiV[nxt, x - 1], &a)
+                            b = _overlap(loVr[x], hiVr[x], loVr[x - 1], hiVr[x - 1], &a)
                         if b > a:  # chunked: may write past b, which _full_sums then mends
                             xa = _clamp(x + radius, 0, W - 1)
                             xl = _clamp(x - 1 - radius, 0, W - 1)
-                            hs_slide_u16(o16 + (a - loV[nxt, x]),
-                                         hrow + offV[slot * (W + 1) + x - 1] + (a - loV[nxt, x - 1]),
-                                         cE + offE[xa] + (a - loE[nxt, xa]),
-                                         cE + offE[xl] + (a - loE[nxt, xl]), b - a)
-                        if a > loV[nxt, x] or b < hiV[nxt, x]:
+                            hs_slide_u16(o16 + (a - loVr[x]),
+                                         hrow + offVr[x - 1] + (a - loVr[x - 1]),
+                                         cE + offE[xa] + (a - loE[xa]),
+                                         cE + offE[xl] + (a - loE[xl]), b - a)
+                        if a > loVr[x] or b < hiVr[x]:
                             for dx in range(-radius, radius + 1):
                                 xs = _clamp(x + dx, 0, W - 1)
                                 srcp[dx + radius] = cE + offE[xs]
-                                srclo[dx + radius] = loE[nxt, xs]
-                            _full_sums(srcp, srclo, win, loV[nxt, x], hiV[nxt, x], a, b, o16, NULL)
+                                srclo[dx + radius] = loE[xs]
+                            _full_sums(srcp, srclo, win, loVr[x], hiVr[x], a, b, o16, NULL)
                     nxt = nxt + 1
                 rb = off[y * W]
                 rbp = off[(y - 1) * W] if y > y0 else 0
-                ya = _imin(H - 1, y + radius)
-                for dy in range(-radius, radius + 1):  # once a row, not once a pixel
-                    yy = _clamp(y + dy, 0, H - 1)
-                    ring[dy + radius] = yy
-                    ring[win + dy + radius] = yy % nring
-                yl = _imax(0, y - 1 - radius)
-                ka = ya % nring
-                kl = yl % nring
+                for dy in range(win):  # the window's ring slots, once a row
+                    ring[dy] = _clamp(y + dy - radius, 0, H - 1) % nring
+                ka = _imin(H - 1, y + radius) % nring  # the row that enters the window
+                kl = _imax(0, y - 1 - radius) % nring  # and the one that leaves it
                 for x in range(W):
                     n = hi[y, x] - lo[y, x]
                     if n <= 0:
@@ -340,24 +370,28 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                         hs_slide_i32(o32 + (a - lo[y, x]),
                                      acc + (1 - cur) * astride + (off[(y - 1) * W + x] - rbp)
                                      + (a - lo[y - 1, x]),
-                                     hx + ka * hstride + offV[ka * (W + 1) + x] + (a - loV[ya, x]),
-                                     hx + kl * hstride + offV[kl * (W + 1) + x] + (a - loV[yl, x]),
+                                     hx[ka] + offV[ka * (W + 1) + x] + (a - loV[ka * W + x]),
+                                     hx[kl] + offV[kl * (W + 1) + x] + (a - loV[kl * W + x]),
                                      b - a)
                     if a > lo[y, x] or b < hi[y, x]:
                         for dy in range(win):
-                            k = ring[win + dy]
-                            srcp[dy] = hx + k * hstride + offV[k * (W + 1) + x]
-                            srclo[dy] = loV[ring[dy], x]
+                            k = ring[dy]
+                            srcp[dy] = hx[k] + offV[k * (W + 1) + x]
+                            srclo[dy] = loV[k * W + x]
                         _full_sums(srcp, srclo, win, lo[y, x], hi[y, x], a, b, NULL, o32)
                     smax = _imax(smax, hs_store_scaled(&C[off[y * W + x]], o32, scale, n))
                 cur = 1 - cur
             tmax[16 * tid] = _imax(tmax[16 * tid], smax)
         free(rv)
         free(u0b)
-        free(cE)
+        for j in range(nring + 1):
+            free(hx[j])
         free(hx)
-        free(offE)
+        free(caps)
+        free(loV)
         free(offV)
+        free(loE)
+        free(offE)
         free(acc)
         free(srclo)
         free(ring)
@@ -920,6 +954,28 @@ def speckle_filter(int16_t[:, ::1] disp, int new_val, int max_size, int max_diff
                     disp[y, x] = <int16_t>new_val
 
 
+cdef int64_t _hull_row(const int32_t* lo, const int32_t* hi, int H, int W, int r, int ry, int rx,
+                       int32_t* colA, int32_t* colB, int32_t* lo_out,
+                       int32_t* hi_out) noexcept nogil:
+    """Row r of dilate_ranges, out of the (H, W) ranges lo, hi into lo_out, hi_out, with
+    scratch colA and colB (W each); returns the row's total width."""
+    cdef int x, k
+    cdef int64_t tot = 0
+    for x in range(W):
+        colA[x] = INF
+        colB[x] = -INF
+    # vertical pass into a row, then horizontal pass out of it
+    for k in range(_imax(0, r - ry), _imin(H, r + ry + 1)):
+        hs_hull_row(lo + <int64_t>k * W, hi + <int64_t>k * W, colA, colB, W)
+    hs_window_hull(colA, colB, lo_out, hi_out, W, rx)
+    for x in range(W):
+        if hi_out[x] <= lo_out[x]:
+            lo_out[x] = 0
+            hi_out[x] = 0
+        tot = tot + (hi_out[x] - lo_out[x])
+    return tot
+
+
 def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, int rx,
                   int32_t[:, ::1] lo_out, int32_t[:, ::1] hi_out):
     """Widen each range to the union (hull) of the non-empty ranges in a
@@ -927,33 +983,19 @@ def dilate_ranges(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int ry, in
     Returns the largest row total of the widened widths.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
-    cdef int r, x, k, best = 0
-    cdef int64_t tot
+    cdef int r, best = 0
     cdef int32_t *colA
     cdef int32_t *colB
     cdef int32_t *rowmax = <int32_t*>calloc(H, sizeof(int32_t))
     if rowmax == NULL:
         raise MemoryError("SGBMP: cannot allocate row totals")
     with nogil, parallel(num_threads=_num_threads):
-        colA = <int32_t*>malloc(W * sizeof(int32_t))
-        colB = <int32_t*>malloc(W * sizeof(int32_t))
+        colA = <int32_t*>malloc(2 * W * sizeof(int32_t))
+        colB = colA + W
         for r in prange(H, schedule='static'):
-            # vertical pass into a row, then horizontal pass out of it
-            for x in range(W):
-                colA[x] = INF
-                colB[x] = -INF
-            for k in range(_imax(0, r - ry), _imin(H, r + ry + 1)):
-                hs_hull_row(&lo[k, 0], &hi[k, 0], colA, colB, W)
-            hs_window_hull(colA, colB, &lo_out[r, 0], &hi_out[r, 0], W, rx)
-            tot = 0
-            for x in range(W):
-                if hi_out[r, x] <= lo_out[r, x]:
-                    lo_out[r, x] = 0
-                    hi_out[r, x] = 0
-                tot = tot + (hi_out[r, x] - lo_out[r, x])
-            rowmax[r] = <int32_t>tot
+            rowmax[r] = <int32_t>_hull_row(&lo[0, 0], &hi[0, 0], H, W, r, ry, rx, colA, colB,
+                                           &lo_out[r, 0], &hi_out[r, 0])
         free(colA)
-        free(colB)
     for r in range(H):
         best = _imax(best, rowmax[r])
     free(rowmax)

@@ -390,7 +390,7 @@ def test_profile_computes_what_compute_does_and_times_every_phase():
     d, t = m.profile(sc.left, sc.right, y, sigma)
     assert np.array_equal(d, m.compute(sc.left, sc.right, y, sigma), equal_nan=True)
     top = [k for k in t if ": " not in k]
-    assert top == ["checks", "band ranges", "prefilter", "dilation", "offsets and buffers",
+    assert top == ["checks", "band ranges", "prefilter", "offsets and buffers",
                    "block cost", "aggregation", "selection", "median", "speckle", "to float"]
     assert all(v >= 0 for v in t.values())
     parts = [t[f"aggregation: {k}"] for k in ("horizontal", "from_above", "from_below")]

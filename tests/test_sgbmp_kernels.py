@@ -47,13 +47,10 @@ def test_block_cost_matches_reference(cn, block):
     lo[2, 5] = hi[2, 5] = 7  # an empty band
     r = block // 2
     fL, fR = S._features(left, 31), S._features(right, 31)
-    loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)
-    loE, hiE, row_E = S._dilate_range(loV, hiV, 0, r)
-    assert (row_V, row_E) == (_row_max(loV, hiV), _row_max(loE, hiE))
     off = _offsets(lo, hi)
     C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
-    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
-                                dmin, dmax, row_E, row_V)
+    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, off, C, r, 0.5, dmin, dmax,
+                                _row_max(lo, hi))
     assert biggest == C.max()  # what tells the aggregation whether 16 bits suffice
     dense = ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
     for y in range(h):
@@ -135,12 +132,10 @@ def test_cost_evidence_matches_a_plain_reading_of_each_band():
 
 def _block_cost(left, right, cn, lo, hi, r, dmin, dmax, **kw):
     fL, fR = S._features(left, 31), S._features(right, 31)
-    loV, hiV, row_V = S._dilate_range(lo, hi, r, 0)
-    loE, hiE, row_E = S._dilate_range(loV, hiV, 0, r)
     off = _offsets(lo, hi)
     C = np.zeros(off[-1] + _sgbmp.CHUNK, np.uint16)
-    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r, 0.5,
-                                dmin, dmax, row_E, row_V, **kw)
+    biggest = _sgbmp.block_cost(fL, fR, cn, lo, hi, off, C, r, 0.5, dmin, dmax,
+                                _row_max(lo, hi), **kw)
     assert biggest == C.max()  # each thread's largest, joined
     return C, off, ref.block_costs(fL, fR, cn, dmin, dmax, r, 0.5)
 
@@ -163,6 +158,27 @@ def test_block_cost_matches_reference_across_strips_on_smooth_bands(cn, block):
     gone = rng.random((h, w)) < 0.03
     hi[gone] = lo[gone]
     C, off, dense = _block_cost(left, right, cn, lo, hi, block // 2, dmin, dmax, strip=5)
+    for y in range(h):
+        for x in range(w):
+            i = y * w + x
+            want = dense[y, x, lo[y, x] - dmin:hi[y, x] - dmin]
+            np.testing.assert_array_equal(C[off[i]:off[i + 1]], want, err_msg=f"pixel {(y, x)}")
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_block_cost_matches_reference_where_bands_widen_down_the_image(threads):
+    # The block cost dilates the bands a row at a time, into buffers that grow with the
+    # widest row they have held: here every row is wider than those above it, by rows of
+    # one, two and more disparities, so that each ring slot and each thread's pixel costs
+    # outgrow their buffers again and again (and a stale size would read or write past them).
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(40 + threads)
+    h, w, dmin, dmax = 30, 19, 0, 70
+    left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    right = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    lo = rng.integers(0, 8, (h, w)).astype(np.int32)
+    hi = np.minimum(lo + 1 + 2 * np.arange(h)[:, None], dmax).astype(np.int32)
+    C, off, dense = _block_cost(left, right, 3, lo, hi, 2, dmin, dmax, strip=4)
     for y in range(h):
         for x in range(w):
             i = y * w + x

@@ -255,9 +255,6 @@ class SGBMP:
         featL = _features(left8, self.pre_filter_cap)
         featR = _features(right8, self.pre_filter_cap)
         lap("prefilter")
-        loV, hiV, row_V = _dilate_range(lo, hi, r, 0)
-        loE, hiE, row_E = _dilate_range(loV, hiV, 0, r)
-        lap("dilation")
         off = np.empty(h * w + 1, np.int64)
         row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
         total = int(off[-1])
@@ -267,11 +264,10 @@ class SGBMP:
         C[total:] = 0
         S = np.zeros(total, np.uint16)
         lap("offsets and buffers")
-        max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, loV, hiV, loE, hiE, off, C, r,
-                                     float(self.cost_scale), int(lo.min()), int(hi.max()),
-                                     row_E, row_V)
+        max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, off, C, r, float(self.cost_scale),
+                                     int(lo.min()), int(hi.max()), row_max)
         lap("block cost")
-        del featL, featR, loV, hiV, loE, hiE
+        del featL, featR
         phase = np.zeros(3)
         bits = _sgbmp.aggregate(C, S, lo, hi, off, int(self.P1), int(self.P2), int(self.paths),
                                 row_max, max_w, max_cost, phase)
