@@ -14,6 +14,7 @@ preFilterCap, block size and disp12MaxDiff mean the same thing:
 - block cost: sum over a (2r+1)^2 window, borders replicated;
 - path cost: L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1)+P1, min_k L(q,k)+P2) - min_k L(q,k).
 """
+import numpy as np
 from cython.parallel cimport prange, parallel, threadid
 from libc.stdlib cimport malloc, calloc, free
 from libc.string cimport memcpy
@@ -66,6 +67,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
                     uint8_t* o)
     void hs_band_row(const float* y, const float* sigma, int guided, double lambda_b, int max_band,
                      int dmin, int dmax, double big, int W, int32_t* lo, int32_t* hi)
+    void hs_prior_starts(const float* y, const float* sigma, const int32_t* lo, const int32_t* hi,
+                         double lambda_d, int W, double* up, double* down, double* ratio)
     int hs_prior_walk(const uint16_t* Sp, int n, int i, int x1, double e, double e2,
                       double ratio, double lambda_s, float* Sw)
     int hs_argmin_u16(const uint16_t* a, int n)
@@ -687,7 +690,10 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
-    cdef double yp, sp, ratio, e, e2, minS, sm, sc, spv, denom
+    cdef double yp, sp, minS, sm, sc, spv, denom
+    cdef double *up
+    cdef double *down
+    cdef double *ratio
     cdef float minF
     cdef float *Sw
     cdef float *d2cost
@@ -698,11 +704,17 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         Sw = <float*>malloc((max_w + 1) * sizeof(float))
         d2cost = <float*>malloc(W * sizeof(float))
         d2 = <int32_t*>malloc(W * sizeof(int32_t))
+        up = <double*>malloc(3 * W * sizeof(double))  # where the prior's walks start
+        down = up + W
+        ratio = down + W
         for y in prange(H, schedule='dynamic'):
             for x in range(W):
                 disp[y, x] = <int16_t>invalid
                 d2[x] = min_disparity - 1
                 d2cost[x] = 3.0e38
+            if use_prior:
+                hs_prior_starts(&prior_y[y, 0], &prior_sigma[y, 0], &lo[y, 0], &hi[y, 0],
+                                lambda_d, W, up, down, ratio)
             for x in range(W - 1, -1, -1):
                 n = hi[y, x] - lo[y, x]
                 if n <= 0:
@@ -713,14 +725,9 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 sp = prior_sigma[y, x]
                 if use_prior and yp == yp and sp == sp and sp > 0:
                     # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y
-                    ratio = exp(-lambda_d / sp)
-                    d = _imax(<int>ceil(yp), lo_p)
-                    i = d - lo_p
-                    e = exp(-lambda_d * (d - yp) / sp) if i < n else 0.0
-                    d1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1)
-                    x1 = d1 - lo_p
-                    e2 = exp(-lambda_d * (yp - d1) / sp) if x1 >= 0 else 0.0
-                    best = hs_prior_walk(Sp, n, i, x1, e, e2, ratio, lambda_s, Sw)
+                    i = _imax(<int>ceil(yp), lo_p) - lo_p
+                    x1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1) - lo_p
+                    best = hs_prior_walk(Sp, n, i, x1, up[x], down[x], ratio[x], lambda_s, Sw)
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]
@@ -761,6 +768,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         free(Sw)
         free(d2cost)
         free(d2)
+        free(up)
 
 
 def parallel_threads():
@@ -1107,6 +1115,18 @@ cdef double _step_rate(path_t inf, int band, int width, int reps) except -1:
         t = _now() - t0
     free(C); free(La0); free(Lb0); free(tmp); free(mins)
     return n * reps / t
+
+
+def prior_starts(const float[::1] y, const float[::1] sigma, const int32_t[::1] lo,
+                 const int32_t[::1] hi, double lambda_d):
+    """What ``select`` computes first for a row with the prior (hs_prior_starts): the weights
+    where the two walks start and their factor a step, as three float64 arrays; for tests."""
+    cdef int W = y.shape[0]
+    up = np.empty(3 * W, np.float64)
+    cdef double[::1] u = up
+    if W:
+        hs_prior_starts(&y[0], &sigma[0], &lo[0], &hi[0], lambda_d, W, &u[0], &u[W], &u[2 * W])
+    return up[:W], up[W:2 * W], up[2 * W:]
 
 
 def integer_rate(int bits=32, int n=4096, int reps=20000):

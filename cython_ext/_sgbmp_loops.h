@@ -244,6 +244,58 @@ static inline int32_t hs_bits(float f) {
     return v;
 }
 
+/* exp(t) for t <= 0, within an ulp of the true value (glibc's exp is within one too), in a
+   form that vectorises (no table, no branch): t = k ln 2 + r with |r| <= ln(2) / 2, exp(r)
+   by its Taylor series to r^13 (whose remainder is below 1e-17), and 2^k put into the
+   exponent bits. k comes from rounding t / ln 2 by the magic number 1.5 * 2^52, whose low
+   bits then hold it. Below -700 the value is that of -700, about 1e-304; NaN stays NaN. */
+static inline double hs_exp_neg(double t) {
+    t = t < -700.0 ? -700.0 : t;
+    const double M = 0x1.8p52;
+    const double z = t * 0x1.71547652b82fep0 + M;  /* t log2(e) + M */
+    const double k = z - M;
+    const double r = (t - k * 0x1.62e42fefa3800p-1) - k * 0x1.ef35793c7673p-45;  /* ln 2 */
+    double p = 1.0 / 6227020800.0;
+    p = p * r + 1.0 / 479001600.0;
+    p = p * r + 1.0 / 39916800.0;
+    p = p * r + 1.0 / 3628800.0;
+    p = p * r + 1.0 / 362880.0;
+    p = p * r + 1.0 / 40320.0;
+    p = p * r + 1.0 / 5040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    uint64_t u;
+    memcpy(&u, &z, sizeof u);
+    u = (u + 1023) << 52;  /* the low bits hold k, from -1010 to 0 */
+    double s;
+    memcpy(&s, &u, sizeof s);
+    return p * s;
+}
+
+/* The prior's weights where its two walks start, for a row of W pixels with bands [lo, hi)
+   and guide y, sigma: the upper walk from d = max(ceil(y), lo) with exp(-lambda_d (d - y) /
+   sigma), the lower one from d = min(ceil(y) - 1, hi - 1) with exp(-lambda_d (y - d) /
+   sigma), each step's factor exp(-lambda_d / sigma). All the row's exponentials in one
+   vectorised loop, not three calls of exp a pixel. Pixels without a prior (a guide that is
+   not finite, or sigma <= 0) get values that are never read. */
+static inline void hs_prior_starts(const float *restrict y, const float *restrict sigma,
+                                   const int32_t *restrict lo, const int32_t *restrict hi,
+                                   double lambda_d, int W, double *restrict up,
+                                   double *restrict down, double *restrict ratio) {
+    for (int x = 0; x < W; x++) {
+        const double yp = y[x], sp = sigma[x], c = ceil(yp);
+        const double d = c > lo[x] ? c : lo[x], d1 = c - 1 < hi[x] - 1 ? c - 1 : hi[x] - 1;
+        up[x] = hs_exp_neg(-lambda_d * (d - yp) / sp);
+        down[x] = hs_exp_neg(-lambda_d * (yp - d1) / sp);
+        ratio[x] = hs_exp_neg(-lambda_d / sp);
+    }
+}
+
 /* The prior's walks over a band of S (n entries): w(d) = 1 - lambda_s * e(d), where e is
    geometric in d on each side of y: up from index i (e, times ratio each step) and down
    from index x1 (e2). Writes the weighted costs Sw and returns the index of their least,

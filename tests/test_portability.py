@@ -115,11 +115,14 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              "void sobel(const uint8_t *a, const uint8_t *b, const uint8_t *c, uint8_t *o,"
                              " int W) { hs_sobel_x(a, b, c, W, 31, o); }\n"
                              "void hull(int32_t *A, int32_t *B, int32_t *a, int32_t *b, int n)"
-                             " { hs_window_hull(A, B, a, b, n, 3); }\n")
+                             " { hs_window_hull(A, B, a, b, n, 3); }\n"
+                             "void starts(const float *y, const float *s, const int32_t *lo,"
+                             " const int32_t *hi, int W, double *u, double *d, double *r)"
+                             " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r); }\n")
     h = "_sgbmp_loops.h"
     # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
-    # of the block costs, the band ranges, the pre-filter's planes and derivative, and the
-    # range dilation's spans
+    # of the block costs, the band ranges, the pre-filter's planes and derivative, the
+    # range dilation's spans, and the exponentials of the prior's walks
     wanted = {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
               "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
                                               "} else {"),
@@ -133,6 +136,8 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "derivative": _line_of(h, "for (int x = 1; x < W - 1; x++)",
                                      "static inline void hs_sobel_x("),
               "window hull's spans": _line_of(h, "for (int x = 0; x + p < n; x++)",
-                                              "static inline void hs_window_hull(")}
+                                              "static inline void hs_window_hull("),
+              "prior's exponentials": _line_of(h, "for (int x = 0; x < W; x++)",
+                                               "static inline void hs_prior_starts(")}
     missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
     assert missing == [], (missing, found, err[-3000:])

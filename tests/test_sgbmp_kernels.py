@@ -317,6 +317,26 @@ def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
     return disp[0, 0] / 16.0
 
 
+def test_prior_starts_are_the_exponentials_to_an_ulp():
+    # select's own exp (vectorised, with its range reduction and series) against numpy's,
+    # where the walks start: y on both sides of integers, in and outside the bands, sigma
+    # from tiny (exponents down to the clamp at -700) to huge (exponents near 0)
+    rng = np.random.default_rng(7)
+    n = 5000
+    y = (rng.random(n) * 300 - 20).astype(np.float32)
+    y[:50] = np.round(y[:50])  # on an integer: the upper walk starts at y itself
+    sigma = np.exp(rng.uniform(-9, 9, n)).astype(np.float32)
+    lo = rng.integers(-30, 300, n).astype(np.int32)
+    hi = (lo + rng.integers(1, 60, n)).astype(np.int32)
+    up, down, ratio = _sgbmp.prior_starts(y, sigma, lo, hi, 0.7)
+    yd, sd, c = y.astype(np.float64), sigma.astype(np.float64), np.ceil(y.astype(np.float64))
+    d, d1 = np.maximum(c, lo), np.minimum(c - 1, hi - 1)
+    for got, t in ((up, -0.7 * (d - yd) / sd), (down, -0.7 * (yd - d1) / sd), (ratio, -0.7 / sd)):
+        want = np.exp(np.maximum(t, -700))
+        np.testing.assert_allclose(got, want, rtol=2.3e-16, atol=0)
+    assert up.min() > 0  # the clamp at -700: never 0
+
+
 def test_prior_favours_the_guide():
     # Flat aggregated cost: only the prior decides, and it must pick y, not a band edge.
     assert _select([1000] * 21, 40, y=50.0, sigma=2.0) == pytest.approx(50.0, abs=0.5)
