@@ -60,6 +60,15 @@ class BuildExt(build_ext):
             # band to the scalar remainder, so cap the width where the flag exists.
             if _accepts(self.compiler, "-mprefer-vector-width=256"):
                 flags.append("-mprefer-vector-width=256")
+            # Python's own CFLAGS carry -fwrapv, which CPython needs and these kernels do not:
+            # with it gcc must allow for int indices that wrap, and vectorises some loops
+            # worse. And short hot loops run at the speed of where they happen to start, so
+            # they start on 32 bytes. At 4K on 2 threads (bench/sgbmp_kernels.py): the
+            # pre-filter 0.017-0.023 s with Python's flags (two builds), 0.010 s with both;
+            # the block cost 0.59 s with Python's flags or both, 0.92 s unaligned without -fwrapv.
+            for flag in ("-fno-wrapv", "-falign-loops=32"):
+                if _accepts(self.compiler, flag):
+                    flags.append(flag)
             link = []
             if _has_openmp(self.compiler):
                 flags.append("-fopenmp")
