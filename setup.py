@@ -7,6 +7,7 @@ The kernels are built for the CPU that compiles them (-march=native, or
 -mcpu=native where that is the spelling), as the appliance builds its own;
 set HRSTEREO_PORTABLE=1 to build a wheel for other machines.
 """
+import glob
 import json
 import os
 import platform
@@ -94,6 +95,7 @@ def _ext(name):
     return Extension(
         f"hrstereo.{name}",
         [f"cython_ext/{name}.pyx"],
+        depends=sorted(glob.glob("cython_ext/*.h")),  # a changed header rebuilds the kernels
         include_dirs=[np.get_include(), "cython_ext"],
         define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
     )

@@ -5,6 +5,22 @@
    is the fallback. Path costs are never negative, so both are unsigned: a lane outside a
    band is masked by OR-ing all ones into it, a form gcc vectorises in 16-bit lanes. */
 
+/* One lane of the recursion below, from q's entries at d - 1, d and d + 1 (inf outside its
+   band): C(p, d) + min(L(q, d), L(q, d +- 1) + P1, delta) - min L(q), delta = min L(q) + P2. */
+static inline HS_T HS_FN(hs_lane)(HS_T am, HS_T a0, HS_T ap, uint16_t c, HS_T p1, HS_T delta,
+                                  HS_T mq) {
+    HS_T m = (HS_T)((am < ap ? am : ap) + p1);
+    m = a0 < m ? a0 : m;
+    m = m < delta ? m : delta;
+    return (HS_T)(c + (HS_T)(m - mq));
+}
+
+/* L, or all ones for a lane past the band (index >= n), for the band's running minimum: an OR,
+   which gcc reduces in 16-bit lanes where it cannot reduce the conditional form. */
+static inline HS_T HS_FN(hs_in_band)(HS_T L, HS_T lane, HS_T n) {
+    return (HS_T)(L | (HS_T) - (HS_T)(lane >= n));
+}
+
 /* One step of the SGM recursion from neighbour q to pixel p:
      L(p,d) = C(p,d) + min(L(q,d), L(q,d+-1) + P1, min L(q) + P2) - min L(q)
    where L(q, .) outside q's band counts as `inf` and the P2 jump from q's minimum always
@@ -26,7 +42,7 @@ static inline int HS_FN(hs_path_step)(const uint16_t *restrict Cp, int lo_p, int
             const HS_T c0 = (HS_T)c;
             HS_LANES(j) {
                 lc[j] = cc[j];
-                const HS_T v = (HS_T)(cc[j] | (HS_T) - (HS_T)((HS_T)(c0 + j) >= np));
+                const HS_T v = HS_FN(hs_in_band)(cc[j], (HS_T)(c0 + j), np);
                 best = best < v ? best : v;
             }
         }
@@ -53,12 +69,9 @@ static inline int HS_FN(hs_path_step)(const uint16_t *restrict Cp, int lo_p, int
                 const HS_T am = (HS_T)(i - 1) <= last ? vm : inf;
                 const HS_T a0 = i <= last ? v0 : inf;
                 const HS_T ap = (HS_T)(i + 1) <= last ? vp : inf;
-                HS_T m = (HS_T)((am < ap ? am : ap) + p1);
-                m = a0 < m ? a0 : m;
-                m = m < delta ? m : delta;
-                const HS_T L = (HS_T)(cc[j] + (HS_T)(m - mq));
+                const HS_T L = HS_FN(hs_lane)(am, a0, ap, cc[j], p1, delta, mq);
                 lc[j] = L;
-                const HS_T v = (HS_T)(L | (HS_T) - (HS_T)((HS_T)(c0 + j) >= np));
+                const HS_T v = HS_FN(hs_in_band)(L, (HS_T)(c0 + j), np);
                 best = best < v ? best : v;
             }
         }
@@ -88,12 +101,9 @@ static inline int HS_FN(hs_path_step)(const uint16_t *restrict Cp, int lo_p, int
         HS_T *restrict lc = Lp + c;
         const HS_T c0 = (HS_T)c;
         HS_LANES(j) {
-            HS_T m = (HS_T)((tc[j] < tc[j + 2] ? tc[j] : tc[j + 2]) + p1);
-            m = tc[j + 1] < m ? tc[j + 1] : m;
-            m = m < delta ? m : delta;
-            const HS_T L = (HS_T)(cc[j] + (HS_T)(m - mq));
+            const HS_T L = HS_FN(hs_lane)(tc[j], tc[j + 1], tc[j + 2], cc[j], p1, delta, mq);
             lc[j] = L;
-            const HS_T v = (HS_T)(L | (HS_T) - (HS_T)((HS_T)(c0 + j) >= np));
+            const HS_T v = HS_FN(hs_in_band)(L, (HS_T)(c0 + j), np);
             best = best < v ? best : v;
         }
     }
