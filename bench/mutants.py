@@ -50,6 +50,7 @@ FULL_SUITE_TIMEOUT = 1800
 
 SGBMP_PY = "runtime/hrstereo/sgbmp.py"
 SGBMP_PYX = "cython_ext/_sgbmp.pyx"
+SGBMP_LOOPS = "cython_ext/_sgbmp_loops.h"
 FILTERS_PYX = "cython_ext/_filters.pyx"
 PIPELINE_PY = "runtime/hrstereo/pipeline/pipeline.py"
 RAW_STORE_PY = "runtime/hrstereo/service/raw_store.py"
@@ -147,26 +148,25 @@ MUTANTS = [
       "the aggregation kernel (half of a call) runs serially holding the GIL: both "
       "'with nogil, parallel' blocks become 'if True:' and their prange a range", SGBMP_PYX,
       [("    with nogil, parallel(num_threads=_num_threads):\n"
-        "        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))\n"
-        "        Lrow = <int32_t*>malloc((max_row + HS_CHUNK) * sizeof(int32_t))\n"
-        "        Lpix = <int32_t*>malloc(2 * (max_w + HS_CHUNK) * sizeof(int32_t))\n"
-        "        for y in prange(H, schedule='dynamic'):\n",
+        "        tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))\n"
+        "        # neighbour bands",
         "    if True:\n"
-        "        tmp = <int32_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(int32_t))\n"
-        "        Lrow = <int32_t*>malloc((max_row + HS_CHUNK) * sizeof(int32_t))\n"
-        "        Lpix = <int32_t*>malloc(2 * (max_w + HS_CHUNK) * sizeof(int32_t))\n"
-        "        for y in range(H):\n"),
-       ("    with nogil, parallel(num_threads=_num_threads):\n"
-        "        Lbuf = <int32_t*>calloc(2 * 3 * (max_row + HS_CHUNK), sizeof(int32_t))\n",
-        "    if True:\n"
-        "        Lbuf = <int32_t*>calloc(2 * 3 * (max_row + HS_CHUNK), sizeof(int32_t))\n"),
-       ("        for task in prange(2, schedule='dynamic', chunksize=1):\n",
-        "        for task in range(2):\n")],
+        "        tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))\n"
+        "        # neighbour bands"),
+       ("        for y in prange(H, schedule='dynamic'):\n            rb = off[y * W]\n",
+        "        for y in range(H):\n            rb = off[y * W]\n"),
+       ("        with nogil, parallel(num_threads=_num_threads):\n"
+        "            tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))\n"
+        "            for task in prange(2, schedule='dynamic', chunksize=1):\n",
+        "        if True:\n"
+        "            tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))\n"
+        "            for task in range(2):\n")],
       MATCHER_TESTS),
     # --- the matcher -----------------------------------------------------------------------
     M("aggregate-4path-diagonal", "matcher: aggregation paths",
-      "with paths=4 the vertical sweeps step diagonally (dx = k - 1 whatever ndir is)", SGBMP_PYX,
-      ("dx = k - 1 if ndir == 3 else 0", "dx = k - 1"),
+      "with paths=4 the vertical sweeps take the diagonals too (three directions whatever "
+      "paths is)", SGBMP_PYX,
+      ("cdef int ndir = 3 if paths == 8 else 1", "cdef int ndir = 3"),
       MATCHER_TESTS),
     M("subpixel-sign", "matcher: sub-pixel fit",
       "the parabola's offset has the wrong sign ((spv - sm) instead of (sm - spv))", SGBMP_PYX,
@@ -175,8 +175,8 @@ MUTANTS = [
       MATCHER_TESTS),
     M("prior-ratio-sign", "matcher: prior weight",
       "the prior's geometric step grows away from y (exp(+lambda_d/sigma)): it pulls to the band "
-      "edges", SGBMP_PYX,
-      ("ratio = exp(-lambda_d / sp)", "ratio = exp(lambda_d / sp)"),
+      "edges", SGBMP_LOOPS,
+      ("ratio[x] = hs_exp_neg(-lambda_d / sp);", "ratio[x] = 1.0 / hs_exp_neg(-lambda_d / sp);"),
       MATCHER_TESTS),
     M("uniqueness-neighbours", "matcher: uniqueness",
       "the uniqueness test compares against the winner's +-1 neighbours too (i != best)",
@@ -185,8 +185,8 @@ MUTANTS = [
       MATCHER_TESTS),
     M("band-hi-off-by-one", "PPSR: lambda_b band",
       "the band's exclusive end is ceil(y + lambda_b*sigma), not +1: y + 3 sigma is not searched",
-      SGBMP_PYX,
-      ("b = <int>ceil(yv + sv) + 1", "b = <int>ceil(yv + sv)"),
+      SGBMP_LOOPS,
+      ("b = (int)ceil(yv + sv) + 1;", "b = (int)ceil(yv + sv);"),
       MATCHER_TESTS + ["tests/pipeline/test_pipeline.py"]),
     # --- the pipeline stages ---------------------------------------------------------------
     M("upsample-sigma-unscaled", "pipeline: up-sampling",

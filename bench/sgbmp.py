@@ -187,7 +187,7 @@ def profile_child(case_path, threads, out_json):
     m = SGBMP(num_disparities=1024, **PAPER)
     runs = [m.profile(left, right, y, sigma)[1] for _ in range(2)]
     timings = {k: min(r[k] for r in runs) for k in runs[0]}
-    bits = int(timings.pop("aggregation: path cost bits"))
+    bits = int(timings.pop("aggregation: path cost bits", 32))  # older builds: 32-bit
     roofs = machine_rates(threads, bits)
     h, w = left.shape[:2]
     lo, hi = m.ranges(h, w, y, sigma)

@@ -101,8 +101,8 @@ CHUNK = HS_CHUNK
 
 
 cdef enum:
-    # Stands for "outside the neighbour's band": far above any real path cost,
-    # yet INF + P2 cannot overflow int32.
+    # Stands for "outside the range" in the 32-bit path costs and the range dilation: far
+    # above any real cost, yet INF + P1 cannot overflow.
     INF = 1 << 28
     # Disparities are fixed point with 4 fractional bits, as OpenCV's.
     DISP_SHIFT = 4
@@ -280,12 +280,15 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
     cdef int64_t rb, rbp
     cdef float scale = <float>cost_scale
     cdef int tid, smax, cmax = 0
+    # read once: the region's threads, their slots and the join below must agree, even if
+    # another thread calls set_num_threads meanwhile
+    cdef int nt = _imax(_num_threads, 1)
     # each thread's largest entry, a cache line apart
-    cdef int* tmax = <int*>calloc(16 * _imax(_num_threads, 1), sizeof(int))
+    cdef int* tmax = <int*>calloc(16 * nt, sizeof(int))
     if tmax == NULL:
         raise MemoryError("SGBMP: out of memory in block_cost")
 
-    with nogil, parallel(num_threads=_num_threads):
+    with nogil, parallel(num_threads=nt):
         # every scratch buffer gets HS_CHUNK entries of slack for chunked loops
         rv = <uint8_t*>malloc(3 * K * Wp + HS_BT_CHUNK)
         rv0 = rv + K * Wp
@@ -399,7 +402,7 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
         free(srclo)
         free(ring)
         free(srcp)
-    for tid in range(_imax(_num_threads, 1)):
+    for tid in range(nt):
         cmax = _imax(cmax, tmax[16 * tid])
     free(tmax)
     return cmax

@@ -241,6 +241,17 @@ def test_aggregate_matches_reference_on_ragged_bands(paths, threads, bits):
     _check_aggregate(rng, lo, hi, paths, bits)
 
 
+@pytest.mark.parametrize("paths", [4, 8])
+@pytest.mark.parametrize("P1, P2", [(100, 30000), (10, 20000)])
+def test_aggregate_in_16_bits_saturates_the_two_horizontal_directions(P1, P2, paths):
+    # A P2 this large lets the two horizontal directions' path costs sum past 65535 while the
+    # costs still fit 16 bits: their sum must saturate (as S does), not wrap to a small cost.
+    S.set_num_threads(2)
+    rng = np.random.default_rng(P2 + paths)
+    lo, hi = _ragged(rng, 10, 14, 0, 20)
+    _check_aggregate(rng, lo, hi, paths, 16, (0, 65535 - 2 * P2 - P1), P1, P2)
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 @pytest.mark.parametrize("P1, P2", [(90, 700), (1000, 4000)])
 def test_aggregate_in_16_bits_is_exact_up_to_its_bound(P1, P2, threads):
@@ -253,6 +264,10 @@ def test_aggregate_in_16_bits_is_exact_up_to_its_bound(P1, P2, threads):
     top = 65535 - 2 * P2 - P1
     _check_aggregate(rng, lo, hi, 8, 16, (top - 3000, top), P1, P2)
     _check_aggregate(rng, lo, hi, 8, 16, (0, top), P1, P2)
+    # bands too far apart to read in place, near the bound: the copy's branch
+    far_lo = rng.integers(0, 200, (9, 12)).astype(np.int32)
+    far_hi = np.minimum(far_lo + rng.integers(1, 40, (9, 12)), 240).astype(np.int32)
+    _check_aggregate(rng, far_lo, far_hi, 8, 16, (0, top), P1, P2)
     lo1, hi1 = lo[:1, :2], lo[:1, :2] + 1
     assert _sgbmp.aggregate(np.zeros(2 + _sgbmp.CHUNK, np.uint16), np.zeros(2, np.uint16),
                             lo1, hi1, np.arange(3), P1, P2, 8, 2, 1, top + 1, np.zeros(3)) == 32
