@@ -6,7 +6,8 @@ The scratch copy is a git worktree of HEAD at ``/tmp/hrstereo-mutants/main`` (re
 ``/tmp/hrstereo-mutants/shared`` links to ``../shared`` beside this checkout, so the tests that use
 the real data find it there as they do here). The kernels built here (``runtime/hrstereo/*.so``)
 are copied into it, then it builds its own once, so the .so match its sources; a mutant of a
-``.pyx`` is rebuilt, and rebuilt again after it is undone. Tests run with the worktree's
+kernel source (a ``.pyx`` or a header, which ``setup.py`` lists as a dependency) is rebuilt,
+and rebuilt again after it is undone. Tests run with the worktree's
 ``runtime``, ``export`` and ``tests`` first on PYTHONPATH, in the worktree, at nice 19; the script
 checks once that they import the worktree's code, not this checkout's (the editable install).
 
@@ -490,13 +491,14 @@ def run_mutant(m, full_on_survive):
     original = path.read_text()
     mutated = apply_edits(original, m)
     pyx = m["file"] if m["file"].endswith(".pyx") else None
+    kernel = m["file"].startswith("cython_ext/")  # a .pyx or a header: the kernels rebuild
     entry = {k: m[k] for k in ("id", "area", "what", "file", "tests", "k")}
     entry["diff"] = diff_of(m, original, mutated)
     t0 = time.perf_counter()
     try:
         path.write_text(mutated)
         ok = True
-        if pyx:
+        if kernel:
             ok, entry["build_s"] = build(pyx, f"{m['id']}.build")
         if not ok:
             entry["result"], entry["first_failure"] = "error", "build failed"
@@ -510,8 +512,8 @@ def run_mutant(m, full_on_survive):
         path.write_text(original)
         if git("status", "--porcelain", "--", m["file"], cwd=WORKTREE).stdout.strip():
             sys.exit(f"mutants.py: {m['file']} is not restored in the worktree")
-        if pyx and not build(pyx, f"{m['id']}.restore")[0]:
-            sys.exit(f"mutants.py: the unmutated {pyx} no longer builds in the worktree")
+        if kernel and not build(pyx, f"{m['id']}.restore")[0]:
+            sys.exit(f"mutants.py: the unmutated {m['file']} no longer builds in the worktree")
     entry["seconds"] = round(time.perf_counter() - t0, 1)
     return entry
 
