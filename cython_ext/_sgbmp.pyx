@@ -44,10 +44,6 @@ cdef extern from "_sgbmp_loops.h" nogil:
                       const uint16_t* out, int n)
     void hs_bt_bounds(const uint8_t* row, int n, uint8_t* lo, uint8_t* hi)
     void hs_reverse_padded(const uint8_t* row, int W, int P, int n, uint8_t* out)
-    void hs_copy_u16(uint16_t* o, const uint16_t* a, int n)
-    void hs_add_u16(uint16_t* o, const uint16_t* a, int n)
-    void hs_set_i32_u16(int32_t* o, const uint16_t* a, int n)
-    void hs_add_i32_u16(int32_t* o, const uint16_t* a, int n)
     int hs_store_scaled(uint16_t* o, const int32_t* a, float scale, int n)
     int hs_path_step_u16(const uint16_t* Cp, int lo_p, int n_p, const uint16_t* Lq, int lo_q,
                          int n_q, int minq, int P1, int P2, uint16_t inf, uint16_t* tmp,

@@ -131,22 +131,6 @@ static inline void hs_slide_i32(int32_t *restrict o, const int32_t *restrict pre
     HS_FOR_CHUNKS(i, n) o[i] = prev[i] + in[i] - out[i];
 }
 
-static inline void hs_set_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = a[i];
-}
-
-static inline void hs_add_i32_u16(int32_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] += a[i];
-}
-
-static inline void hs_copy_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = a[i];
-}
-
-static inline void hs_add_u16(uint16_t *restrict o, const uint16_t *restrict a, int n) {
-    HS_FOR_CHUNKS(i, n) o[i] = (uint16_t)(o[i] + a[i]);
-}
-
 /* The loop below writes shared output and so runs exactly n. o = saturate_u16(a * scale +
    0.5); returns the largest entry written (0 where n is 0). */
 static inline int hs_store_scaled(uint16_t *restrict o, const int32_t *restrict a,
