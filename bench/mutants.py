@@ -170,9 +170,8 @@ MUTANTS = [
       ("cdef int ndir = 3 if paths == 8 else 1", "cdef int ndir = 3"),
       MATCHER_TESTS),
     M("subpixel-sign", "matcher: sub-pixel fit",
-      "the parabola's offset has the wrong sign ((spv - sm) instead of (sm - spv))", SGBMP_PYX,
-      ("<int>(((sm - spv) * DISP_SCALE + denom) / (denom * 2))",
-       "<int>(((spv - sm) * DISP_SCALE + denom) / (denom * 2))"),
+      "the parabola's offset has the wrong sign ((p - m) instead of (m - p))", SGBMP_LOOPS,
+      ("(int)(((m - p) * 16 + den) / (den * 2))", "(int)(((p - m) * 16 + den) / (den * 2))"),
       MATCHER_TESTS),
     M("prior-ratio-sign", "matcher: prior weight",
       "the prior's geometric step grows away from y (exp(+lambda_d/sigma)): it pulls to the band "

@@ -4,7 +4,7 @@ block cost) does not hide their own speed.
 
 The guided RGB 4K case of ``bench/sgbmp.py``; ``block_cost`` on its real features and bands,
 then ``aggregate`` on the cost it wrote; each the minimum of ``--repeats`` calls, 2 threads.
-Then the smaller phases on the same data: the band ranges, the pre-filter of one view, both
+Then the smaller phases on the same data: the selection on the aggregated cost, the band ranges, the pre-filter of one view, both
 passes of the range dilation (which the block cost now makes row by row, included in its
 time), and the speckle filter on the selection's median-filtered
 disparity (``_sgbmp.speckle_filter`` where the build has it, else ``cv2.filterSpeckles``,
@@ -112,6 +112,9 @@ def small_phases(m, data, lo, hi, S, off, max_w, r, repeats):
         else:
             cv2.filterSpeckles(work, invalid, m.speckle_window_size, 16 * m.speckle_range)
     calls = {
+        "selection": lambda: _sgbmp.select(S, lo, hi, off, y, sigma, True, m.lambda_s,
+                                           m.lambda_d, 0, m.disp12_max_diff, m.min_disparity,
+                                           disp, max_w),
         "band ranges": lambda: _sgbmp.band_ranges(y, sigma, True, m.lambda_b, m.max_band,
                                                   m.min_disparity, m.max_disparity, lo2, hi2),
         "pre-filter, one view": lambda: _sgbmp.prefilter(left.reshape(h, w * 3), 3,

@@ -67,6 +67,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
                          double lambda_d, int W, double* up, double* down, double* ratio)
     int hs_prior_walk(const uint16_t* Sp, int n, int i, int x1, double e, double e2,
                       double ratio, double lambda_s, float* Sw)
+    void hs_subpixel_row(const int32_t* won, const float* sm, const float* sc, const float* sp,
+                         int32_t none, int invalid, int W, int16_t* disp)
     int hs_argmin_u16(const uint16_t* a, int n)
     int hs_min_apart_u16(const uint16_t* a, int n, int best)
     void hs_hull_row(const int32_t* lo, const int32_t* hi, int32_t* a, int32_t* b, int n)
@@ -689,26 +691,34 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
     cdef int DISP_SHIFT_ = DISP_SHIFT
-    cdef double yp, sp, minS, sm, sc, spv, denom
+    cdef double yp, sp, minS
     cdef double *up
     cdef double *down
     cdef double *ratio
     cdef float minF
     cdef float *Sw
     cdef float *d2cost
+    cdef float *sub
     cdef int32_t *d2
+    cdef int32_t *won
+    cdef int32_t NONE = -(1 << 30)
     cdef const cost_t *Sp
     invalid = (min_disparity - 1) * DISP_SCALE
     with nogil, parallel(num_threads=_num_threads):
         Sw = <float*>malloc((max_w + 1) * sizeof(float))
         d2cost = <float*>malloc(W * sizeof(float))
         d2 = <int32_t*>malloc(W * sizeof(int32_t))
+        won = <int32_t*>malloc(W * sizeof(int32_t))  # each pixel's winner, for the sub-pixel
+        sub = <float*>malloc(3 * W * sizeof(float))  # its neighbours' costs: below, at, above
         up = <double*>malloc(3 * W * sizeof(double))  # where the prior's walks start
         down = up + W
         ratio = down + W
         for y in prange(H, schedule='dynamic'):
             for x in range(W):
-                disp[y, x] = <int16_t>invalid
+                won[x] = NONE
+                sub[x] = 0
+                sub[W + x] = 0
+                sub[2 * W + x] = 0
                 d2[x] = min_disparity - 1
                 d2cost[x] = 3.0e38
             if use_prior:
@@ -742,17 +752,12 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                     if d:
                         continue
                 _right_winner(d2cost, d2, W, x, best + lo_p, minF)
+                won[x] = best + lo_p
                 if 0 < best < n - 1:
-                    sm = Sw[best - 1]
-                    sc = Sw[best]
-                    spv = Sw[best + 1]
-                    denom = sm + spv - 2 * sc
-                    if denom < 1:
-                        denom = 1
-                    d = (best + lo_p) * DISP_SCALE + <int>(((sm - spv) * DISP_SCALE + denom) / (denom * 2))
-                else:
-                    d = (best + lo_p) * DISP_SCALE
-                disp[y, x] = <int16_t>d
+                    sub[x] = Sw[best - 1]
+                    sub[W + x] = Sw[best]
+                    sub[2 * W + x] = Sw[best + 1]
+            hs_subpixel_row(won, sub, sub + W, sub + 2 * W, NONE, invalid, W, &disp[y, 0])
             for x in range(W):
                 d = disp[y, x]
                 if d == invalid:
@@ -767,6 +772,8 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         free(Sw)
         free(d2cost)
         free(d2)
+        free(won)
+        free(sub)
         free(up)
 
 

@@ -319,6 +319,23 @@ static inline int hs_prior_walk(const uint16_t *restrict Sp, int n, int i, int x
     return mA < mB ? bA : bB;
 }
 
+/* A row's disparities in 1/16 px out of its winners: won[x] the winning disparity, or
+   `none`, and sm, sc, sp the weighted costs one below, at and one above it (all 0 at a band's
+   end, which adds nothing), refined by OpenCV's parabola. Done a row at a time, after the
+   winners, because the division then vectorises: one a pixel, behind the walks, left its
+   latency in every pixel's path. */
+static inline void hs_subpixel_row(const int32_t *restrict won, const float *restrict sm,
+                                   const float *restrict sc, const float *restrict sp,
+                                   int32_t none, int invalid, int W, int16_t *restrict disp) {
+    for (int x = 0; x < W; x++) {
+        const double m = sm[x], c = sc[x], p = sp[x];
+        double den = m + p - 2 * c;
+        den = den < 1 ? 1 : den;
+        const int d = won[x] * 16 + (int)(((m - p) * 16 + den) / (den * 2));
+        disp[x] = (int16_t)(won[x] == none ? invalid : d);
+    }
+}
+
 /* The first index of the least of a[0..n), n >= 1 (as OpenCV's winner-take-all
    breaks ties): a vectorised minimum, then a search for it. */
 static inline int hs_argmin_u16(const uint16_t *restrict a, int n) {
