@@ -197,7 +197,10 @@ def profile_child(case_path, threads, out_json):
     E, E_V, E_E = (int(np.maximum(b - a, 0).sum(dtype=np.int64)) for a, b in
                    ((lo, hi), (loV, hiV), (loE, hiE)))
     work = phase_work(h * w, 1 if left.ndim == 2 else 3, E, E_V, E_E, m.paths)
-    if threads > 2:  # the two sweeps share their rows' blocks: one time for both
+    if threads >= 2:
+        # the two sweeps run at once: on 2 threads one each, on more they share their rows'
+        # blocks (then each time is both's). Each alone against every thread's roof would
+        # count the other's thread as idle, so they are one phase, the later end its time.
         vertical, merged = "aggregation: vertical, both sweeps", {}
         for k, v in work.items():
             if k == "aggregation: from_above":
@@ -205,7 +208,8 @@ def profile_child(case_path, threads, out_json):
             elif k != "aggregation: from_below":
                 merged[k] = v
         work = merged
-        timings[vertical] = timings["aggregation: from_above"]
+        timings[vertical] = max(timings["aggregation: from_above"],
+                                timings["aggregation: from_below"])
     rows = {}
     for name, (nbytes, ops) in work.items():
         t = timings.get(name, 0.0)

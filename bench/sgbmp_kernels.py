@@ -1,12 +1,14 @@
 """Time SGBMP's kernels alone, on buffers allocated once, so that the kernel's page supply
-(the first touch of the 0.36 GB cost volume, which `bench/sgbmp.py --profile` counts in the
-block cost) does not hide their own speed.
+does not hide their own speed: `bench/sgbmp.py --profile` counts the first touch of the
+0.36 GB cost volume in the block cost, and that of the aggregated cost S in the horizontal
+pass, which writes S first.
 
 The guided RGB 4K case of ``bench/sgbmp.py``; ``block_cost`` on its real features and bands,
-then ``aggregate`` on the cost it wrote; each the minimum of ``--repeats`` calls, 2 threads.
-Then the smaller phases on the same data: the selection on the aggregated cost, the band ranges, the pre-filter of one view, both
-passes of the range dilation (which the block cost now makes row by row, included in its
-time), and the speckle filter on the selection's median-filtered
+then ``aggregate`` on the cost it wrote (also its parts: the horizontal pass and each
+vertical sweep); each the minimum of ``--repeats`` calls, 2 threads. Then the smaller phases
+on the same data: the selection on the aggregated cost, the band ranges, the pre-filter of one
+view, both passes of the range dilation (which the block cost now makes row by row, included
+in its time), and the speckle filter on the selection's median-filtered
 disparity (``_sgbmp.speckle_filter`` where the build has it, else ``cv2.filterSpeckles``,
 which such a build calls).
 
@@ -66,23 +68,31 @@ def main(argv=None):
     block, block_all = best_of(args.repeats, lambda: _sgbmp.block_cost(
         fL, fR, 3, lo, hi, off, C, r, float(m.cost_scale), int(lo.min()), int(hi.max()),
         row_max))
-    phases = np.zeros(3)
+    parts = []  # each call's horizontal pass, sweep from above, sweep from below
 
     def aggregate():
         S[:] = 0
+        phases = np.zeros(3)
         _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, row_max, max_w, int(C.max()),
                          phases)
+        parts.append(phases.tolist())
     agg, agg_all = best_of(args.repeats, aggregate)
     built = build()
     print(f"{built}: block cost {block:.3f} s {[round(t, 3) for t in block_all]}, "
           f"aggregation {agg:.3f} s {[round(t, 3) for t in agg_all]} ({total / 1e6:.0f} M entries)")
+    print("  aggregation parts (least of each): horizontal {:.3f} s, from above {:.3f} s, "
+          "from below {:.3f} s".format(*np.min(parts, axis=0)))
     small = small_phases(m, data, lo, hi, S, off, max_w, r, args.repeats)
     for name, times in small.items():
         print(f"  {name:<22} {min(times):.4f} s {[round(t, 4) for t in times]}")
     if args.json:
         write_json(args.json, {"commit": commit(), "hrstereo": built, "machine": machine(),
                                "entries": total, "block_cost_s": block_all,
-                               "aggregation_s": agg_all, "small_phases_s": small})
+                               "aggregation_s": agg_all,
+                               "aggregation_parts_s": {"horizontal": [p[0] for p in parts],
+                                                       "from_above": [p[1] for p in parts],
+                                                       "from_below": [p[2] for p in parts]},
+                               "small_phases_s": small})
     return 0
 
 
