@@ -173,6 +173,11 @@ MUTANTS = [
       "the parabola's offset has the wrong sign ((p - m) instead of (m - p))", SGBMP_LOOPS,
       ("(int)(((m - p) * 16 + den) / (den * 2))", "(int)(((p - m) * 16 + den) / (den * 2))"),
       MATCHER_TESTS),
+    M("subpixel-none-kept", "matcher: sub-pixel fit",
+      "the row's sub-pixel pass ignores 'no winner': pixels without a band, or failing the "
+      "uniqueness test, get a disparity instead of the invalid value", SGBMP_LOOPS,
+      ("disp[x] = (int16_t)(won[x] == none ? invalid : d);", "disp[x] = (int16_t)d;"),
+      MATCHER_TESTS),
     M("prior-ratio-sign", "matcher: prior weight",
       "the prior's geometric step grows away from y (exp(+lambda_d/sigma)): it pulls to the band "
       "edges", SGBMP_LOOPS,

@@ -331,7 +331,8 @@ static inline void hs_subpixel_row(const int32_t *restrict won, const float *res
         const double m = sm[x], c = sc[x], p = sp[x];
         double den = m + p - 2 * c;
         den = den < 1 ? 1 : den;
-        const int d = won[x] * 16 + (int)(((m - p) * 16 + den) / (den * 2));
+        const int w = won[x] == none ? 0 : won[x];  /* none * 16 could overflow */
+        const int d = w * 16 + (int)(((m - p) * 16 + den) / (den * 2));
         disp[x] = (int16_t)(won[x] == none ? invalid : d);
     }
 }

@@ -118,11 +118,14 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              " { hs_window_hull(A, B, a, b, n, 3); }\n"
                              "void starts(const float *y, const float *s, const int32_t *lo,"
                              " const int32_t *hi, int W, double *u, double *d, double *r)"
-                             " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r); }\n")
+                             " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r); }\n"
+                             "void sub(const int32_t *w, const float *a, const float *b,"
+                             " const float *c, int W, int16_t *o)"
+                             " { hs_subpixel_row(w, a, b, c, -1 << 30, -16, W, o); }\n")
     h = "_sgbmp_loops.h"
     # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
     # of the block costs, the band ranges, the pre-filter's planes and derivative, the
-    # range dilation's spans, and the exponentials of the prior's walks
+    # range dilation's spans, the exponentials of the prior's walks, and the sub-pixel fit
     wanted = {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
               "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
                                               "} else {"),
@@ -138,6 +141,8 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "window hull's spans": _line_of(h, "for (int x = 0; x + p < n; x++)",
                                               "static inline void hs_window_hull("),
               "prior's exponentials": _line_of(h, "for (int x = 0; x < W; x++)",
-                                               "static inline void hs_prior_starts(")}
+                                               "static inline void hs_prior_starts("),
+              "sub-pixel fit": _line_of(h, "for (int x = 0; x < W; x++)",
+                                        "static inline void hs_subpixel_row(")}
     missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
     assert missing == [], (missing, found, err[-3000:])
