@@ -231,7 +231,8 @@ def profile_child(case_path, threads, out_json):
 
 def run_profile(threads_list, cache, json_path):
     case = make_case("4k", cache)
-    result = {"input": "grey" if GREY else "RGB", "commit": commit(), "hrstereo": build(),
+    grey = os.environ.get("HRSTEREO_BENCH_GREY") == "1"  # --grey sets it after GREY was read
+    result = {"input": "grey" if grey else "RGB", "commit": commit(), "hrstereo": build(),
               "machine": machine(opencv=cv2.__version__), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         for t in threads_list:
