@@ -383,7 +383,10 @@ def block_cost(const uint8_t[:, :, ::1] featL, const uint8_t[:, :, ::1] featR, i
                             srcp[dy] = hx[k] + offV[k * (W + 1) + x]
                             srclo[dy] = loV[k * W + x]
                         _full_sums(srcp, srclo, win, lo[y, x], hi[y, x], a, b, NULL, o32)
-                    smax = _imax(smax, hs_store_scaled(&C[off[y * W + x]], o32, scale, n))
+                # the row's sums lie as its bands do in C, so one loop stores them all: one a
+                # pixel ran a band's few entries with a vector loop's set-up and tail each time
+                smax = _imax(smax, hs_store_scaled(&C[rb], acc + cur * astride, scale,
+                                                   <int>(off[(y + 1) * W] - rb)))
                 cur = 1 - cur
             tmax[16 * tid] = _imax(tmax[16 * tid], smax)
         free(rv)
