@@ -178,6 +178,18 @@ MUTANTS = [
       "uniqueness test, get a disparity instead of the invalid value", SGBMP_LOOPS,
       ("disp[x] = (int16_t)(won[x] == none ? invalid : d);", "disp[x] = (int16_t)d;"),
       MATCHER_TESTS),
+    M("subpixel-none-as-negative", "matcher: sub-pixel fit",
+      "the row's sub-pixel pass takes any negative winner for 'no winner' (disparities taken "
+      "to be >= 0): with min_disparity < 0 the pixels that win below zero become invalid",
+      SGBMP_LOOPS,
+      ("disp[x] = (int16_t)(won[x] == none ? invalid : d);",
+       "disp[x] = (int16_t)(won[x] < 0 ? invalid : d);"),
+      MATCHER_TESTS),
+    M("block-store-row-short", "matcher: block cost",
+      "the row-wide scaled store of the block costs stops one entry short of the row's end",
+      SGBMP_PYX,
+      ("<int>(off[(y + 1) * W] - rb)))", "<int>(off[(y + 1) * W] - rb - 1)))"),
+      MATCHER_TESTS),
     M("prior-ratio-sign", "matcher: prior weight",
       "the prior's geometric step grows away from y (exp(+lambda_d/sigma)): it pulls to the band "
       "edges", SGBMP_LOOPS,

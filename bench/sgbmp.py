@@ -21,7 +21,8 @@ breaks SGBMP's time down by phase (``SGBMP.profile``). Beside each phase it give
 moves to and from memory and the integer operations it does (a model, in ``phase_work``),
 and the ratio of its time to the least that this machine allows: the larger of bytes over the
 memory bandwidth and operations over the integer rate, both measured in the same process
-(``machine_rates``). Table and JSON (default ``bench/results/sgbmp_profile.json``).
+(``machine_rates``). Table and JSON (default ``bench/results/sgbmp_profile.json``, with
+``--grey`` ``sgbmp_profile_grey.json``).
 """
 from __future__ import annotations
 
@@ -325,8 +326,9 @@ def main(argv=None):
     cache.mkdir(parents=True, exist_ok=True)
     if args.profile:
         default = "bench/results/sgbmp.json"
-        return run_profile(args.threads, cache, "bench/results/sgbmp_profile.json"
-                           if args.json == default else args.json)
+        own = "bench/results/sgbmp_profile_grey.json" if args.grey else \
+            "bench/results/sgbmp_profile.json"
+        return run_profile(args.threads, cache, own if args.json == default else args.json)
     result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
               "machine": machine(opencv=cv2.__version__)}
     with tempfile.TemporaryDirectory() as tmp:

@@ -121,7 +121,7 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r); }\n"
                              "void sub(const int32_t *w, const float *a, const float *b,"
                              " const float *c, int W, int16_t *o)"
-                             " { hs_subpixel_row(w, a, b, c, -1 << 30, -16, W, o); }\n")
+                             " { hs_subpixel_row(w, a, b, c, -(1 << 30), -16, W, o); }\n")
     h = "_sgbmp_loops.h"
     # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
     # of the block costs, the band ranges, the pre-filter's planes and derivative, the

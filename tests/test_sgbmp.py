@@ -342,6 +342,38 @@ def _select_row(winners, costs, disp12, W=8, D=4, extra=None):
     return out
 
 
+@pytest.mark.parametrize("prior", [False, True])
+def test_select_with_negative_disparities(prior):
+    # Bands [-4, 2) (an empty one at x = 4), min_disparity -4: winners below zero keep their
+    # sign through the sub-pixel fit, which truncates towards zero as OpenCV's integer
+    # division does. With the prior at lambda_s = 0 the walks run and weigh by exactly 1.
+    from hrstereo import _sgbmp
+    W, dmin = 6, -4
+    lo = np.full((1, W), dmin, np.int32)
+    hi = np.full((1, W), 2, np.int32)
+    lo[0, 4] = hi[0, 4] = 0
+    width = (hi - lo).ravel()
+    off = np.concatenate([[0], np.cumsum(width)]).astype(np.int64)
+    S = np.full(off[-1], 5000, np.uint16)
+    # x: (winner, its cost, cost at winner - 1, at winner + 1)
+    cases = {0: (-2, 100, 150, 300), 1: (-1, 100, 150, 150), 2: (-4, 100, None, 150),
+             3: (1, 100, 150, None), 5: (0, 100, 150, 150)}
+    for x, (d, c, cm, cp) in cases.items():
+        i = off[x] + d - dmin
+        S[i] = c
+        if cm is not None:
+            S[i - 1] = cm
+        if cp is not None:
+            S[i + 1] = cp
+    y = np.array([[-2, -1, -4, 1, 0, 0]], np.float32)
+    sigma = np.ones((1, W), np.float32)
+    disp = np.empty((1, W), np.int16)
+    _sgbmp.select(S, lo, hi, off, y, sigma, prior, 0.0, 1.0, 0, 1 << 14, dmin, disp,
+                  int(width.max()))
+    # x = 0: -2 + trunc(((150 - 300) * 16 + 250) / 500) / 16 = -2 - 4 / 16
+    assert disp[0].tolist() == [-36, -16, -64, 16, (dmin - 1) * 16, 0]
+
+
 def test_left_right_check_by_hand():
     # Right pixel xr's winner is the lowest-cost left pixel that lands on it (ties: the
     # rightmost, as the row is scanned right to left). Here right pixel 2 is claimed by x = 5
