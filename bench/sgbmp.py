@@ -10,7 +10,7 @@ figures that matter are the ratios):
    MODE_HH, for agreement and speed.
 
 Each method runs in its own process so its peak memory is its own. Prints a table and writes
-JSON (default ``bench/results/sgbmp.json``).
+JSON (default ``bench/results/sgbmp.json``, with ``--grey`` ``sgbmp_grey.json``).
 
     python bench/sgbmp.py                 # both
     python bench/sgbmp.py --only hh       # the quick one
@@ -329,6 +329,8 @@ def main(argv=None):
         own = "bench/results/sgbmp_profile_grey.json" if args.grey else \
             "bench/results/sgbmp_profile.json"
         return run_profile(args.threads, cache, own if args.json == default else args.json)
+    if args.grey and args.json == "bench/results/sgbmp.json":
+        args.json = "bench/results/sgbmp_grey.json"  # the RGB results stay
     result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
               "machine": machine(opencv=cv2.__version__)}
     with tempfile.TemporaryDirectory() as tmp:
