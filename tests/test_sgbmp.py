@@ -14,15 +14,15 @@ PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=3
              uniqueness_ratio=10, speckle_window_size=39, speckle_range=4)
 
 
-def _opencv_hh(left, right, num):
+def _opencv_hh(left, right, num, min_disparity=0):
     sgbm = cv2.StereoSGBM_create(
-        minDisparity=0, numDisparities=num, blockSize=PAPER["block_size"], P1=PAPER["P1"],
+        minDisparity=min_disparity, numDisparities=num, blockSize=PAPER["block_size"], P1=PAPER["P1"],
         P2=PAPER["P2"], disp12MaxDiff=PAPER["disp12_max_diff"],
         preFilterCap=PAPER["pre_filter_cap"], uniquenessRatio=PAPER["uniqueness_ratio"],
         speckleWindowSize=PAPER["speckle_window_size"], speckleRange=PAPER["speckle_range"],
         mode=cv2.STEREO_SGBM_MODE_HH)
     d = sgbm.compute(left, right).astype(np.float32) / 16
-    d[d < 0] = np.nan
+    d[d < min_disparity] = np.nan
     return d
 
 
@@ -46,6 +46,24 @@ def scene():
 def test_full_range_agrees_with_opencv_hh_on_generated_scene(scene):
     ours = SGBMP(num_disparities=64, paths=8, cost_scale=1, **PAPER).compute(scene.left, scene.right)
     agree, kept = _agreement(ours, _opencv_hh(scene.left, scene.right, 64))
+    assert agree >= 0.999 and kept >= 0.998
+
+
+def test_full_range_agrees_with_opencv_hh_below_zero(scene):
+    # The right view moved 16 px to the right: true disparities -8..40, searched from -16.
+    # Measured (2026-12-18): agreement 0.99947, kept 0.99879 overall; on OpenCV's 31.6 k
+    # valid pixels below zero, 0.9998 agree and 0.9990 are kept.
+    s = 16
+    right = np.ascontiguousarray(np.concatenate([np.repeat(scene.right[:, :1], s, axis=1),
+                                                 scene.right[:, :-s]], axis=1))
+    ours = SGBMP(num_disparities=64, min_disparity=-16, paths=8, cost_scale=1,
+                 **PAPER).compute(scene.left, right)
+    theirs = _opencv_hh(scene.left, right, 64, min_disparity=-16)
+    agree, kept = _agreement(ours, theirs)
+    assert agree >= 0.999 and kept >= 0.998
+    below = theirs < 0
+    assert below.sum() > 20000
+    agree, kept = _agreement(np.where(below, ours, np.nan), np.where(below, theirs, np.nan))
     assert agree >= 0.999 and kept >= 0.998
 
 
