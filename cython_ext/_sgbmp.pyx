@@ -64,7 +64,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     void hs_band_row(const float* y, const float* sigma, int guided, double lambda_b, int max_band,
                      int dmin, int dmax, double big, int W, int32_t* lo, int32_t* hi)
     void hs_prior_starts(const float* y, const float* sigma, const int32_t* lo, const int32_t* hi,
-                         double lambda_d, int W, double* up, double* down, double* ratio)
+                         double lambda_d, int W, double* up, double* down, double* ratio,
+                         int32_t* first, int32_t* last)
     int hs_prior_walk(const uint16_t* Sp, int n, int i, int x1, double e, double e2,
                       double ratio, double lambda_s, float* Sw)
     void hs_subpixel_row(const int32_t* won, const float* sm, const float* sc, const float* sp,
@@ -704,6 +705,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef float *sub
     cdef int32_t *d2
     cdef int32_t *won
+    cdef int32_t *first
     cdef int32_t NONE = -(1 << 30)
     cdef const cost_t *Sp
     invalid = (min_disparity - 1) * DISP_SCALE
@@ -716,6 +718,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         up = <double*>malloc(3 * W * sizeof(double))  # where the prior's walks start
         down = up + W
         ratio = down + W
+        first = <int32_t*>malloc(2 * W * sizeof(int32_t))  # and their first indices
         for y in prange(H, schedule='dynamic'):
             for x in range(W):
                 won[x] = NONE
@@ -726,7 +729,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 d2cost[x] = 3.0e38
             if use_prior:
                 hs_prior_starts(&prior_y[y, 0], &prior_sigma[y, 0], &lo[y, 0], &hi[y, 0],
-                                lambda_d, W, up, down, ratio)
+                                lambda_d, W, up, down, ratio, first, first + W)
             for x in range(W - 1, -1, -1):
                 n = hi[y, x] - lo[y, x]
                 if n <= 0:
@@ -737,9 +740,8 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 sp = prior_sigma[y, x]
                 if use_prior and yp == yp and sp == sp and sp > 0:
                     # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y
-                    i = _imax(<int>ceil(yp), lo_p) - lo_p
-                    x1 = _imin(<int>ceil(yp) - 1, lo_p + n - 1) - lo_p
-                    best = hs_prior_walk(Sp, n, i, x1, up[x], down[x], ratio[x], lambda_s, Sw)
+                    best = hs_prior_walk(Sp, n, first[x], first[W + x], up[x], down[x], ratio[x],
+                                         lambda_s, Sw)
                 else:
                     for i in range(n):
                         Sw[i] = Sp[i]
@@ -778,6 +780,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
         free(won)
         free(sub)
         free(up)
+        free(first)
 
 
 def parallel_threads():
@@ -1129,13 +1132,17 @@ cdef double _step_rate(path_t inf, int band, int width, int reps) except -1:
 def prior_starts(const float[::1] y, const float[::1] sigma, const int32_t[::1] lo,
                  const int32_t[::1] hi, double lambda_d):
     """What ``select`` computes first for a row with the prior (hs_prior_starts): the weights
-    where the two walks start and their factor a step, as three float64 arrays; for tests."""
+    where the two walks start and their factor a step, as three float64 arrays, then the
+    walks' first indices into the band, as two int32 arrays; for tests."""
     cdef int W = y.shape[0]
     up = np.empty(3 * W, np.float64)
+    idx = np.empty(2 * W, np.int32)
     cdef double[::1] u = up
+    cdef int32_t[::1] k = idx
     if W:
-        hs_prior_starts(&y[0], &sigma[0], &lo[0], &hi[0], lambda_d, W, &u[0], &u[W], &u[2 * W])
-    return up[:W], up[W:2 * W], up[2 * W:]
+        hs_prior_starts(&y[0], &sigma[0], &lo[0], &hi[0], lambda_d, W, &u[0], &u[W], &u[2 * W],
+                        &k[0], &k[W])
+    return up[:W], up[W:2 * W], up[2 * W:], idx[:W], idx[W:]
 
 
 def integer_rate(int bits=32, int n=4096, int reps=20000):

@@ -265,18 +265,25 @@ static inline double hs_exp_neg(double t) {
    and guide y, sigma: the upper walk from d = max(ceil(y), lo) with exp(-lambda_d (d - y) /
    sigma), the lower one from d = min(ceil(y) - 1, hi - 1) with exp(-lambda_d (y - d) /
    sigma), each step's factor exp(-lambda_d / sigma). All the row's exponentials in one
-   vectorised loop, not three calls of exp a pixel. Pixels without a prior (a guide that is
-   not finite, or sigma <= 0) get values that are never read. */
+   vectorised loop, not three calls of exp a pixel. The walks' first indices into the band go
+   to first (the upper walk; n where it is empty) and last (the lower one; -1 where empty).
+   Pixels without a prior (a guide that is not finite, or sigma <= 0) get values that are
+   never read. */
 static inline void hs_prior_starts(const float *restrict y, const float *restrict sigma,
                                    const int32_t *restrict lo, const int32_t *restrict hi,
                                    double lambda_d, int W, double *restrict up,
-                                   double *restrict down, double *restrict ratio) {
+                                   double *restrict down, double *restrict ratio,
+                                   int32_t *restrict first, int32_t *restrict last) {
     for (int x = 0; x < W; x++) {
         const double yp = y[x], sp = sigma[x], c = ceil(yp);
         const double d = c > lo[x] ? c : lo[x], d1 = c - 1 < hi[x] - 1 ? c - 1 : hi[x] - 1;
         up[x] = hs_exp_neg(-lambda_d * (d - yp) / sp);
         down[x] = hs_exp_neg(-lambda_d * (yp - d1) / sp);
         ratio[x] = hs_exp_neg(-lambda_d / sp);
+        /* clamped to the band before the cast, which a far y would overflow (a NaN y has
+           already become a band edge above) */
+        first[x] = (int32_t)(d < hi[x] ? d : hi[x]) - lo[x];
+        last[x] = (int32_t)(d1 > lo[x] - 1 ? d1 : lo[x] - 1) - lo[x];
     }
 }
 

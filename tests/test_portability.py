@@ -117,8 +117,9 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              "void hull(int32_t *A, int32_t *B, int32_t *a, int32_t *b, int n)"
                              " { hs_window_hull(A, B, a, b, n, 3); }\n"
                              "void starts(const float *y, const float *s, const int32_t *lo,"
-                             " const int32_t *hi, int W, double *u, double *d, double *r)"
-                             " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r); }\n"
+                             " const int32_t *hi, int W, double *u, double *d, double *r,"
+                             " int32_t *f, int32_t *l)"
+                             " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r, f, l); }\n"
                              "void sub(const int32_t *w, const float *a, const float *b,"
                              " const float *c, int W, int16_t *o)"
                              " { hs_subpixel_row(w, a, b, c, -(1 << 30), -16, W, o); }\n")

@@ -343,13 +343,30 @@ def test_prior_starts_are_the_exponentials_to_an_ulp():
     sigma = np.exp(rng.uniform(-9, 9, n)).astype(np.float32)
     lo = rng.integers(-30, 300, n).astype(np.int32)
     hi = (lo + rng.integers(1, 60, n)).astype(np.int32)
-    up, down, ratio = _sgbmp.prior_starts(y, sigma, lo, hi, 0.7)
+    up, down, ratio, first, last = _sgbmp.prior_starts(y, sigma, lo, hi, 0.7)
     yd, sd, c = y.astype(np.float64), sigma.astype(np.float64), np.ceil(y.astype(np.float64))
     d, d1 = np.maximum(c, lo), np.minimum(c - 1, hi - 1)
     for got, t in ((up, -0.7 * (d - yd) / sd), (down, -0.7 * (yd - d1) / sd), (ratio, -0.7 / sd)):
         want = np.exp(np.maximum(t, -700))
         np.testing.assert_allclose(got, want, rtol=2.3e-16, atol=0)
     assert up.min() > 0  # the clamp at -700: never 0
+    # the walks' first indices, and an empty walk (y outside the band) as n or -1
+    n_ = hi - lo
+    np.testing.assert_array_equal(first, np.minimum(d - lo, n_))
+    np.testing.assert_array_equal(last, np.maximum(d1 - lo, -1))
+    assert (first == n_).any() and (last == -1).any() and ((first < n_) & (last >= 0)).any()
+
+
+def test_prior_start_indices_stay_in_range_for_guides_without_a_prior():
+    # NaN and far guides (their exponentials are never read) still give indices in [-1, n]:
+    # the cast of an unclamped ceil(y) would be undefined, and a wild index would walk
+    # outside the band
+    y = np.array([np.nan, np.inf, -np.inf, 3e9, -3e9, 5.5], np.float32)
+    lo = np.full(6, 2, np.int32)
+    hi = np.full(6, 10, np.int32)
+    *_, first, last = _sgbmp.prior_starts(y, np.ones(6, np.float32), lo, hi, 0.7)
+    assert first.tolist() == [0, 8, 0, 8, 0, 4]
+    assert last.tolist() == [7, 7, -1, 7, -1, 3]
 
 
 def test_prior_favours_the_guide():
