@@ -185,6 +185,13 @@ MUTANTS = [
       ("disp[x] = (int16_t)(won[x] == none ? invalid : d);",
        "disp[x] = (int16_t)(won[x] < 0 ? invalid : d);"),
       MATCHER_TESTS),
+    M("lr-check-rounds-towards-zero", "matcher: left-right check",
+      "the left-right check rounds a sub-pixel disparity to whole ones by C division, towards "
+      "zero, not down and up: below zero it reads the wrong right pixels",
+      SGBMP_PYX,
+      ("d0 = d >> DISP_SHIFT_\n                d1 = (d + DISP_SCALE - 1) >> DISP_SHIFT_",
+       "d0 = d / DISP_SCALE\n                d1 = (d + DISP_SCALE - 1) / DISP_SCALE"),
+      MATCHER_TESTS),
     M("block-store-row-short", "matcher: block cost",
       "the row-wide scaled store of the block costs stops one entry short of the row's end",
       SGBMP_PYX,

@@ -418,6 +418,26 @@ def test_left_right_check_needs_both_neighbours_to_fail():
     assert d[6] == 2.75 and d[7] == 3.0
 
 
+def test_left_right_check_rounds_negative_disparities_down_and_up():
+    # Bands [-4, 2), every pixel winning d = -2 except x = 3 at -1.5 (-24 / 16: w = -2,
+    # costs 131, 100, 101 around it give +8 / 16). So each right pixel x + 2 is claimed by x
+    # with -2. The check reads the right pixels at floor(-1.5) = -2 and ceil(-1.5) = -1: right
+    # pixel 5 says -2, which passes, so x = 3 is kept. Rounded towards zero (-1 and 0: the
+    # right pixels 4 and 3, which say -2), both would fail at disp12MaxDiff 0 and drop it.
+    from hrstereo import _sgbmp
+    W, dmin = 10, -4
+    lo = np.full((1, W), dmin, np.int32)
+    hi = np.full((1, W), 2, np.int32)
+    off = np.arange(W + 1, dtype=np.int64) * 6
+    S = np.full(off[-1], 5000, np.uint16)
+    S[off[:-1] + 2] = 100  # d = -2
+    S[off[3] + 1], S[off[3] + 3] = 131, 101
+    disp = np.empty((1, W), np.int16)
+    z = np.zeros((1, W), np.float32)
+    _sgbmp.select(S, lo, hi, off, z, z, False, 0.0, 0.0, 0, 0, dmin, disp, 6)
+    assert disp[0].tolist() == [-32, -32, -32, -24] + [-32] * 6
+
+
 def test_one_thread_setting_for_every_kernel():
     # the filters' parallel loops used OpenMP's own default, against the kernels' rule
     from hrstereo import _filters
