@@ -192,6 +192,12 @@ MUTANTS = [
       ("d0 = d >> DISP_SHIFT_\n                d1 = (d + DISP_SCALE - 1) >> DISP_SHIFT_",
        "d0 = d / DISP_SCALE\n                d1 = (d + DISP_SCALE - 1) / DISP_SCALE"),
       MATCHER_TESTS),
+    M("horizontal-store-past-row", "matcher: aggregation",
+      "the horizontal pass stores each band's sums in whole chunks even at its row's end, past "
+      "the row (into the next row's entries, which another thread may be storing, or past S)",
+      "cython_ext/_sgbmp_path.h",
+      ("    if (HS_ROUND(n) <= room) {", "    if (1) {"),
+      MATCHER_TESTS),
     M("block-store-row-short", "matcher: block cost",
       "the row-wide scaled store of the block costs stops one entry short of the row's end",
       SGBMP_PYX,

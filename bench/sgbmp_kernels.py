@@ -70,8 +70,7 @@ def main(argv=None):
         row_max))
     parts = []  # each call's horizontal pass, sweep from above, sweep from below
 
-    def aggregate():
-        S[:] = 0
+    def aggregate():  # which overwrites S
         phases = np.zeros(3)
         _sgbmp.aggregate(C, S, lo, hi, off, m.P1, m.P2, m.paths, row_max, max_w, int(C.max()),
                          phases)

@@ -51,8 +51,8 @@ cdef extern from "_sgbmp_loops.h" nogil:
     int hs_path_step_u32(const uint16_t* Cp, int lo_p, int n_p, const uint32_t* Lq, int lo_q,
                          int n_q, int minq, int P1, int P2, uint32_t inf, uint32_t* tmp,
                          uint32_t* Lp)
-    void hs_adds_u16(uint16_t* o, const uint16_t* a, int n)
-    void hs_adds_u32(uint32_t* o, const uint32_t* a, int n)
+    void hs_store_sum2_u16(uint16_t* S, const uint16_t* a, const uint16_t* b, int n, int room)
+    void hs_store_sum2_u32(uint16_t* S, const uint32_t* a, const uint32_t* b, int n, int room)
     void hs_add_sat3_u16(uint16_t* S, const uint16_t* a, const uint16_t* b, const uint16_t* c,
                          int n)
     void hs_add_sat3_u32(uint16_t* S, const uint32_t* a, const uint32_t* b, const uint32_t* c,
@@ -414,7 +414,8 @@ def aggregate(const cost_t[::1] C, cost_t[::1] S,
               const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, const int64_t[::1] off,
               int P1, int P2, int paths, int max_row, int max_w, int max_cost,
               double[::1] phase_s):
-    """Sum the SGM path costs over 4 (horizontal, vertical) or 8 directions into S.
+    """The sum of the SGM path costs over 4 (horizontal, vertical) or 8 directions, into S
+    (overwritten: the horizontal pass stores, the sweeps add).
 
     ``phase_s`` (3 entries) receives the seconds of the horizontal pass and of the
     sweeps from above and from below (on up to 2 threads each its own thread's time, and
@@ -459,11 +460,12 @@ cdef inline int _path_step(const cost_t* Cp, int lo_p, int n_p, const path_t* Lq
         return hs_path_step_u32(Cp, lo_p, n_p, Lq, lo_q, n_q, minq, P1, P2, inf, tmp, Lp)
 
 
-cdef inline void _adds(path_t* o, const path_t* a, int n) noexcept nogil:
+cdef inline void _store_sum2(cost_t* S, const path_t* a, const path_t* b, int n,
+                             int room) noexcept nogil:
     if path_t is uint16_t:
-        hs_adds_u16(o, a, n)
+        hs_store_sum2_u16(S, a, b, n, room)
     else:
-        hs_adds_u32(o, a, n)
+        hs_store_sum2_u32(S, a, b, n, room)
 
 
 cdef inline void _add_sat3(cost_t* S, const path_t* a, const path_t* b, const path_t* c,
@@ -481,33 +483,35 @@ cdef int _aggregate(path_t inf, const cost_t[::1] C, cost_t[::1] S,
     """aggregate, its path costs of type path_t; ``inf`` stands for "outside the band"."""
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int ndir = 3 if paths == 8 else 1
-    cdef int y, x, t, n, nq, task, mq, loq, cur, nblocks
+    cdef int y, x, t, n, nq, task, mq, loq, nblocks
     cdef int64_t rb
     cdef double t_task
     cdef path_t *tmp
     cdef path_t *edge
     cdef path_t *Lrow
     cdef path_t *Lrow0
-    cdef path_t *Lpix
-    cdef path_t *Lpix0
+    cdef path_t *Lrev
+    cdef int64_t o, pq, rowlen
     cdef path_t *Lbuf
     cdef path_t *Lbuf0
-    cdef int64_t pixstride = max_w + HS_CHUNK + HS_PAD
     cdef int64_t rowstride = max_row + HS_CHUNK + HS_PAD
     cdef int32_t *mbuf
     cdef char *locks
     cdef double t0 = _now()
 
-    # --- horizontal: left->right into a row buffer, then right->left added to it
+    # --- horizontal: left->right into a row buffer, right->left into another, then their sums
+    # stored into S. The right->left buffer holds the row's bands in reverse pixel order (d
+    # still ascending in each): a step's chunked writes past its band then land on the pixel
+    # done next, as they do left to right, so no step needs a buffer of its own and a copy.
     with nogil, parallel(num_threads=_num_threads):
         tmp = <path_t*>malloc((max_w + 2 * HS_CHUNK) * sizeof(path_t))
         # neighbour bands need HS_PAD readable entries around them (hs_path_step)
-        Lrow0 = <path_t*>calloc(max_row + HS_CHUNK + 2 * HS_PAD, sizeof(path_t))
+        Lrow0 = <path_t*>calloc(2 * (max_row + HS_CHUNK + 2 * HS_PAD), sizeof(path_t))
         Lrow = Lrow0 + HS_PAD
-        Lpix0 = <path_t*>calloc(2 * pixstride + HS_PAD, sizeof(path_t))
-        Lpix = Lpix0 + HS_PAD
+        Lrev = Lrow + max_row + HS_CHUNK + 2 * HS_PAD
         for y in prange(H, schedule='dynamic'):
             rb = off[y * W]
+            rowlen = off[(y + 1) * W] - rb
             nq = 0
             mq = 0
             loq = 0
@@ -523,24 +527,28 @@ cdef int _aggregate(path_t inf, const cost_t[::1] C, cost_t[::1] S,
                 nq = n
                 loq = lo[y, x]
             nq = 0
-            cur = 0
+            pq = 0
             for t in range(W):
                 x = W - 1 - t
                 n = hi[y, x] - lo[y, x]
                 if n <= 0:
                     nq = 0
                     continue
-                mq = _path_step(&C[off[y * W + x]], lo[y, x], n,
-                                Lpix + cur * pixstride, loq, nq, mq, P1, P2, inf, tmp,
-                                Lpix + (1 - cur) * pixstride)
-                cur = 1 - cur
-                _adds(Lrow + (off[y * W + x] - rb), Lpix + cur * pixstride, n)
+                o = rowlen - (off[y * W + x + 1] - rb)  # where x's band starts in Lrev
+                mq = _path_step(&C[off[y * W + x]], lo[y, x], n, Lrev + pq if nq > 0 else Lrev,
+                                loq, nq, mq, P1, P2, inf, tmp, Lrev + o)
                 nq = n
                 loq = lo[y, x]
-            _add_sat3(&S[rb], Lrow, <path_t*>NULL, <path_t*>NULL, <int>(off[(y + 1) * W] - rb))
+                pq = o
+            for x in range(W):  # left to right, so each band's chunked stores are mended
+                n = hi[y, x] - lo[y, x]
+                if n <= 0:
+                    continue
+                o = off[y * W + x] - rb
+                _store_sum2(&S[off[y * W + x]], Lrow + o, Lrev + (rowlen - o - n), n,
+                            <int>(rowlen - o))
         free(tmp)
         free(Lrow0)
-        free(Lpix0)
     phase_s[0] = _now() - t0
 
     # --- vertical and diagonal: one sweep down, one up, each over every row in turn

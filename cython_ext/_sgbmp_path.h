@@ -119,12 +119,28 @@ static inline uint16_t HS_FN(hs_sat16)(uint16_t a, HS_T b) {
     return (uint16_t)(v < 65535 ? v : 65535);
 }
 
-/* o += a, saturated (the two horizontal directions of a row; o then goes into S). The
-   loop writes shared output and so runs exactly n. */
-static inline void HS_FN(hs_adds)(HS_T *restrict o, const HS_T *restrict a, int n) {
-    for (int i = 0; i < n; i++) {
-        HS_T v = (HS_T)(o[i] + a[i]);
-        o[i] = v < a[i] ? (HS_T)~(HS_T)0 : v;
+/* S = saturate_u16(a + b) over one band: the horizontal pass's two directions, stored (the
+   pass is S's first writer). Chunked where `room` (the row's entries from this band on)
+   allows, so that a band pays no scalar tail: the stores past n land on the row's next
+   bands, which are stored after it. Never past the row, which another thread may store. */
+static inline void HS_FN(hs_store_sum2)(uint16_t *restrict S, const HS_T *restrict a,
+                                        const HS_T *restrict b, int n, int room) {
+    if (HS_ROUND(n) <= room) {
+        HS_CHUNKS(c, n) {
+            uint16_t *restrict sc = S + c;
+            const HS_T *restrict ac = a + c, *restrict bc = b + c;
+            HS_LANES(j) {
+                HS_T v = (HS_T)(ac[j] + bc[j]);
+                v = v < bc[j] ? (HS_T)~(HS_T)0 : v;
+                sc[j] = (uint16_t)(v < 65535 ? v : 65535);
+            }
+        }
+    } else {
+        for (int i = 0; i < n; i++) {
+            HS_T v = (HS_T)(a[i] + b[i]);
+            v = v < b[i] ? (HS_T)~(HS_T)0 : v;
+            S[i] = (uint16_t)(v < 65535 ? v : 65535);
+        }
     }
 }
 

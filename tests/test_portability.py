@@ -80,19 +80,22 @@ def test_the_path_loops_vectorise_for_neon(cross, tmp_path, bits):
                              f" tmp, Lp); }}\n"
                              f"void sat(uint16_t *S, const {t} *a, const {t} *b, const {t} *c,"
                              f" int n) {{ hs_add_sat3_u{bits}(S, a, b, c, n); }}\n"
-                             f"void adds({t} *o, const {t} *a, int n) {{ hs_adds_u{bits}(o, a, n); }}\n")
+                             f"void sum2(uint16_t *S, const {t} *a, const {t} *b, int n)"
+                             f" {{ hs_store_sum2_u{bits}(S, a, b, n, 1 << 20); }}\n")
     path = "_sgbmp_path.h"
     # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
     # the lanes that read it; the saturating sums into S (of one direction and of three)
-    # and of the two horizontal directions
+    # and the stored sum of the two horizontal directions
     wanted = {"path step": _line_of(path, "HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
               "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
               "path step, far apart": _line_of(path, "HS_LANES(j) {",
                                                "for (int i = hi_i - lo_p + 1;"),
               "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),
               "sum of three into S": _line_of(path, "for (int i = 0; i < n; i++)", "} else {"),
-              "horizontal sum": _line_of(path, "for (int i = 0; i < n; i++)",
-                                         "HS_FN(hs_adds)")}
+              "horizontal sum, chunked": _line_of(path, "HS_CHUNKS(c, n) {",
+                                                  "HS_FN(hs_store_sum2)"),
+              "horizontal sum at a row's end": _line_of(path, "for (int i = 0; i < n; i++)",
+                                                        "HS_FN(hs_store_sum2)")}
     missing = [k for k, line in wanted.items() if line not in found.get(path, set())]
     assert missing == [], (missing, found, err[-3000:])
 

@@ -195,11 +195,17 @@ def _check_aggregate(rng, lo, hi, paths, bits=16, costs=(0, 3000), P1=90, P2=700
     C = rng.integers(costs[0], costs[1] + 1, off[-1] + _sgbmp.CHUNK).astype(np.uint16)
     C[rng.integers(0, off[-1], 3)] = costs[1]  # the bound is met
     C[off[-1]:] = 0
-    out = np.zeros_like(C)
+    # S overwritten, not added to (it starts as noise), and never stored past: the horizontal
+    # pass's chunked stores stop at their row's end, so the entries after S keep their 7777
+    total = int(off[-1])
+    buf = np.full(total + _sgbmp.CHUNK, 7777, np.uint16)
+    buf[:total] = rng.integers(0, 65536, total)
+    out = buf[:total]
     width = int((hi - lo).max())
     max_cost = 65535 if bits == 32 else costs[1]
     assert _sgbmp.aggregate(C, out, lo, hi, off, P1, P2, paths, _row_max(lo, hi), width,
                             max_cost, np.zeros(3)) == bits
+    assert (buf[total:] == 7777).all()
     bands = {(y, x): C[off[y * w + x]:off[y * w + x + 1]]
              for y in range(h) for x in range(w) if hi[y, x] > lo[y, x]}
     want = ref.aggregate(bands, lo, hi, P1, P2, paths)

@@ -259,10 +259,11 @@ class SGBMP:
         row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
         total = int(off[-1])
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
-        # block_cost writes every band entry; only the slack the chunked loops read needs zeros
+        # block_cost writes every band entry, and aggregate every entry of S; only the slack
+        # the chunked loops read needs zeros
         C = np.empty(total + _sgbmp.CHUNK, np.uint16)
         C[total:] = 0
-        S = np.zeros(total, np.uint16)
+        S = np.empty(total, np.uint16)
         lap("offsets and buffers")
         max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, off, C, r, float(self.cost_scale),
                                      int(lo.min()), int(hi.max()), row_max)
