@@ -197,7 +197,9 @@ MUTANTS = [
       "the row (into the next row's entries, which another thread may be storing, or past S)",
       "cython_ext/_sgbmp_path.h",
       ("    if (HS_ROUND(n) <= room) {", "    if (1) {"),
-      MATCHER_TESTS),
+      # the aggregation's own tests first: their S has room after it, which they check; a
+      # matcher's S has none, and the stores past it corrupt the heap (an abort, not a failure)
+      ["tests/test_sgbmp_kernels.py"], k="aggregate"),
     M("block-store-row-short", "matcher: block cost",
       "the row-wide scaled store of the block costs stops one entry short of the row's end",
       SGBMP_PYX,
