@@ -59,6 +59,20 @@ static inline int HS_FN(hs_path_step)(const uint16_t *restrict Cp, int lo_p, int
             const HS_T *restrict qc = Lq + shift + c;
             const uint16_t *restrict cc = Cp + c;
             HS_T *restrict lc = Lp + c;
+            if (shift + c >= 1 && shift + c + HS_CHUNK + 1 <= n_q && c + HS_CHUNK <= n_p) {
+                /* A chunk inside p's band whose reads, and the entries beside them, lie inside
+                   q's: no masks (most of a wide band's chunks; the same values). Not
+                   unrolled first: gcc then vectorises the lanes as a loop, where unrolled
+                   it finds their shared loads unprofitable. */
+#pragma GCC unroll 1
+                HS_LANES(j) {
+                    const HS_T L = HS_FN(hs_lane)(qc[j - 1], qc[j], qc[j + 1], cc[j], p1, delta,
+                                                  mq);
+                    lc[j] = L;
+                    best = best < L ? best : L;
+                }
+                continue;
+            }
             const HS_T i0 = (HS_T)(shift + c), c0 = (HS_T)c;
             HS_LANES(j) {
                 /* 0 <= i < n_q as one unsigned comparison */
