@@ -200,6 +200,12 @@ MUTANTS = [
       # the aggregation's own tests first: their S has room after it, which they check; a
       # matcher's S has none, and the stores past it corrupt the heap (an abort, not a failure)
       ["tests/test_sgbmp_kernels.py"], k="aggregate"),
+    M("path-step-unmasked-one-past", "matcher: aggregation",
+      "the path step takes a chunk for one inside q's band, and skips its lane masks, when its "
+      "last lane's right neighbour is q's first entry past the band",
+      "cython_ext/_sgbmp_path.h",
+      ("shift + c + HS_CHUNK + 1 <= n_q", "shift + c + HS_CHUNK <= n_q"),
+      MATCHER_TESTS),
     M("block-store-row-short", "matcher: block cost",
       "the row-wide scaled store of the block costs stops one entry short of the row's end",
       SGBMP_PYX,

@@ -88,6 +88,8 @@ def test_the_path_loops_vectorise_for_neon(cross, tmp_path, bits):
     # and the stored sum of the two horizontal directions
     wanted = {"path step": _line_of(path, "HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
               "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
+              "path step, inside both bands": _line_of(path, "HS_LANES(j) {",
+                                                       "#pragma GCC unroll 1"),
               "path step, far apart": _line_of(path, "HS_LANES(j) {",
                                                "for (int i = hi_i - lo_p + 1;"),
               "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),

@@ -247,6 +247,22 @@ def test_aggregate_matches_reference_on_ragged_bands(paths, threads, bits):
     _check_aggregate(rng, lo, hi, paths, bits)
 
 
+@pytest.mark.parametrize("bits", [16, 32])
+@pytest.mark.parametrize("threads", [1, 3])
+def test_aggregate_matches_reference_on_wide_bands_that_shift_a_little(threads, bits):
+    # Bands of 30-70 entries whose starts and widths move by a few entries from pixel to
+    # pixel and row to row: most of their 16-entry chunks lie inside the neighbour's band,
+    # where the path step runs without lane masks, and the chunks at the bands' ends, one
+    # entry either side of that, must not (their neighbour entries lie outside q's band).
+    S.set_num_threads(threads)
+    rng = np.random.default_rng(40 + bits)
+    h, w = 9, 13
+    lo = (100 + np.cumsum(rng.integers(-2, 3, (h, w)), axis=1)
+          + np.cumsum(rng.integers(-2, 3, (h, 1)), axis=0)).astype(np.int32)
+    hi = (lo + rng.integers(30, 71, (h, w))).astype(np.int32)
+    _check_aggregate(rng, lo, hi, 8, bits)
+
+
 @pytest.mark.parametrize("paths", [4, 8])
 @pytest.mark.parametrize("P1, P2", [(100, 30000), (10, 20000)])
 def test_aggregate_in_16_bits_saturates_the_two_horizontal_directions(P1, P2, paths):
