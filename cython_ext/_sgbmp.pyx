@@ -702,6 +702,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
+    cdef bint walked
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, minS
     cdef double *up
@@ -746,22 +747,30 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 Sp = &S[off[y * W + x]]
                 yp = prior_y[y, x]
                 sp = prior_sigma[y, x]
-                if use_prior and yp == yp and sp == sp and sp > 0:
+                walked = use_prior and yp == yp and sp == sp and sp > 0
+                if walked:
                     # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y
                     best = hs_prior_walk(Sp, n, first[x], first[W + x], up[x], down[x], ratio[x],
                                          lambda_s, Sw)
                 else:
-                    for i in range(n):
-                        Sw[i] = Sp[i]
                     best = hs_argmin_u16(Sp, n)
+                    for i in range(_imax(best - 1, 0), _imin(best + 2, n)):
+                        Sw[i] = Sp[i]  # the costs read below: S's own
                 minF = Sw[best]
                 minS = minF
                 if uniqueness_ratio > 0:
-                    d = 0
-                    for i in range(n):
-                        if Sw[i] * (100 - uniqueness_ratio) < minS * 100 and (i - best > 1 or best - i > 1):
-                            d = 1
-                            break
+                    if walked:
+                        d = 0
+                        for i in range(n):
+                            if Sw[i] * (100 - uniqueness_ratio) < minS * 100 and (i - best > 1 or best - i > 1):
+                                d = 1
+                                break
+                    else:
+                        # some cost more than a disparity from the winner is within the ratio
+                        # exactly when the least of them is: that least, vectorised, not a
+                        # search that runs the whole band for the unique (most) pixels
+                        i = hs_min_apart_u16(Sp, n, best)
+                        d = i < 65536 and i * (100 - uniqueness_ratio) < minS * 100
                     if d:
                         continue
                 _right_winner(d2cost, d2, W, x, best + lo_p, minF)

@@ -345,11 +345,20 @@ static inline void hs_subpixel_row(const int32_t *restrict won, const float *res
 }
 
 /* The first index of the least of a[0..n), n >= 1 (as OpenCV's winner-take-all
-   breaks ties): a vectorised minimum, then a search for it. */
+   breaks ties): a vectorised minimum, then a search for it, a chunk at a time (each chunk's
+   test vectorised) up to the chunk that holds it, then within that chunk. */
 static inline int hs_argmin_u16(const uint16_t *restrict a, int n) {
     int m = 65536;
     for (int i = 0; i < n; i++) m = a[i] < m ? a[i] : m;
-    for (int i = 0; i < n; i++) if (a[i] == m) return i;
+    int c = 0;
+    for (; c + HS_CHUNK <= n; c += HS_CHUNK) {
+        /* the chunk's least: a reduction, which gcc vectorises (an "any equal" it does not) */
+        int cm = 65536;
+#pragma GCC unroll 1
+        HS_LANES(j) cm = a[c + j] < cm ? a[c + j] : cm;
+        if (cm == m) break;
+    }
+    for (int i = c; i < n; i++) if (a[i] == m) return i;
     return 0;
 }
 

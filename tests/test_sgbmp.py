@@ -438,6 +438,30 @@ def test_left_right_check_rounds_negative_disparities_down_and_up():
     assert disp[0].tolist() == [-32, -32, -32, -24] + [-32] * 6
 
 
+def test_uniqueness_test_by_hand():
+    # OpenCV's test at uniquenessRatio 10: a pixel is dropped where some cost more than one
+    # disparity from its winner is below winner * 100 / 90. Winners at d = 5; x = 0: 111 at
+    # d = 12 (111 * 90 < 100 * 100, dropped); x = 1: 112 there (kept); x = 2: the winner's
+    # neighbours as low as it (they do not count; kept); x = 3: winner 90 and 100 at d = 0,
+    # exactly at the ratio (100 * 90 == 90 * 100, kept: the test is strict); x = 4: a band of
+    # two, so no cost is far enough to count, at costs where a stand-in of 65536 would.
+    from hrstereo import _sgbmp
+    W, n = 5, 20
+    lo = np.zeros((1, W), np.int32)
+    hi = np.array([[n, n, n, n, 2]], np.int32)
+    off = np.concatenate([[0], np.cumsum(hi[0])]).astype(np.int64)
+    S = np.full(off[-1], 5000, np.uint16)
+    S[off[:4] + 5] = 100
+    S[off[0] + 12], S[off[1] + 12] = 111, 112
+    S[off[2] + 4], S[off[2] + 6] = 101, 100
+    S[off[3] + 5], S[off[3] + 0] = 90, 100
+    S[off[4]:off[5]] = 65000, 65100
+    disp = np.empty((1, W), np.int16)
+    z = np.zeros((1, W), np.float32)
+    _sgbmp.select(S, lo, hi, off, z, z, False, 0.0, 0.0, 10, 1 << 14, 0, disp, n)
+    assert disp[0, 0] == -16 and (disp[0, 1:4] // 16 == 5).all() and disp[0, 4] == 0, disp
+
+
 def test_one_thread_setting_for_every_kernel():
     # the filters' parallel loops used OpenMP's own default, against the kernels' rule
     from hrstereo import _filters
