@@ -127,11 +127,15 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              " { hs_prior_starts(y, s, lo, hi, 0.1, W, u, d, r, f, l); }\n"
                              "void sub(const int32_t *w, const float *a, const float *b,"
                              " const float *c, int W, int16_t *o)"
-                             " { hs_subpixel_row(w, a, b, c, -(1 << 30), -16, W, o); }\n")
+                             " { hs_subpixel_row(w, a, b, c, -(1 << 30), -16, W, o); }\n"
+                             "int argmin(const uint16_t *a, int n) { return hs_argmin_u16(a, n); }\n"
+                             "int apart(const uint16_t *a, int n, int b)"
+                             " { return hs_min_apart_u16(a, n, b); }\n")
     h = "_sgbmp_loops.h"
     # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
     # of the block costs, the band ranges, the pre-filter's planes and derivative, the
-    # range dilation's spans, the exponentials of the prior's walks, and the sub-pixel fit
+    # range dilation's spans, the exponentials of the prior's walks, the sub-pixel fit, and
+    # the winner's search (its least, and its chunks' least) and the uniqueness test's least
     wanted = {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
               "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
                                               "} else {"),
@@ -149,6 +153,11 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "prior's exponentials": _line_of(h, "for (int x = 0; x < W; x++)",
                                                "static inline void hs_prior_starts("),
               "sub-pixel fit": _line_of(h, "for (int x = 0; x < W; x++)",
-                                        "static inline void hs_subpixel_row(")}
+                                        "static inline void hs_subpixel_row("),
+              "winner's least": _line_of(h, "for (int i = 0; i < n; i++)",
+                                         "static inline int hs_argmin_u16("),
+              "its chunks' least": _line_of(h, "HS_LANES(j)", "static inline int hs_argmin_u16("),
+              "least apart": _line_of(h, "for (int i = 0; i < n; i++)",
+                                      "static inline int hs_min_apart_u16(")}
     missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
     assert missing == [], (missing, found, err[-3000:])
