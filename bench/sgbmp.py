@@ -15,14 +15,17 @@ JSON (default ``bench/results/sgbmp.json``, with ``--grey`` ``sgbmp_grey.json``)
     python bench/sgbmp.py                 # both
     python bench/sgbmp.py --only hh       # the quick one
     python bench/sgbmp.py --profile [--threads 1 2]   # the 4K case phase by phase, a roofline
+    python bench/sgbmp.py --profile --only hh         # the full-range case, phase by phase
 
-``--profile`` runs the guided 4K case once per thread count, each in its own process, and
+``--profile`` runs the guided 4K case (``--only hh``: the full-range one, as it is timed against
+MODE_HH) once per thread count, each in its own process, and
 breaks SGBMP's time down by phase (``SGBMP.profile``). Beside each phase it gives the bytes it
 moves to and from memory and the integer operations it does (a model, in ``phase_work``),
 and the ratio of its time to the least that this machine allows: the larger of bytes over the
 memory bandwidth and operations over the integer rate, both measured in the same process
 (``machine_rates``). Table and JSON (default ``bench/results/sgbmp_profile.json``, with
-``--grey`` ``sgbmp_profile_grey.json``).
+``--grey`` ``sgbmp_profile_grey.json``; ``sgbmp_profile_hh.json`` and ``sgbmp_profile_hh_grey.json``
+for the full-range case).
 """
 from __future__ import annotations
 
@@ -177,15 +180,19 @@ def phase_work(n, cn, E, E_V, E_E, paths):
     }
 
 
-def profile_child(case_path, threads, out_json):
-    """Child process of --profile: the roofs and SGBMP's phases with ``threads`` threads."""
+def profile_child(case_path, name, threads, out_json):
+    """Child process of --profile: the roofs and SGBMP's phases with ``threads`` threads, on
+    case ``name`` as ``run_one`` matches it (4k: guided; hh: full range)."""
     from hrstereo.sgbmp import SGBMP, _dilate_range, set_num_threads
     set_num_threads(threads)
     data = np.load(case_path)
     left, right, y, sigma = data["left"], data["right"], data["y"], data["sigma"]
     if GREY:
         left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
-    m = SGBMP(num_disparities=1024, **PAPER)
+    if name == "hh":
+        m, y, sigma = SGBMP(num_disparities=256, cost_scale=1, **PAPER), None, None
+    else:
+        m = SGBMP(num_disparities=1024, **PAPER)
     runs = [m.profile(left, right, y, sigma)[1] for _ in range(2)]
     timings = {k: min(r[k] for r in runs) for k in runs[0]}
     bits = int(timings.pop("aggregation: path cost bits", 32))  # older builds: 32-bit
@@ -230,21 +237,23 @@ def profile_child(case_path, threads, out_json):
         "phases": rows, "aggregation_parts": agg}))
 
 
-def run_profile(threads_list, cache, json_path):
-    case = make_case("4k", cache)
+def run_profile(threads_list, cache, json_path, case_name="4k"):
+    case = make_case(case_name, cache)
     grey = os.environ.get("HRSTEREO_BENCH_GREY") == "1"  # --grey sets it after GREY was read
-    result = {"input": "grey" if grey else "RGB", "commit": commit(), "hrstereo": build(),
-              "machine": machine(opencv=cv2.__version__), "runs": []}
+    result = {"case": case_name, "input": "grey" if grey else "RGB", "commit": commit(),
+              "hrstereo": build(), "machine": machine(opencv=cv2.__version__), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         for t in threads_list:
             out = Path(tmp) / f"profile-{t}.json"
             print(f"[profile] {t} thread(s) ...", file=sys.stderr, flush=True)
-            subprocess.run([sys.executable, __file__, "--profile-child", str(case), str(t),
-                            str(out)], check=True)
+            subprocess.run([sys.executable, __file__, "--profile-child", str(case), case_name,
+                            str(t), str(out)], check=True)
             result["runs"].append(json.loads(out.read_text()))
     for run in result["runs"]:
         roofs = run["roofs"]
-        print(f"\n4112x3008 {result['input']}, guided (mean band {run['mean_band']:.1f}), "
+        w, h = run["size"]
+        how = "full range" if case_name == "hh" else "guided"
+        print(f"\n{w}x{h} {result['input']}, {how} (mean band {run['mean_band']:.1f}), "
               f"{run['threads']} thread(s): SGBMP {run['total_s']:.2f} s; memory "
               f"{roofs['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s, integer "
               f"{roofs['integer_ops_per_s'] / 1e9:.1f} Gop/s (16-bit "
@@ -306,19 +315,19 @@ def main(argv=None):
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "hrstereo-bench"),
                     help="where generated scenes are kept between runs")
     ap.add_argument("--grey", action="store_true", help="match the grey versions of the pairs")
-    ap.add_argument("--profile", action="store_true", help="the 4K case phase by phase, "
-                    "with a roofline (see the module's doc)")
+    ap.add_argument("--profile", action="store_true", help="the 4K case (--only hh: the "
+                    "full-range one) phase by phase, with a roofline (see the module's doc)")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
                     help="thread counts of --profile (default 1 2)")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
-    ap.add_argument("--profile-child", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--profile-child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         case, method, num, out = args.child
         return run_one(case, method, int(num), out)
     if args.profile_child:
-        case, threads, out = args.profile_child
-        return profile_child(case, int(threads), out)
+        case, name, threads, out = args.profile_child
+        return profile_child(case, name, int(threads), out)
 
     if args.grey:
         os.environ["HRSTEREO_BENCH_GREY"] = "1"
@@ -326,9 +335,10 @@ def main(argv=None):
     cache.mkdir(parents=True, exist_ok=True)
     if args.profile:
         default = "bench/results/sgbmp.json"
-        own = "bench/results/sgbmp_profile_grey.json" if args.grey else \
-            "bench/results/sgbmp_profile.json"
-        return run_profile(args.threads, cache, own if args.json == default else args.json)
+        name = args.only or "4k"
+        own = "bench/results/sgbmp_profile{}{}.json".format("_hh" if name == "hh" else "",
+                                                             "_grey" if args.grey else "")
+        return run_profile(args.threads, cache, own if args.json == default else args.json, name)
     if args.grey and args.json == "bench/results/sgbmp.json":
         args.json = "bench/results/sgbmp_grey.json"  # the RGB results stay
     result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
