@@ -225,6 +225,13 @@ MUTANTS = [
       ("    for (int i = c; i < n; i++) if (a[i] == m) return i;",
        "    for (int i = c + 1; i < n; i++) if (a[i] == m) return i;"),
       MATCHER_TESTS),
+    M("apart-counts-right-neighbour", "matcher: selection",
+      "the least cost 'more than one disparity from the winner' counts the winner's right "
+      "neighbour (uniqueness test and the evidence's runner-up)",
+      SGBMP_LOOPS,
+      ("    for (int i = best + 2; i < n; i++) m = a[i] < m ? a[i] : m;",
+       "    for (int i = best + 1; i < n; i++) m = a[i] < m ? a[i] : m;"),
+      MATCHER_TESTS),
     M("block-store-row-short", "matcher: block cost",
       "the row-wide scaled store of the block costs stops one entry short of the row's end",
       SGBMP_PYX,

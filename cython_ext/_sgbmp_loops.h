@@ -363,13 +363,12 @@ static inline int hs_argmin_u16(const uint16_t *restrict a, int n) {
 }
 
 /* The least of a[i] over the i of [0, n) more than one away from `best`, or
-   65536 where there is none; branch-free, so it vectorises. */
+   65536 where there is none: two plain minima, either side of the winner's three entries,
+   each of which vectorises (one loop with the test inside ran scalar in the module). */
 static inline int hs_min_apart_u16(const uint16_t *restrict a, int n, int best) {
     int m = 65536;
-    for (int i = 0; i < n; i++) {
-        int v = (i < best - 1 || i > best + 1) ? a[i] : 65536;
-        m = v < m ? v : m;
-    }
+    for (int i = 0; i < best - 1; i++) m = a[i] < m ? a[i] : m;
+    for (int i = best + 2; i < n; i++) m = a[i] < m ? a[i] : m;
     return m;
 }
 

@@ -157,7 +157,9 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
               "winner's least": _line_of(h, "for (int i = 0; i < n; i++)",
                                          "static inline int hs_argmin_u16("),
               "its chunks' least": _line_of(h, "HS_LANES(j)", "static inline int hs_argmin_u16("),
-              "least apart": _line_of(h, "for (int i = 0; i < n; i++)",
-                                      "static inline int hs_min_apart_u16(")}
+              "least below the winner": _line_of(h, "for (int i = 0; i < best - 1; i++)",
+                                                 "static inline int hs_min_apart_u16("),
+              "least above it": _line_of(h, "for (int i = best + 2; i < n; i++)",
+                                         "static inline int hs_min_apart_u16(")}
     missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
     assert missing == [], (missing, found, err[-3000:])
