@@ -698,7 +698,9 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     w(d) = 1 - lambda_s * exp(-lambda_d * |d - y| / sigma), which is smallest at
     d = y (see hrstereo.sgbmp for why this departs from the paper's printed Eq.).
     Needs 0 <= lambda_s < 1 (hrstereo.sgbmp.SGBMP checks it): the weighted costs are then
-    non-negative, and their least is found by comparing their bit patterns.
+    non-negative, and their least is found by comparing their bit patterns. The prior takes
+    the uniqueness test's place (the paper's SGBMP has none), so ``uniqueness_ratio`` must
+    be 0 with it.
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
@@ -717,6 +719,9 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     cdef int32_t *first
     cdef int32_t NONE = -(1 << 30)
     cdef const cost_t *Sp
+    if use_prior and uniqueness_ratio > 0:
+        raise ValueError("select: the prior replaces the uniqueness test; "
+                         "uniqueness_ratio must be 0 with use_prior")
     invalid = (min_disparity - 1) * DISP_SCALE
     with nogil, parallel(num_threads=_num_threads):
         Sw = <float*>malloc((max_w + 1) * sizeof(float))
@@ -758,20 +763,12 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                         Sw[i] = Sp[i]  # the costs read below: S's own
                 minF = Sw[best]
                 minS = minF
-                if uniqueness_ratio > 0:
-                    if walked:
-                        d = 0
-                        for i in range(n):
-                            if Sw[i] * (100 - uniqueness_ratio) < minS * 100 and (i - best > 1 or best - i > 1):
-                                d = 1
-                                break
-                    else:
-                        # some cost more than a disparity from the winner is within the ratio
-                        # exactly when the least of them is: that least, vectorised, not a
-                        # search that runs the whole band for the unique (most) pixels
-                        i = hs_min_apart_u16(Sp, n, best)
-                        d = i < 65536 and i * (100 - uniqueness_ratio) < minS * 100
-                    if d:
+                if uniqueness_ratio > 0:  # no prior: the costs are S's own
+                    # some cost more than a disparity from the winner is within the ratio
+                    # exactly when the least of them is: that least, vectorised, not a
+                    # search that runs the whole band for the unique (most) pixels
+                    i = hs_min_apart_u16(Sp, n, best)
+                    if i < 65536 and i * (100 - uniqueness_ratio) < minS * 100:
                         continue
                 _right_winner(d2cost, d2, W, x, best + lo_p, minF)
                 won[x] = best + lo_p

@@ -86,7 +86,8 @@ def test_the_path_loops_vectorise_for_neon(cross, tmp_path, bits):
     # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
     # the lanes that read it; the saturating sums into S (of one direction and of three)
     # and the stored sum of the two horizontal directions
-    wanted = {"path step": _line_of(path, "HS_LANES(j) {", "const int shift = lo_p - lo_q;"),
+    wanted = {"path step, masked": _line_of(path, "HS_LANES(j) {",
+                                            "const HS_T i0 = (HS_T)(shift + c), c0 = (HS_T)c;"),
               "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
               "path step, inside both bands": _line_of(path, "HS_LANES(j) {",
                                                        "#pragma GCC unroll 1"),

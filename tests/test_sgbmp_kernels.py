@@ -343,15 +343,27 @@ def test_aggregate_in_more_blocks_than_columns(shape, threads):
     _check_aggregate(rng, lo, hi, 8)
 
 
-def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1):
+def _select(Sband, lo, y, sigma, prior=True, lambda_s=0.1, lambda_d=0.1, uniqueness_ratio=0):
     n = len(Sband)
     lo_a = np.array([[lo]], np.int32)
     hi_a = lo_a + n
     disp = np.zeros((1, 1), np.int16)
     _sgbmp.select(np.asarray(Sband, np.uint16), lo_a, hi_a, np.array([0, n], np.int64),
                   np.full((1, 1), y, np.float32), np.full((1, 1), sigma, np.float32),
-                  prior, lambda_s, lambda_d, 0, 1 << 14, 0, disp, n)
+                  prior, lambda_s, lambda_d, uniqueness_ratio, 1 << 14, 0, disp, n)
     return disp[0, 0] / 16.0
+
+
+def test_select_refuses_the_uniqueness_test_with_the_prior():
+    # the prior takes its place (the paper's SGBMP has none); weighting one and applying the
+    # other would be a third method, which nothing calls and no test pins
+    with pytest.raises(ValueError, match="uniqueness_ratio must be 0"):
+        _select([1000] * 21, 40, y=50.0, sigma=2.0, uniqueness_ratio=10)
+    # without it the test runs: a flat band has no unique winner, a dip has one
+    assert _select([1000] * 21, 40, y=50.0, sigma=2.0, prior=False, uniqueness_ratio=10) == -1.0
+    band = [1000] * 21
+    band[16] = 500
+    assert _select(band, 40, y=50.0, sigma=2.0, prior=False, uniqueness_ratio=10) == 56.0
 
 
 def test_prior_starts_are_the_exponentials_to_an_ulp():
