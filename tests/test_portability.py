@@ -33,19 +33,54 @@ def cross():
     return _CROSS
 
 
+@pytest.fixture(scope="module")
+def built(cross, tmp_path_factory):
+    """name -> the cross compiler's run on that kernel's generated C (the object beside it),
+    with gcc's report of the loops it vectorised; each kernel compiled once."""
+    out, runs = tmp_path_factory.mktemp("aarch64"), {}
+
+    def build(name):
+        src = _EXT / f"{name}.c"
+        if not src.is_file():
+            pytest.skip(f"{src} not generated yet (the build makes it)")
+        if name not in runs:
+            runs[name] = subprocess.run(
+                [cross, "-O3", _ORIN, "-fopenmp", "-fno-math-errno", "-fno-trapping-math",
+                 "-fPIC", "-c", str(src), "-I", sysconfig.get_paths()["include"],
+                 "-I", np.get_include(), "-I", str(_EXT), "-w", "-fopt-info-vec-optimized",
+                 "-o", str(out / f"{name}.o")], capture_output=True, text=True)
+        return runs[name], out / f"{name}.o"
+    return build
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["_sgbmp", "_filters", "_confidence"])
-def test_each_kernel_compiles_for_aarch64(cross, name, tmp_path):
-    src = _EXT / f"{name}.c"
-    if not src.is_file():
-        pytest.skip(f"{src} not generated yet (the build makes it)")
-    r = subprocess.run([cross, "-O3", _ORIN, "-fopenmp", "-fno-math-errno", "-fno-trapping-math",
-                        "-fPIC", "-c", str(src), "-I", sysconfig.get_paths()["include"],
-                        "-I", np.get_include(), "-I", str(_EXT), "-w",
-                        "-o", str(tmp_path / f"{name}.o")], capture_output=True, text=True)
+def test_each_kernel_compiles_for_aarch64(built, name):
+    r, obj = built(name)
     assert r.returncode == 0, r.stderr[-2000:]
-    head = (tmp_path / f"{name}.o").read_bytes()[:20]
+    head = obj.read_bytes()[:20]
     assert head[:4] == b"\x7fELF" and int.from_bytes(head[18:20], "little") == 183  # EM_AARCH64
+
+
+def _vectorised_lines(report):
+    found = {}
+    for m in re.finditer(r"(_sgbmp_\w+\.h):(\d+):\d+: optimized: loop vectorized", report):
+        found.setdefault(m.group(1), set()).add(int(m.group(2)))
+    return found
+
+
+@pytest.mark.slow
+def test_the_matcher_module_vectorises_its_loops_for_neon(built):
+    # The probes below compile each loop alone; inlined into the module, with its callers'
+    # aliasing and its loop nests around them, a loop can stay scalar (the uniqueness
+    # test's search once did, unseen by its probe). So the module's own report is checked.
+    r, _ = built("_sgbmp")
+    assert r.returncode == 0, r.stderr[-2000:]
+    found = _vectorised_lines(r.stderr)
+    missing = [k for h, loops in (("_sgbmp_path.h", _path_loops()),
+                                  ("_sgbmp_loops.h", _inner_loops()))
+               for k, line in loops.items() if line not in found.get(h, set())]
+    assert missing == [], (missing, found)
 
 
 def _vectorised(cross, tmp_path, calls):
@@ -58,16 +93,68 @@ def _vectorised(cross, tmp_path, calls):
                         "-I", str(_EXT), "-o", str(tmp_path / "probe.o")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
-    found = {}
-    for m in re.finditer(r"(_sgbmp_\w+\.h):(\d+):\d+: optimized: loop vectorized", r.stderr):
-        found.setdefault(m.group(1), set()).add(int(m.group(2)))
-    return found, r.stderr
+    return _vectorised_lines(r.stderr), r.stderr
 
 
 def _line_of(header, text, after):
     lines = (_EXT / header).read_text().splitlines()
     start = next(i for i, l in enumerate(lines) if after in l)
     return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
+
+
+def _path_loops():
+    """{what: line} of the path template's loops that must vectorise."""
+    path = "_sgbmp_path.h"
+    # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
+    # the lanes that read it; the saturating sums into S (of one direction and of three)
+    # and the stored sum of the two horizontal directions
+    return {"path step, masked": _line_of(path, "HS_LANES(j) {",
+                                          "const HS_T i0 = (HS_T)(shift + c), c0 = (HS_T)c;"),
+            "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
+            "path step, inside both bands": _line_of(path, "HS_LANES(j) {",
+                                                     "#pragma GCC unroll 1"),
+            "path step, far apart": _line_of(path, "HS_LANES(j) {",
+                                             "for (int i = hi_i - lo_p + 1;"),
+            "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),
+            "sum of three into S": _line_of(path, "for (int i = 0; i < n; i++)", "} else {"),
+            "horizontal sum, chunked": _line_of(path, "HS_CHUNKS(c, n) {",
+                                                "HS_FN(hs_store_sum2)"),
+            "horizontal sum at a row's end": _line_of(path, "for (int i = 0; i < n; i++)",
+                                                      "HS_FN(hs_store_sum2)")}
+
+
+def _inner_loops():
+    """{what: line} of the other header loops that must vectorise."""
+    h = "_sgbmp_loops.h"
+    # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
+    # of the block costs, the band ranges, the pre-filter's planes and derivative, the
+    # range dilation's spans, the exponentials of the prior's walks, the sub-pixel fit, and
+    # the winner's search (its least, and its chunks' least) and the uniqueness test's least
+    return {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
+            "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
+                                            "} else {"),
+            "window sums": _line_of(h, "HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
+            "window sums, 32-bit": _line_of(h, "HS_FOR_CHUNKS(i, n)",
+                                            "static inline void hs_slide_i32("),
+            "scaled store": _line_of(h, "for (int i = 0; i < n; i++)",
+                                     "static inline int hs_store_scaled("),
+            "band ranges": _line_of(h, "for (int x = 0; x < W; x++)", "/* guided */"),
+            "RGB planes": _line_of(h, "if (cn == 3)", "static inline void hs_channel("),
+            "derivative": _line_of(h, "for (int x = 1; x < W - 1; x++)",
+                                   "static inline void hs_sobel_x("),
+            "window hull's spans": _line_of(h, "for (int x = 0; x + p < n; x++)",
+                                            "static inline void hs_window_hull("),
+            "prior's exponentials": _line_of(h, "for (int x = 0; x < W; x++)",
+                                             "static inline void hs_prior_starts("),
+            "sub-pixel fit": _line_of(h, "for (int x = 0; x < W; x++)",
+                                      "static inline void hs_subpixel_row("),
+            "winner's least": _line_of(h, "for (int i = 0; i < n; i++)",
+                                       "static inline int hs_argmin_u16("),
+            "its chunks' least": _line_of(h, "HS_LANES(j)", "static inline int hs_argmin_u16("),
+            "least below the winner": _line_of(h, "for (int i = 0; i < best - 1; i++)",
+                                               "static inline int hs_min_apart_u16("),
+            "least above it": _line_of(h, "for (int i = best + 2; i < n; i++)",
+                                       "static inline int hs_min_apart_u16(")}
 
 
 @pytest.mark.parametrize("bits", [16, 32])
@@ -83,22 +170,7 @@ def test_the_path_loops_vectorise_for_neon(cross, tmp_path, bits):
                              f"void sum2(uint16_t *S, const {t} *a, const {t} *b, int n)"
                              f" {{ hs_store_sum2_u{bits}(S, a, b, n, 1 << 20); }}\n")
     path = "_sgbmp_path.h"
-    # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
-    # the lanes that read it; the saturating sums into S (of one direction and of three)
-    # and the stored sum of the two horizontal directions
-    wanted = {"path step, masked": _line_of(path, "HS_LANES(j) {",
-                                            "const HS_T i0 = (HS_T)(shift + c), c0 = (HS_T)c;"),
-              "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
-              "path step, inside both bands": _line_of(path, "HS_LANES(j) {",
-                                                       "#pragma GCC unroll 1"),
-              "path step, far apart": _line_of(path, "HS_LANES(j) {",
-                                               "for (int i = hi_i - lo_p + 1;"),
-              "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),
-              "sum of three into S": _line_of(path, "for (int i = 0; i < n; i++)", "} else {"),
-              "horizontal sum, chunked": _line_of(path, "HS_CHUNKS(c, n) {",
-                                                  "HS_FN(hs_store_sum2)"),
-              "horizontal sum at a row's end": _line_of(path, "for (int i = 0; i < n; i++)",
-                                                        "HS_FN(hs_store_sum2)")}
+    wanted = _path_loops()
     missing = [k for k, line in wanted.items() if line not in found.get(path, set())]
     assert missing == [], (missing, found, err[-3000:])
 
@@ -133,34 +205,6 @@ def test_the_inner_loops_vectorise_for_neon(cross, tmp_path):
                              "int apart(const uint16_t *a, int n, int b)"
                              " { return hs_min_apart_u16(a, n, b); }\n")
     h = "_sgbmp_loops.h"
-    # the Birchfield-Tomasi costs of both shifts, the sliding window sums, the scaled store
-    # of the block costs, the band ranges, the pre-filter's planes and derivative, the
-    # range dilation's spans, the exponentials of the prior's walks, the sub-pixel fit, and
-    # the winner's search (its least, and its chunks' least) and the uniqueness test's least
-    wanted = {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
-              "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
-                                              "} else {"),
-              "window sums": _line_of(h, "HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
-              "window sums, 32-bit": _line_of(h, "HS_FOR_CHUNKS(i, n)",
-                                              "static inline void hs_slide_i32("),
-              "scaled store": _line_of(h, "for (int i = 0; i < n; i++)",
-                                       "static inline int hs_store_scaled("),
-              "band ranges": _line_of(h, "for (int x = 0; x < W; x++)", "/* guided */"),
-              "RGB planes": _line_of(h, "if (cn == 3)", "static inline void hs_channel("),
-              "derivative": _line_of(h, "for (int x = 1; x < W - 1; x++)",
-                                     "static inline void hs_sobel_x("),
-              "window hull's spans": _line_of(h, "for (int x = 0; x + p < n; x++)",
-                                              "static inline void hs_window_hull("),
-              "prior's exponentials": _line_of(h, "for (int x = 0; x < W; x++)",
-                                               "static inline void hs_prior_starts("),
-              "sub-pixel fit": _line_of(h, "for (int x = 0; x < W; x++)",
-                                        "static inline void hs_subpixel_row("),
-              "winner's least": _line_of(h, "for (int i = 0; i < n; i++)",
-                                         "static inline int hs_argmin_u16("),
-              "its chunks' least": _line_of(h, "HS_LANES(j)", "static inline int hs_argmin_u16("),
-              "least below the winner": _line_of(h, "for (int i = 0; i < best - 1; i++)",
-                                                 "static inline int hs_min_apart_u16("),
-              "least above it": _line_of(h, "for (int i = best + 2; i < n; i++)",
-                                         "static inline int hs_min_apart_u16(")}
+    wanted = _inner_loops()
     missing = [k for k, line in wanted.items() if line not in found.get(h, set())]
     assert missing == [], (missing, found, err[-3000:])
