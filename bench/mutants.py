@@ -15,8 +15,8 @@ Each mutant: ``killed`` (its tests failed), ``survived`` (they passed), ``error`
 or the tests timed out or collected nothing). Before the first mutant every selected mutant's tests
 run once unmutated: they must pass, or the check stops.
 
-    python bench/mutants.py                       # every mutant: about 9 minutes on 2 cores
-    python bench/mutants.py --full-on-survive     # and the whole suite per survivor: ~18 min
+    python bench/mutants.py                       # every mutant: about 20 minutes on 2 cores
+    python bench/mutants.py --full-on-survive     # and the whole suite per survivor (longer)
     python bench/mutants.py --only lr-and-or-swapped,metrics-clip-before-pred
     python bench/mutants.py --list                # ids, targets and tests; checks the snippets
 

@@ -691,8 +691,8 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
            const int64_t[::1] off, const float[:, ::1] prior_y, const float[:, ::1] prior_sigma,
            bint use_prior, double lambda_s, double lambda_d, int uniqueness_ratio,
            int disp12_max_diff, int min_disparity, int16_t[:, ::1] disp, int max_w):
-    """Winner-take-all over each band, with OpenCV's uniqueness test, parabolic
-    sub-pixel refinement (1/16 px) and left-right check from the winners.
+    """Winner-take-all over each band, with OpenCV's uniqueness test (without the prior),
+    parabolic sub-pixel refinement (1/16 px) and left-right check from the winners.
 
     With ``use_prior`` the aggregated cost is weighted by
     w(d) = 1 - lambda_s * exp(-lambda_d * |d - y| / sigma), which is smallest at

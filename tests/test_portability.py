@@ -47,7 +47,7 @@ def built(cross, tmp_path_factory):
             runs[name] = subprocess.run(
                 [cross, "-O3", _ORIN, "-fopenmp", "-fno-math-errno", "-fno-trapping-math",
                  "-fPIC", "-c", str(src), "-I", sysconfig.get_paths()["include"],
-                 "-I", np.get_include(), "-I", str(_EXT), "-w", "-fopt-info-vec-optimized",
+                 "-I", np.get_include(), "-I", str(_EXT), "-w", "-fopt-info-vec-optimized-missed",
                  "-o", str(out / f"{name}.o")], capture_output=True, text=True)
         return runs[name], out / f"{name}.o"
     return build
@@ -62,9 +62,9 @@ def test_each_kernel_compiles_for_aarch64(built, name):
     assert head[:4] == b"\x7fELF" and int.from_bytes(head[18:20], "little") == 183  # EM_AARCH64
 
 
-def _vectorised_lines(report):
+def _vectorised_lines(report, what="optimized: loop vectorized"):
     found = {}
-    for m in re.finditer(r"(_sgbmp_\w+\.h):(\d+):\d+: optimized: loop vectorized", report):
+    for m in re.finditer(r"(_sgbmp_\w+\.h):(\d+):\d+: " + what, report):
         found.setdefault(m.group(1), set()).add(int(m.group(2)))
     return found
 
@@ -77,10 +77,16 @@ def test_the_matcher_module_vectorises_its_loops_for_neon(built):
     r, _ = built("_sgbmp")
     assert r.returncode == 0, r.stderr[-2000:]
     found = _vectorised_lines(r.stderr)
-    missing = [k for h, loops in (("_sgbmp_path.h", _path_loops()),
-                                  ("_sgbmp_loops.h", _inner_loops()))
-               for k, line in loops.items() if line not in found.get(h, set())]
+    # each loop is inlined into several callers (the path step 24 times); every copy must
+    # vectorise, so none may be reported missed
+    scalar = _vectorised_lines(r.stderr, "missed: couldn't vectorize loop")
+    checks = (("_sgbmp_path.h", _path_loops()), ("_sgbmp_loops.h", _inner_loops()))
+    missing = [k for h, loops in checks for k, line in loops.items()
+               if line not in found.get(h, set())]
     assert missing == [], (missing, found)
+    partly = [k for h, loops in checks for k, line in loops.items()
+              if line in scalar.get(h, set())]
+    assert partly == [], (partly, scalar)
 
 
 def _vectorised(cross, tmp_path, calls):
@@ -102,13 +108,19 @@ def _line_of(header, text, after):
     return next(i + 1 for i in range(start, len(lines)) if text in lines[i])
 
 
+def _distinct(loops):
+    # two names on one line would leave a loop unchecked (an anchor that moved once did)
+    assert len(set(loops.values())) == len(loops), loops
+    return loops
+
+
 def _path_loops():
     """{what: line} of the path template's loops that must vectorise."""
     path = "_sgbmp_path.h"
     # the recursion's lanes, reading the neighbour in place, and the copy of a far band and
     # the lanes that read it; the saturating sums into S (of one direction and of three)
     # and the stored sum of the two horizontal directions
-    return {"path step, masked": _line_of(path, "HS_LANES(j) {",
+    return _distinct({"path step, masked": _line_of(path, "HS_LANES(j) {",
                                           "const HS_T i0 = (HS_T)(shift + c), c0 = (HS_T)c;"),
             "copy of a far band": _line_of(path, "HS_CHUNKS(c, hi_i - lo_i)", "Bands far apart"),
             "path step, inside both bands": _line_of(path, "HS_LANES(j) {",
@@ -116,11 +128,11 @@ def _path_loops():
             "path step, far apart": _line_of(path, "HS_LANES(j) {",
                                              "for (int i = hi_i - lo_p + 1;"),
             "sum into S": _line_of(path, "for (int i = 0; i < n; i++)", "(b == NULL)"),
-            "sum of three into S": _line_of(path, "for (int i = 0; i < n; i++)", "} else {"),
+            "sum of three into S": _line_of(path, "} else {", "HS_FN(hs_add_sat3)") + 1,
             "horizontal sum, chunked": _line_of(path, "HS_CHUNKS(c, n) {",
                                                 "HS_FN(hs_store_sum2)"),
             "horizontal sum at a row's end": _line_of(path, "for (int i = 0; i < n; i++)",
-                                                      "HS_FN(hs_store_sum2)")}
+                                                      "HS_FN(hs_store_sum2)")})
 
 
 def _inner_loops():
@@ -130,7 +142,7 @@ def _inner_loops():
     # of the block costs, the band ranges, the pre-filter's planes and derivative, the
     # range dilation's spans, the exponentials of the prior's walks, the sub-pixel fit, and
     # the winner's search (its least, and its chunks' least) and the uniqueness test's least
-    return {"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
+    return _distinct({"pixel cost": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)", "if (k < cn) {"),
             "pixel cost, shifted": _line_of(h, "for (int j = 0; j < HS_BT_CHUNK; j++)",
                                             "} else {"),
             "window sums": _line_of(h, "HS_FOR_CHUNKS(i, n)", "static inline void hs_slide_u16("),
@@ -154,7 +166,7 @@ def _inner_loops():
             "least below the winner": _line_of(h, "for (int i = 0; i < best - 1; i++)",
                                                "static inline int hs_min_apart_u16("),
             "least above it": _line_of(h, "for (int i = best + 2; i < n; i++)",
-                                       "static inline int hs_min_apart_u16(")}
+                                       "static inline int hs_min_apart_u16(")})
 
 
 @pytest.mark.parametrize("bits", [16, 32])
