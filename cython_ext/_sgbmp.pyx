@@ -704,7 +704,6 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int y, x, n, i, best, lo_p, d, d0, d1, x0, x1, invalid
-    cdef bint walked
     cdef int DISP_SHIFT_ = DISP_SHIFT
     cdef double yp, sp, minS
     cdef double *up
@@ -752,8 +751,7 @@ def select(const cost_t[::1] S, const int32_t[:, ::1] lo, const int32_t[:, ::1] 
                 Sp = &S[off[y * W + x]]
                 yp = prior_y[y, x]
                 sp = prior_sigma[y, x]
-                walked = use_prior and yp == yp and sp == sp and sp > 0
-                if walked:
+                if use_prior and yp == yp and sp == sp and sp > 0:
                     # exp(-lambda_d |d - y| / sigma) is geometric in d on each side of y
                     best = hs_prior_walk(Sp, n, first[x], first[W + x], up[x], down[x], ratio[x],
                                          lambda_s, Sw)
