@@ -254,6 +254,12 @@ MUTANTS = [
       "edges", SGBMP_LOOPS,
       ("ratio[x] = hs_exp_neg(-lambda_d / sp);", "ratio[x] = 1.0 / hs_exp_neg(-lambda_d / sp);"),
       MATCHER_TESTS),
+    M("prior-weight-squared", "matcher: prior weight",
+      "the prior's discount is lambda_s * exp(...)^2, not lambda_s * exp(...): its pull halves "
+      "its reach, which only the numpy reference of the weighted winners pins", SGBMP_LOOPS,
+      [("(1.0 - lambda_s * e)); \\", "(1.0 - lambda_s * e * e)); \\"),
+       ("(1.0 - lambda_s * e2)); \\", "(1.0 - lambda_s * e2 * e2)); \\")],
+      MATCHER_TESTS),
     M("uniqueness-neighbours", "matcher: uniqueness",
       "the least cost 'more than one disparity from the winner' counts the winner's left "
       "neighbour (uniqueness test and the evidence's runner-up)",

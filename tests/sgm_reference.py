@@ -98,3 +98,21 @@ def aggregate(C, lo, hi, P1, P2, paths):
         for k in S:
             S[k] += L[k]
     return {k: np.minimum(v, 65535) for k, v in S.items()}
+
+
+def prior_winners(S, lo, hi, y, sigma, lambda_s, lambda_d):
+    """Winner-take-all over each band of the cost weighted by the prior,
+    S * (1 - lambda_s * exp(-lambda_d * |d - y| / sigma)), rounded to float32 as the matcher
+    keeps it, ties to the lowest disparity, with OpenCV's parabolic sub-pixel fit in 1/16 px
+    (none at a band's ends). S is a dict {(y, x): array}; returns fixed-point disparities."""
+    H, W = lo.shape
+    disp = np.zeros((H, W), np.int64)
+    for (r, c), s in S.items():
+        d = np.arange(lo[r, c], hi[r, c], dtype=np.float64)
+        w = 1 - lambda_s * np.exp(-lambda_d * np.abs(d - np.float64(y[r, c])) / np.float64(sigma[r, c]))
+        f = (s.astype(np.float64) * w).astype(np.float32).astype(np.float64)
+        b = int(np.argmin(f))
+        m, cc, p = (f[b - 1], f[b], f[b + 1]) if 0 < b < len(f) - 1 else (0.0, 0.0, 0.0)
+        den = max(m + p - 2 * cc, 1.0)
+        disp[r, c] = (b + lo[r, c]) * 16 + int(np.trunc(((m - p) * 16 + den) / (den * 2)))
+    return disp

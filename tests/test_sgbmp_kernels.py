@@ -366,6 +366,29 @@ def test_select_refuses_the_uniqueness_test_with_the_prior():
     assert _select(band, 40, y=50.0, sigma=2.0, prior=False, uniqueness_ratio=10) == 56.0
 
 
+@pytest.mark.parametrize("lambda_d", [0.1, 1.0])
+def test_select_with_the_prior_agrees_with_the_reference(lambda_d):
+    # Costs close enough that the prior decides about half the winners, guides inside and
+    # outside their bands, sigma from sharp to flat, bands of 1 to 48 entries (ties too: at
+    # lambda_d = 1 far guides weigh whole bands alike); the left-right check off. The walks'
+    # chained weights against numpy's exp, each rounded to float32: measured, no pixel differs.
+    rng = np.random.default_rng(int(lambda_d * 10))
+    H, W = 6, 400
+    lo = rng.integers(0, 300, (H, W)).astype(np.int32)
+    hi = (lo + rng.integers(1, 49, (H, W))).astype(np.int32)
+    off = _offsets(lo, hi)
+    S = rng.integers(900, 1100, off[-1]).astype(np.uint16)
+    y = (lo - 6 + rng.random((H, W)) * (hi - lo + 12)).astype(np.float32)
+    sigma = np.exp(rng.uniform(np.log(0.2), np.log(30), (H, W))).astype(np.float32)
+    disp, plain = (np.empty((H, W), np.int16) for _ in range(2))
+    for prior, out in ((True, disp), (False, plain)):
+        _sgbmp.select(S, lo, hi, off, y, sigma, prior, 0.1, lambda_d, 0, 1 << 14, 0, out,
+                      int((hi - lo).max()))
+    bands = {(r, c): S[off[r * W + c]:off[r * W + c + 1]] for r in range(H) for c in range(W)}
+    np.testing.assert_array_equal(disp, ref.prior_winners(bands, lo, hi, y, sigma, 0.1, lambda_d))
+    assert (disp != plain).mean() > 0.5  # measured 0.547 and 0.55: the prior decides there
+
+
 def test_prior_starts_are_the_exponentials_to_an_ulp():
     # select's own exp (vectorised, with its range reduction and series) against numpy's,
     # where the walks start: y on both sides of integers, in and outside the bands, sigma
