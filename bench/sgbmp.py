@@ -112,8 +112,9 @@ def run_one(case_path, method, num, out_path):
     t0 = time.perf_counter()
     compute()
     walls.append(time.perf_counter() - t0)
+    # the process's peak over both calls: the warm call reuses what the first kept
     print(json.dumps({"wall_s": walls[0], "warm_s": walls[1], "peak_rss_mb": peak,
-                      "compute_extra_mb": peak - base}))
+                      "peak_rss_warm_mb": peak_rss_mb(), "compute_extra_mb": peak - base}))
 
 
 def machine_rates(threads, path_bits=16):
@@ -365,7 +366,9 @@ def main(argv=None):
             rw = {m: stats["SGBMP"]["warm_s"] / stats[m]["warm_s"] for m in ("MODE_SGBM", "MODE_SGBM_3WAY")}
             print(f"SGBMP time / MODE_SGBM = {r['MODE_SGBM']:.3f} one-shot, {rw['MODE_SGBM']:.3f} warm "
                   f"(target {'0.04' if args.grey else '0.05'}); / MODE_SGBM_3WAY = {r['MODE_SGBM_3WAY']:.3f}; "
-                  f"peak {stats['SGBMP']['peak_rss_mb'] * 2**20 / 1e9:.2f} GB (target <= 1.2 GB)")
+                  f"peak {stats['SGBMP']['peak_rss_mb'] * 2**20 / 1e9:.2f} GB, "
+                  f"{stats['SGBMP']['peak_rss_warm_mb'] * 2**20 / 1e9:.2f} GB over both calls "
+                  f"(target <= 1.2 GB)")
             result["4k"] = {"methods": stats, "time_ratio": r, "warm_time_ratio": rw}
     print()
     write_json(args.json, result)

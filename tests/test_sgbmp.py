@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hrstereo.io import read_image, read_pfm
-from hrstereo.sgbmp import SGBMP, _dilate_range
+from hrstereo.sgbmp import SGBMP, _dilate_range, release_buffers
 from hrstereo.synthetic import make_scene
 
 PAPER = dict(block_size=7, P1=1000, P2=4000, disp12_max_diff=2, pre_filter_cap=31,
@@ -139,6 +139,7 @@ def test_memory_follows_the_band_not_num_disparities():
     sc = make_scene(200, 1100, seed=2, min_disparity=300, max_disparity=900)
     y, sigma = _guide(sc)
     m = SGBMP(num_disparities=1024, **PAPER)
+    release_buffers()  # a larger kept one would hide how much this call needs
     tracemalloc.start()
     d = m.compute(sc.left, sc.right, y=y, sigma=sigma)
     peak = tracemalloc.get_traced_memory()[1]
@@ -150,6 +151,61 @@ def test_memory_follows_the_band_not_num_disparities():
     ok = np.isfinite(sc.disparity) & np.isfinite(d)
     assert ok.mean() > 0.5
     assert (np.abs(d - sc.disparity)[ok] <= 2).mean() > 0.9
+
+
+def _traced_peak(call):
+    tracemalloc.start()
+    try:
+        out = call()
+        return out, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_cost_volumes_are_kept_between_calls_and_leave_no_trace(scene):
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    lo, hi = m.ranges(*scene.disparity.shape, y, sigma)
+    volumes = 2 * 2 * int((hi - lo).sum())  # C and S, uint16
+    release_buffers()
+    first, fresh = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
+    again, kept = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
+    # measured: fresh 6.97 MB, kept 3.29 MB: the volumes (3.69 MB) and C's slack, no more
+    assert fresh - kept >= volumes, (fresh, kept, volumes)
+    # a larger pair in between leaves its costs in the kept buffers, which the next call must
+    # not read: the same pair gives the same result, bit for bit
+    big = make_scene(300, 420, seed=9, min_disparity=10, max_disparity=90)
+    SGBMP(num_disparities=96, **PAPER).compute(big.left, big.right)
+    after, _ = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
+    for d, ev in (again, after):
+        np.testing.assert_array_equal(d, first[0])
+        for k, v in first[1].items():
+            np.testing.assert_array_equal(ev[k], v, err_msg=k)
+    release_buffers()
+    _, anew = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
+    assert anew - kept >= volumes, (anew, kept, volumes)  # released: made anew
+
+
+def test_calls_at_the_same_time_get_their_own_cost_volumes():
+    # two threads matching different pairs at once (the kernels release the GIL, so they
+    # overlap): a buffer shared between them would mix their costs
+    pairs = [make_scene(200, 300, seed=s, min_disparity=8, max_disparity=60) for s in (3, 4)]
+    m = SGBMP(num_disparities=64, **PAPER)
+    alone = [m.compute(p.left, p.right) for p in pairs]
+    got = [None, None]
+
+    def run(i):
+        for _ in range(3):
+            got[i] = m.compute(pairs[i].left, pairs[i].right)
+            np.testing.assert_array_equal(got[i], alone[i])
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i in range(2):
+        np.testing.assert_array_equal(got[i], alone[i])
 
 
 def test_prior_changes_the_result_and_prior_false_does_not_use_it(scene):

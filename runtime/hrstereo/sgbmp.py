@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from dataclasses import dataclass
 
@@ -62,6 +63,39 @@ def set_num_threads(n: int) -> None:
 
 def get_num_threads() -> int:
     return _sgbmp.get_num_threads()
+
+
+# The cost volumes C and S of the last call, kept for the next (as OpenCV's StereoSGBM keeps
+# its buffer): a fresh one has every page faulted in and zeroed by the kernel again, a tenth of
+# a 4K call on hardware and far more on a VM (docs/benchmarks.md). Module-wide, because the
+# pipeline makes a matcher per pair; one of each, so calls at the same time get their own.
+_spare: dict = {}
+_spare_lock = threading.Lock()
+
+
+def _take(name, n):
+    """A uint16 buffer of n entries, the kept one where it is large enough (its contents are
+    stale: every caller writes before it reads)."""
+    with _spare_lock:
+        buf = _spare.pop(name, None)
+    if buf is None or buf.size < n:
+        buf = None  # freed before the larger one is made
+        buf = np.empty(n, np.uint16)
+    return buf
+
+
+def _give(name, buf):
+    with _spare_lock:
+        kept = _spare.get(name)
+        if kept is None or kept.size < buf.size:
+            _spare[name] = buf
+
+
+def release_buffers() -> None:
+    """Free the cost volumes that the matcher keeps between calls (a service about to idle,
+    or a caller that needs the memory for something else); the next call makes them anew."""
+    with _spare_lock:
+        _spare.clear()
 
 
 @dataclass(frozen=True)
@@ -261,9 +295,9 @@ class SGBMP:
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
         # block_cost writes every band entry, and aggregate every entry of S; only the slack
         # the chunked loops read needs zeros
-        C = np.empty(total + _sgbmp.CHUNK, np.uint16)
+        Cbuf, Sbuf = _take("C", total + _sgbmp.CHUNK), _take("S", total)
+        C, S = Cbuf[:total + _sgbmp.CHUNK], Sbuf[:total]
         C[total:] = 0
-        S = np.empty(total, np.uint16)
         lap("offsets and buffers")
         max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, off, C, r, float(self.cost_scale),
                                      int(lo.min()), int(hi.max()), row_max)
@@ -276,6 +310,8 @@ class SGBMP:
         lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2],
             **{"path cost bits": bits})
         del C
+        _give("C", Cbuf)
+        del Cbuf
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
@@ -293,6 +329,8 @@ class SGBMP:
             _sgbmp.cost_evidence(S, lo, hi, off, ev["best"], ev["best_cost"], ev["second_cost"],
                                  ev["curvature"], ev["lr_diff"])
             lap("evidence")
+        del S
+        _give("S", Sbuf)
         return disp, ev
 
     def _postfilter(self, fixed, lap=None):
