@@ -162,28 +162,34 @@ def _traced_peak(call):
         tracemalloc.stop()
 
 
-def test_cost_volumes_are_kept_between_calls_and_leave_no_trace(scene):
+def test_a_cost_volume_is_kept_between_calls_and_leaves_no_trace(scene):
+    # the last call's S becomes the next call's C
     m = SGBMP(num_disparities=64, **PAPER)
     y, sigma = _guide(scene)
     lo, hi = m.ranges(*scene.disparity.shape, y, sigma)
-    volumes = 2 * 2 * int((hi - lo).sum())  # C and S, uint16
+    volume = 2 * int((hi - lo).sum())  # one of C and S, uint16
     release_buffers()
-    first, fresh = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
-    again, kept = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
-    # measured: fresh 6.97 MB, kept 3.29 MB: the volumes (3.69 MB) and C's slack, no more
-    assert fresh - kept >= volumes, (fresh, kept, volumes)
-    # a larger pair in between leaves its costs in the kept buffers, which the next call must
+    # the peak of compute is in the aggregation, where C and S coexist
+    _, fresh = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
+    _, kept = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
+    # measured: fresh - kept = 1.844 MB, C (1.843 MB) and its slack; never both volumes
+    # (3.69 MB), which would raise the peak where the features coexist with them
+    assert volume <= fresh - kept < 1.1 * volume, (fresh, kept, volume)
+    release_buffers()
+    first = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
+    again = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
+    # a larger pair in between leaves its costs in the kept buffer, which the next call must
     # not read: the same pair gives the same result, bit for bit
     big = make_scene(300, 420, seed=9, min_disparity=10, max_disparity=90)
     SGBMP(num_disparities=96, **PAPER).compute(big.left, big.right)
-    after, _ = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
+    after = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
     for d, ev in (again, after):
         np.testing.assert_array_equal(d, first[0])
         for k, v in first[1].items():
             np.testing.assert_array_equal(ev[k], v, err_msg=k)
     release_buffers()
-    _, anew = _traced_peak(lambda: m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma))
-    assert anew - kept >= volumes, (anew, kept, volumes)  # released: made anew
+    _, anew = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
+    assert anew - kept >= volume, (anew, kept, volume)  # released: made anew
 
 
 def test_calls_at_the_same_time_get_their_own_cost_volumes():

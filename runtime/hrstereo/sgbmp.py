@@ -65,35 +65,36 @@ def get_num_threads() -> int:
     return _sgbmp.get_num_threads()
 
 
-# The cost volumes C and S of the last call, kept for the next (as OpenCV's StereoSGBM keeps
-# its buffer): a fresh one has every page faulted in and zeroed by the kernel again, a tenth of
-# a 4K call on hardware and far more on a VM (docs/benchmarks.md). Module-wide, because the
-# pipeline makes a matcher per pair; one of each, so calls at the same time get their own.
-_spare: dict = {}
+# The last call's aggregated cost S, kept as the next call's block cost C (as OpenCV's
+# StereoSGBM keeps its buffer): a fresh volume has every page faulted in and zeroed by the
+# kernel again, a tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md).
+# C is the volume that is in use alone (block cost), so a kept S in its place never raises a
+# call's peak; keeping both would (the features coexist with them). Module-wide, because the
+# pipeline makes a matcher per pair; one buffer, so calls at the same time make their own.
+_spare = []
 _spare_lock = threading.Lock()
 
 
-def _take(name, n):
-    """A uint16 buffer of n entries, the kept one where it is large enough (its contents are
-    stale: every caller writes before it reads)."""
+def _take(n):
+    """A uint16 buffer of at least n entries: the kept one where it is large enough (its
+    contents are stale: every caller writes before it reads)."""
     with _spare_lock:
-        buf = _spare.pop(name, None)
+        buf = _spare.pop() if _spare else None
     if buf is None or buf.size < n:
         buf = None  # freed before the larger one is made
         buf = np.empty(n, np.uint16)
     return buf
 
 
-def _give(name, buf):
+def _give(buf):
     with _spare_lock:
-        kept = _spare.get(name)
-        if kept is None or kept.size < buf.size:
-            _spare[name] = buf
+        if not _spare or _spare[0].size < buf.size:
+            _spare[:] = [buf]
 
 
 def release_buffers() -> None:
-    """Free the cost volumes that the matcher keeps between calls (a service about to idle,
-    or a caller that needs the memory for something else); the next call makes them anew."""
+    """Free the cost volume that the matcher keeps between calls (a service about to idle, or
+    a caller that needs the memory for something else); the next call makes it anew."""
     with _spare_lock:
         _spare.clear()
 
@@ -295,9 +296,12 @@ class SGBMP:
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
         # block_cost writes every band entry, and aggregate every entry of S; only the slack
         # the chunked loops read needs zeros
-        Cbuf, Sbuf = _take("C", total + _sgbmp.CHUNK), _take("S", total)
-        C, S = Cbuf[:total + _sgbmp.CHUNK], Sbuf[:total]
+        C = _take(total + _sgbmp.CHUNK)[:total + _sgbmp.CHUNK]
         C[total:] = 0
+        # room for the next pair's C, a little larger: the pages past this pair's entries are
+        # never touched, so they cost address space, not memory
+        Sbuf = np.empty(total + total // 16 + _sgbmp.CHUNK, np.uint16)
+        S = Sbuf[:total]
         lap("offsets and buffers")
         max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, off, C, r, float(self.cost_scale),
                                      int(lo.min()), int(hi.max()), row_max)
@@ -310,8 +314,6 @@ class SGBMP:
         lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2],
             **{"path cost bits": bits})
         del C
-        _give("C", Cbuf)
-        del Cbuf
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
@@ -330,7 +332,7 @@ class SGBMP:
                                  ev["curvature"], ev["lr_diff"])
             lap("evidence")
         del S
-        _give("S", Sbuf)
+        _give(Sbuf)
         return disp, ev
 
     def _postfilter(self, fixed, lap=None):

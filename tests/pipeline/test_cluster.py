@@ -218,7 +218,7 @@ def test_workers_without_the_memory_a_pair_needs_is_one_clear_error(tmp_path, pa
         rc = main(_batch(pairs, tmp_path, "--scheduler", cluster.scheduler_address))
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
-    assert "a pair needs about 4.0 MiB and the largest worker offers MEMORY=0.0 MiB" in err[0]
+    assert "a pair needs about 4.6 MiB and the largest worker offers MEMORY=0.0 MiB" in err[0]
 
 
 def test_a_bad_scheduler_address_is_one_clear_error_within_seconds(tmp_path, pairs, capsys):

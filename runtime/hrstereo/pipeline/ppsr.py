@@ -34,8 +34,8 @@ class PPSRParams(StageParams):
 
     occlusion_sigma: float = 0.0
     min_sigma: float = 0.5
-    #: mean band entries per pixel at most (None: no budget). SGBMP needs ~4.1 bytes per entry
-    #: plus ~0.7 GB at 4112x3008, so 40 keeps the whole pipeline near 2.7 GB there
+    #: mean band entries per pixel at most (None: no budget). The pipeline needs ~4.1 bytes per
+    #: entry plus ~1.1 GB at 4112x3008, so 40 keeps it near 3.1 GB there
     #: (:func:`pipeline_peak_bytes`).
     max_mean_band: float | None = 40.0
 
@@ -46,10 +46,13 @@ class PPSRParams(StageParams):
             check_number("PPSRParams.max_mean_band", self.max_mean_band, 3, 4096)
 
 
-#: Measured peak memory of the pipeline: bytes per band entry, and per pixel besides the band
-#: (images, guide maps, outputs: ~0.7 GB at 4112x3008).
+#: Measured peak memory of the pipeline: bytes per band entry (the cost volumes C and S), and
+#: per pixel besides the band (images, guide maps, the confidence stage, outputs: ~1.1 GB at
+#: 4112x3008). The matcher keeps the last pair's volumes while the other stages run, so from
+#: the second pair on the peak is their sum: 2.75 GB on the demo's 32.4 entries a pixel (2.41 GB
+#: while they were freed after each pair, when ~0.7 GB covered the rest).
 BYTES_PER_BAND_ENTRY = 4.1
-BYTES_PER_PIXEL = 0.7e9 / (4112 * 3008)
+BYTES_PER_PIXEL = 1.1e9 / (4112 * 3008)
 
 
 def pipeline_peak_bytes(width, height, mean_band):
