@@ -162,23 +162,20 @@ def _traced_peak(call):
         tracemalloc.stop()
 
 
-def test_a_cost_volume_is_kept_between_calls_and_leaves_no_trace(scene):
-    # the last call's S becomes the next call's C
+def test_cost_volumes_are_kept_between_calls_and_leave_no_trace(scene):
     m = SGBMP(num_disparities=64, **PAPER)
     y, sigma = _guide(scene)
     lo, hi = m.ranges(*scene.disparity.shape, y, sigma)
-    volume = 2 * int((hi - lo).sum())  # one of C and S, uint16
+    volumes = 2 * 2 * int((hi - lo).sum())  # C and S, uint16
     release_buffers()
-    # the peak of compute is in the aggregation, where C and S coexist
     _, fresh = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
     _, kept = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
-    # measured: fresh - kept = 1.844 MB, C (1.843 MB) and its slack; never both volumes
-    # (3.69 MB), which would raise the peak where the features coexist with them
-    assert volume <= fresh - kept < 1.1 * volume, (fresh, kept, volume)
+    # measured: fresh - kept = 3.687 MB, the volumes (3.686 MB) and C's slack
+    assert volumes <= fresh - kept < 1.01 * volumes, (fresh, kept, volumes)
     release_buffers()
     first = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
     again = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
-    # a larger pair in between leaves its costs in the kept buffer, which the next call must
+    # a larger pair in between leaves its costs in the kept buffers, which the next call must
     # not read: the same pair gives the same result, bit for bit
     big = make_scene(300, 420, seed=9, min_disparity=10, max_disparity=90)
     SGBMP(num_disparities=96, **PAPER).compute(big.left, big.right)
@@ -189,7 +186,37 @@ def test_a_cost_volume_is_kept_between_calls_and_leaves_no_trace(scene):
             np.testing.assert_array_equal(ev[k], v, err_msg=k)
     release_buffers()
     _, anew = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
-    assert anew - kept >= volume, (anew, kept, volume)  # released: made anew
+    assert anew - kept >= volumes, (anew, kept, volumes)  # released: made anew
+
+
+def test_the_features_live_in_the_aggregated_costs_buffer(monkeypatch, scene):
+    # so that kept volumes never raise a call's peak: the features would otherwise sit beside
+    # two resident volumes (at 4K in RGB the peak over two calls rose from 1.16 to 1.31 GB)
+    import hrstereo.sgbmp as hs
+    into = []
+    real = hs._features
+    monkeypatch.setattr(hs, "_features", lambda img, cap, out=None: into.append(out) or real(img, cap, out))
+    y, sigma = _guide(scene)
+    release_buffers()
+    SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right, y=y, sigma=sigma)
+    S = hs._spare["S"]
+    assert len(into) == 2 and all(o is not None and np.shares_memory(o, S) for o in into)
+    assert not np.shares_memory(into[0], into[1])
+
+
+def test_bands_too_narrow_to_hold_the_features_match_alike(scene):
+    # a sharp guide (about one entry a pixel, under the 2 x 3 bytes an RGB pixel's features
+    # take) has them allocated apart; with a larger kept buffer they go into S: the same result
+    m = SGBMP(num_disparities=64, **PAPER)
+    y = scene.disparity_visible.astype(np.float32)
+    sigma = np.full(y.shape, 0.05, np.float32)
+    lo, hi = m.ranges(*y.shape, y, sigma)
+    assert (hi - lo).mean() < 6
+    release_buffers()
+    apart = m.compute(scene.left, scene.right, y=y, sigma=sigma)
+    m.compute(scene.left, scene.right)  # full range: leaves a large S
+    np.testing.assert_array_equal(m.compute(scene.left, scene.right, y=y, sigma=sigma), apart)
+    assert np.isfinite(apart).mean() > 0.5
 
 
 def test_calls_at_the_same_time_get_their_own_cost_volumes():
@@ -546,7 +573,7 @@ def test_profile_computes_what_compute_does_and_times_every_phase():
     d, t = m.profile(sc.left, sc.right, y, sigma)
     assert np.array_equal(d, m.compute(sc.left, sc.right, y, sigma), equal_nan=True)
     top = [k for k in t if ": " not in k]
-    assert top == ["checks", "band ranges", "prefilter", "offsets and buffers",
+    assert top == ["checks", "band ranges", "offsets and buffers", "prefilter",
                    "block cost", "aggregation", "selection", "median", "speckle", "to float"]
     assert all(v >= 0 for v in t.values())
     parts = [t[f"aggregation: {k}"] for k in ("horizontal", "from_above", "from_below")]

@@ -65,36 +65,36 @@ def get_num_threads() -> int:
     return _sgbmp.get_num_threads()
 
 
-# The last call's aggregated cost S, kept as the next call's block cost C (as OpenCV's
-# StereoSGBM keeps its buffer): a fresh volume has every page faulted in and zeroed by the
-# kernel again, a tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md).
-# C is the volume that is in use alone (block cost), so a kept S in its place never raises a
-# call's peak; keeping both would (the features coexist with them). Module-wide, because the
-# pipeline makes a matcher per pair; one buffer, so calls at the same time make their own.
-_spare = []
+# The cost volumes C and S of the last call, kept for the next (as OpenCV's StereoSGBM keeps
+# its buffer): a fresh volume has every page faulted in and zeroed by the kernel again, a
+# tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md). The pre-filter's
+# features live in S until the aggregation overwrites it, so that kept volumes never raise a
+# call's peak. Module-wide, because the pipeline makes a matcher per pair; one of each, so
+# calls at the same time in other threads make their own.
+_spare: dict = {}
 _spare_lock = threading.Lock()
 
 
-def _take(n):
+def _take(name, n):
     """A uint16 buffer of at least n entries: the kept one where it is large enough (its
     contents are stale: every caller writes before it reads)."""
     with _spare_lock:
-        buf = _spare.pop() if _spare else None
+        buf = _spare.pop(name, None)
     if buf is None or buf.size < n:
         buf = None  # freed before the larger one is made
         buf = np.empty(n, np.uint16)
     return buf
 
 
-def _give(buf):
+def _give(name, buf):
     with _spare_lock:
-        if not _spare or _spare[0].size < buf.size:
-            _spare[:] = [buf]
+        if name not in _spare or _spare[name].size < buf.size:
+            _spare[name] = buf
 
 
 def release_buffers() -> None:
-    """Free the cost volume that the matcher keeps between calls (a service about to idle, or
-    a caller that needs the memory for something else); the next call makes it anew."""
+    """Free the cost volumes that the matcher keeps between calls (a service about to idle,
+    or a caller that needs the memory for something else); the next call makes them anew."""
     with _spare_lock:
         _spare.clear()
 
@@ -287,22 +287,26 @@ class SGBMP:
         h, w = lo.shape
         cn = 1 if left8.ndim == 2 else 3
         r = self.block_size // 2
-        featL = _features(left8, self.pre_filter_cap)
-        featR = _features(right8, self.pre_filter_cap)
-        lap("prefilter")
         off = np.empty(h * w + 1, np.int64)
         row_max, max_w = _sgbmp.band_offsets(lo, hi, off)
         total = int(off[-1])
         _log.debug("SGBMP: %d band entries (%.1f per pixel)", total, total / (h * w))
         # block_cost writes every band entry, and aggregate every entry of S; only the slack
         # the chunked loops read needs zeros
-        C = _take(total + _sgbmp.CHUNK)[:total + _sgbmp.CHUNK]
+        Cbuf, Sbuf = _take("C", total + _sgbmp.CHUNK), _take("S", total)
+        C, S = Cbuf[:total + _sgbmp.CHUNK], Sbuf[:total]
         C[total:] = 0
-        # room for the next pair's C, a little larger: the pages past this pair's entries are
-        # never touched, so they cost address space, not memory
-        Sbuf = np.empty(total + total // 16 + _sgbmp.CHUNK, np.uint16)
-        S = Sbuf[:total]
         lap("offsets and buffers")
+        # the features in S's memory, which the aggregation overwrites after the block cost
+        # (unless the bands hold under 2 cn entries a pixel on average)
+        nf = h * 2 * cn * w
+        room = Sbuf.view(np.uint8)
+        into = [room[k * nf:(k + 1) * nf].reshape(h, 2 * cn, w) if room.size >= 2 * nf else None
+                for k in (0, 1)]
+        featL = _features(left8, self.pre_filter_cap, into[0])
+        featR = _features(right8, self.pre_filter_cap, into[1])
+        del into, room
+        lap("prefilter")
         max_cost = _sgbmp.block_cost(featL, featR, cn, lo, hi, off, C, r, float(self.cost_scale),
                                      int(lo.min()), int(hi.max()), row_max)
         lap("block cost")
@@ -314,6 +318,8 @@ class SGBMP:
         lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2],
             **{"path cost bits": bits})
         del C
+        _give("C", Cbuf)
+        del Cbuf
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
@@ -332,7 +338,7 @@ class SGBMP:
                                  ev["curvature"], ev["lr_diff"])
             lap("evidence")
         del S
-        _give(Sbuf)
+        _give("S", Sbuf)
         return disp, ev
 
     def _postfilter(self, fixed, lap=None):
@@ -429,7 +435,7 @@ def _check_guide(y, sigma, shape):
     return out
 
 
-def _features(img, cap):
+def _features(img, cap, out=None):
     """OpenCV's SGBM pre-filter: clipped x-derivative then raw intensity, per channel.
 
     Returns (H, 2*cn, W) uint8: channels [0, cn) hold the 3x3 Sobel x-derivative
@@ -441,7 +447,7 @@ def _features(img, cap):
     ftzero = max(cap, 15) | 1
     h, w = img.shape[:2]
     cn = 1 if img.ndim == 2 else img.shape[2]
-    feat = np.empty((h, 2 * cn, w), np.uint8)
+    feat = np.empty((h, 2 * cn, w), np.uint8) if out is None else out
     _sgbmp.prefilter(np.ascontiguousarray(img).reshape(h, w * cn), cn, ftzero, feat)
     return feat
 
