@@ -41,6 +41,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--what", choices=["sgbmp", "pipeline"], default="sgbmp")
     ap.add_argument("--grey", action="store_true", help="sgbmp: the grey versions of the pair")
+    ap.add_argument("--phases", action="store_true",
+                    help="sgbmp: each call through SGBMP.profile, its phases' seconds recorded")
     ap.add_argument("--calls", type=int, default=5)
     ap.add_argument("--pause", type=float, default=2.0)
     ap.add_argument("--json", default="bench/results/repeat_calls.json")
@@ -52,30 +54,41 @@ def main(argv=None):
         from sgbmp import PAPER, make_case
         from hrstereo.sgbmp import SGBMP
         data = np.load(make_case("4k", cache))
-        left, right = data["left"], data["right"]
+        left, right, y, sigma = data["left"], data["right"], data["y"], data["sigma"]
         if args.grey:
             left, right = (cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (left, right))
         m = SGBMP(num_disparities=1024, **PAPER)
-        times, d = _calls(lambda: m.compute(left, right, y=data["y"], sigma=data["sigma"]),
-                          args.calls, args.pause)
+        phases = []
+
+        def run():
+            if not args.phases:
+                return m.compute(left, right, y=y, sigma=sigma)
+            d, t = m.profile(left, right, y, sigma)
+            phases.append(t)
+            return d
+
+        times, d = _calls(run, args.calls, args.pause)
     else:
         from pipeline import make_case
         from hrstereo.pipeline import Pipeline
         data = np.load(make_case((4112, 3008), 11, cache))
+        left, right = data["left"], data["right"]
         pipe = Pipeline(num_disparities=1024)
-        times, r = _calls(lambda: pipe.process(data["left"], data["right"]), args.calls,
-                          args.pause)
+        times, r = _calls(lambda: pipe.process(left, right), args.calls, args.pause)
         d = r.disparity_dense
+        phases = None
     later = statistics.median(times[1:]) if len(times) > 1 else None
     result = {"what": args.what, "grey": args.grey, "pause_s": args.pause, "calls_s": times,
               "median_after_first_s": later, "peak_rss_mb": peak_rss_mb(),
               "output_sha1": hashlib.sha1(np.ascontiguousarray(d).tobytes()).hexdigest(),
-              "commit": commit(),
+              "phases_s": phases or None, "commit": commit(),
               "build": build(), "machine": machine()}
     print(f"{args.what}{' grey' if args.grey else ''}, pause {args.pause} s: calls "
           + " ".join(f"{t:.2f}" for t in times)
           + (f" s; median after the first {later:.2f} s" if later is not None else " s")
           + f"; peak {result['peak_rss_mb']:.0f} MiB; output {result['output_sha1'][:12]}")
+    for name in ("block cost", "aggregation: horizontal") if phases else ():
+        print(f"  {name}: " + " ".join(f"{t[name]:.3f}" for t in phases) + " s")
     write_json(args.json, result)
 
 

@@ -106,3 +106,29 @@ def test_whatever_one_pair_raises_the_loop_goes_on(tmp_path, monkeypatch, caplog
     assert proc.alive() and seen == ["a", "b"]
     assert proc.stop(5)
     assert counters["errors"] == 2 and "pair a: RuntimeError: bug on a" in caplog.text
+
+
+def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
+    # a drone computer's memory is shared: the cost volumes a pair leaves (1-2 GB at 4K) go
+    # back once no pair has come for idle_release_s, and not before
+    import hrstereo.sgbmp as hs
+    store = _bad_and_good(tmp_path)
+    backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
+    counters, work = Counters(), WorkQueue(4, "oldest-first")
+    proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
+                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0,
+                     idle_release_s=1.5)
+    hs.release_buffers()
+    proc.start()
+    proc.wait_ready()
+    work.put("good")
+    end = time.monotonic() + 30
+    while counters["processed"] < 1 and time.monotonic() < end:
+        time.sleep(0.01)
+    done = time.monotonic()
+    assert counters["processed"] == 1 and hs._spare  # kept for the next pair
+    while hs._spare and time.monotonic() < done + 10:
+        time.sleep(0.01)
+    idle = time.monotonic() - done
+    assert proc.stop(10)
+    assert not hs._spare and 1.4 <= idle < 2.5, idle

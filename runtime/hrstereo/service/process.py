@@ -15,6 +15,7 @@ import time
 from ..pipeline.files import PairBusy, PairSpec, clear_after_crash, process_pair
 from ..pipeline.outputs import OutputSpec
 from ..pipeline.outputs import SIDECAR
+from ..sgbmp import release_buffers
 from .backlog import backlog_pair
 
 __all__ = ["Processor", "clean_outputs"]
@@ -67,15 +68,19 @@ class Processor:
         Which files, in which float format (default: every one, PFM).
     nice : int
         How much lower than capture the processing thread runs (0: same priority).
+    idle_release_s : float
+        After this long without a pair, the matcher's kept cost volumes (1-2 GB at 4K) are
+        freed for the rest of the drone computer; the next pair makes them anew.
     """
 
     def __init__(self, pipeline, work, store, backlog, disk, counters, out_root, *, ply=False,
-                 nice=10, outputs=None):
+                 nice=10, outputs=None, idle_release_s=30.0):
         self.pipeline, self.work, self.store, self.backlog = pipeline, work, store, backlog
         self._ready = threading.Event()
         self._error = None
         self.disk, self.counters, self.out_root, self.ply = disk, counters, out_root, ply
         self.nice = nice
+        self.idle_release_s = idle_release_s
         self.outputs = outputs if outputs is not None else OutputSpec()
         self.current = None
         self._out_bytes = None
@@ -121,20 +126,29 @@ class Processor:
         finally:
             self._ready.set()
         try:
+            last, kept = time.monotonic(), False
             while not self._stop.is_set():
                 name = self.work.get(0.2)
                 self.counters.set("queued", len(self.work))
                 if name is None:
+                    if kept and time.monotonic() - last >= self.idle_release_s:
+                        release_buffers()
+                        kept = False
+                        _log.debug("idle for %.0f s: the matcher's buffers freed",
+                                   self.idle_release_s)
                     continue
                 self.current = name
                 try:
                     self._one(name)
                 except Exception as e:  # whatever one pair raises, the next one is processed
                     self.counters.add("errors")
+                    if isinstance(e, MemoryError):  # the next pair starts from what is free
+                        release_buffers()
                     _log.error("pair %s: %s: %s", name, type(e).__name__, e,
                                exc_info=_log.isEnabledFor(logging.DEBUG))
                 finally:
                     self.current = None
+                    last, kept = time.monotonic(), True
         except BaseException as e:  # the service sees the thread gone and stops (alive())
             _log.critical("processing thread ended by %s: %s", type(e).__name__, e, exc_info=True)
 
