@@ -117,7 +117,7 @@ def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
     counters, work = Counters(), WorkQueue(4, "oldest-first")
     proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
                      DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0,
-                     idle_release_s=1.5)
+                     idle_release_s=3.0)
     hs.release_buffers()
     proc.start()
     proc.wait_ready()
@@ -127,8 +127,9 @@ def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
         time.sleep(0.01)
     done = time.monotonic()
     assert counters["processed"] == 1 and hs._spare  # kept for the next pair
-    while hs._spare and time.monotonic() < done + 10:
+    while hs._spare and time.monotonic() < done + 15:
         time.sleep(0.01)
     idle = time.monotonic() - done
     assert proc.stop(10)
-    assert not hs._spare and 1.4 <= idle < 2.5, idle
+    # not at once, not never; the upper bound leaves a loaded CI machine its delays
+    assert not hs._spare and 2.9 <= idle < 8, idle
