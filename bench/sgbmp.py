@@ -342,7 +342,7 @@ def main(argv=None):
         return run_profile(args.threads, cache, own if args.json == default else args.json, name)
     if args.grey and args.json == "bench/results/sgbmp.json":
         args.json = "bench/results/sgbmp_grey.json"  # the RGB results stay
-    result = {"input": "grey" if args.grey else "RGB", "commit": commit(),
+    result = {"input": "grey" if args.grey else "RGB", "commit": commit(), "hrstereo": build(),
               "machine": machine(opencv=cv2.__version__)}
     with tempfile.TemporaryDirectory() as tmp:
         if args.only in (None, "hh"):
