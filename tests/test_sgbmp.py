@@ -219,6 +219,27 @@ def test_bands_too_narrow_to_hold_the_features_match_alike(scene):
     assert np.isfinite(apart).mean() > 0.5
 
 
+def test_a_one_off_wide_pairs_volumes_go_after_the_next_calls(scene):
+    # a guide unsure once (here: no guide, the full range) leaves large volumes; they serve
+    # the next calls while the wide one is among the last 8, then make way for the pairs' own
+    import hrstereo.sgbmp as hs
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    lo, hi = m.ranges(*scene.disparity.shape, y, sigma)
+    need = int((hi - lo).sum())
+    release_buffers()
+    m.compute(scene.left, scene.right)
+    wide = hs._spare["S"].size
+    assert wide > 4 * need
+    sizes = []
+    for _ in range(9):
+        m.compute(scene.left, scene.right, y=y, sigma=sigma)
+        sizes.append(hs._spare["S"].size if "S" in hs._spare else None)
+    # reused while the wide call is among the last 8 (as the pipeline's coarse call is between
+    # its full-size ones), let go once it is not, then the pair's own is made and kept
+    assert sizes == [wide] * 7 + [None, need], sizes
+
+
 def test_calls_at_the_same_time_get_their_own_cost_volumes():
     # two threads matching different pairs at once (the kernels release the GIL, so they
     # overlap): a buffer shared between them would mix their costs

@@ -23,6 +23,7 @@ guide grows less certain. This is the reading that matches the paper's text
 """
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import threading
@@ -71,8 +72,13 @@ def get_num_threads() -> int:
 # features live in S until the aggregation overwrites it, so that kept volumes never raise a
 # call's peak. Module-wide, because the pipeline makes a matcher per pair; one of each, so
 # calls at the same time in other threads make their own.
+# A kept buffer more than twice the largest of the last calls' needs goes (a one-off wide
+# pair's would stay for good); the pipeline's small coarse-guide call between its full-size
+# ones does not count against them.
 _spare: dict = {}
+_needs: dict = {}  # name -> the last _RECENT calls' entries
 _spare_lock = threading.Lock()
+_RECENT = 8
 
 
 def _take(name, n):
@@ -80,6 +86,7 @@ def _take(name, n):
     contents are stale: every caller writes before it reads)."""
     with _spare_lock:
         buf = _spare.pop(name, None)
+        _needs.setdefault(name, collections.deque(maxlen=_RECENT)).append(n)
     if buf is None or buf.size < n:
         buf = None  # freed before the larger one is made
         buf = np.empty(n, np.uint16)
@@ -88,6 +95,8 @@ def _take(name, n):
 
 def _give(name, buf):
     with _spare_lock:
+        if buf.size > 2 * max(_needs.get(name, (buf.size,))):
+            return
         if name not in _spare or _spare[name].size < buf.size:
             _spare[name] = buf
 
@@ -97,6 +106,7 @@ def release_buffers() -> None:
     or a caller that needs the memory for something else); the next call makes them anew."""
     with _spare_lock:
         _spare.clear()
+        _needs.clear()
 
 
 @dataclass(frozen=True)
