@@ -106,7 +106,6 @@ def release_buffers() -> None:
     or a caller that needs the memory for something else); the next call makes them anew."""
     with _spare_lock:
         _spare.clear()
-        _needs.clear()
 
 
 @dataclass(frozen=True)

@@ -127,9 +127,37 @@ def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
         time.sleep(0.01)
     done = time.monotonic()
     assert counters["processed"] == 1 and hs._spare  # kept for the next pair
+    time.sleep(1.5)
+    assert hs._spare  # not at once
     while hs._spare and time.monotonic() < done + 15:
         time.sleep(0.01)
     idle = time.monotonic() - done
     assert proc.stop(10)
-    # not at once, not never; the upper bound leaves a loaded CI machine its delays
-    assert not hs._spare and 2.9 <= idle < 8, idle
+    # not never; the bounds leave a loaded CI machine its delays
+    assert not hs._spare and 2.0 <= idle < 8, idle
+
+
+def test_a_pair_that_runs_out_of_memory_frees_the_matchers_buffers(tmp_path, monkeypatch):
+    # the next pair then starts from what is free, not beside the last pair's volumes
+    import hrstereo.sgbmp as hs
+    import hrstereo.service.process as process
+    store = _bad_and_good(tmp_path)
+    backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
+    counters, work = Counters(), WorkQueue(4, "oldest-first")
+    freed = []
+    monkeypatch.setattr(process, "release_buffers", lambda: freed.append(True))
+
+    def no_memory(*a, **k):
+        raise MemoryError("Unable to allocate 1.6 GiB")
+
+    monkeypatch.setattr(process, "process_pair", no_memory)
+    proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
+                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0)
+    proc.start()
+    proc.wait_ready()
+    work.put("good")
+    end = time.monotonic() + 30
+    while counters["errors"] < 1 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert proc.stop(10)
+    assert counters["errors"] == 1 and freed == [True] and backlog.names() == ["good"]

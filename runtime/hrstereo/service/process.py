@@ -142,8 +142,6 @@ class Processor:
                     self._one(name)
                 except Exception as e:  # whatever one pair raises, the next one is processed
                     self.counters.add("errors")
-                    if isinstance(e, MemoryError):  # the next pair starts from what is free
-                        release_buffers()
                     _log.error("pair %s: %s: %s", name, type(e).__name__, e,
                                exc_info=_log.isEnabledFor(logging.DEBUG))
                 finally:
@@ -186,6 +184,8 @@ class Processor:
             self.to_backlog(name, "processing failed")
             if isinstance(e, OSError):
                 self.disk.state(force=True)
+            if isinstance(e, MemoryError):  # the next pair starts from what is free
+                release_buffers()
             return
         self.counters.add("processed")
         _log.info("pair %s: depth in %.2f s, %.1f%% valid", name, time.perf_counter() - t0,
