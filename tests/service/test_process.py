@@ -108,23 +108,28 @@ def test_whatever_one_pair_raises_the_loop_goes_on(tmp_path, monkeypatch, caplog
     assert counters["errors"] == 2 and "pair a: RuntimeError: bug on a" in caplog.text
 
 
-def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
-    # a drone computer's memory is shared: the cost volumes a pair leaves (1-2 GB at 4K) go
-    # back once no pair has come for idle_release_s, and not before
-    import hrstereo.sgbmp as hs
+def _one_pair(tmp_path, until, **kw):
+    """A started Processor given the "good" pair, once ``until(counters)`` holds (or 30 s)."""
     store = _bad_and_good(tmp_path)
     backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
     counters, work = Counters(), WorkQueue(4, "oldest-first")
     proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
-                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0,
-                     idle_release_s=3.0)
-    hs.release_buffers()
+                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0, **kw)
     proc.start()
     proc.wait_ready()
     work.put("good")
     end = time.monotonic() + 30
-    while counters["processed"] < 1 and time.monotonic() < end:
+    while not until(counters) and time.monotonic() < end:
         time.sleep(0.01)
+    return proc, counters, backlog
+
+
+def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
+    # a drone computer's memory is shared: the cost volumes a pair leaves (1-2 GB at 4K) go
+    # back once no pair has come for idle_release_s, and not before
+    import hrstereo.sgbmp as hs
+    hs.release_buffers()
+    proc, counters, _ = _one_pair(tmp_path, lambda c: c["processed"] >= 1, idle_release_s=3.0)
     done = time.monotonic()
     assert counters["processed"] == 1 and hs._spare  # kept for the next pair
     time.sleep(1.5)
@@ -139,11 +144,7 @@ def test_the_matchers_buffers_are_freed_once_the_queue_stays_empty(tmp_path):
 
 def test_a_pair_that_runs_out_of_memory_frees_the_matchers_buffers(tmp_path, monkeypatch):
     # the next pair then starts from what is free, not beside the last pair's volumes
-    import hrstereo.sgbmp as hs
     import hrstereo.service.process as process
-    store = _bad_and_good(tmp_path)
-    backlog = Backlog(tmp_path / "backlog", tmp_path / "raw", tmp_path / "depth")
-    counters, work = Counters(), WorkQueue(4, "oldest-first")
     freed = []
     monkeypatch.setattr(process, "release_buffers", lambda: freed.append(True))
 
@@ -151,13 +152,6 @@ def test_a_pair_that_runs_out_of_memory_frees_the_matchers_buffers(tmp_path, mon
         raise MemoryError("Unable to allocate 1.6 GiB")
 
     monkeypatch.setattr(process, "process_pair", no_memory)
-    proc = Processor(lambda: Pipeline(guide="coarse", num_disparities=64), work, store, backlog,
-                     DiskGuard(tmp_path, 1024, 512), counters, tmp_path / "depth", nice=0)
-    proc.start()
-    proc.wait_ready()
-    work.put("good")
-    end = time.monotonic() + 30
-    while counters["errors"] < 1 and time.monotonic() < end:
-        time.sleep(0.01)
+    proc, counters, backlog = _one_pair(tmp_path, lambda c: c["errors"] >= 1)
     assert proc.stop(10)
     assert counters["errors"] == 1 and freed == [True] and backlog.names() == ["good"]
