@@ -240,6 +240,22 @@ def test_a_one_off_wide_pairs_volumes_go_after_the_next_calls(scene):
     assert sizes == [wide] * 7 + [None, need], sizes
 
 
+def test_the_pipelines_small_call_between_full_ones_keeps_their_volumes(scene):
+    # each pair: the coarse guide's matcher on a small pair, then the full-size one; the
+    # full-size volumes must stay kept throughout, never dropped for the small call's need
+    import hrstereo.sgbmp as hs
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    small = make_scene(60, 90, seed=3, min_disparity=2, max_disparity=14)
+    release_buffers()
+    kept = []
+    for _ in range(12):
+        SGBMP(num_disparities=16, **PAPER).compute(small.left, small.right)
+        m.compute(scene.left, scene.right, y=y, sigma=sigma)
+        kept.append(id(hs._spare["S"]))
+    assert len(set(kept)) == 1  # one buffer, made once
+
+
 def test_calls_at_the_same_time_get_their_own_cost_volumes():
     # two threads matching different pairs at once (the kernels release the GIL, so they
     # overlap): a buffer shared between them would mix their costs
