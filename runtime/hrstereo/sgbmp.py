@@ -69,12 +69,12 @@ def get_num_threads() -> int:
 # The cost volumes C and S of the last call, kept for the next (as OpenCV's StereoSGBM keeps
 # its buffer): a fresh volume has every page faulted in and zeroed by the kernel again, a
 # tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md). The pre-filter's
-# features live in S until the aggregation overwrites it, so that kept volumes never raise a
-# call's peak. Module-wide, because the pipeline makes a matcher per pair; one of each, so
-# calls at the same time in other threads make their own.
-# A kept buffer more than twice the largest of the last calls' needs goes (a one-off wide
-# pair's would stay for good); the pipeline's small coarse-guide call between its full-size
-# ones does not count against them.
+# features live in S until the aggregation overwrites it: beside two resident volumes they
+# raised a 4K call's peak from 1.16 to 1.31 GB (now 1.18). Module-wide, because the pipeline
+# makes a matcher per pair; one of each, so calls at the same time in other threads make
+# their own. A kept buffer more than twice the largest need of the last _RECENT calls goes,
+# so a one-off wide pair's does not stay for good, while the pipeline's small coarse-guide
+# call between its full-size ones does not drop theirs.
 _spare: dict = {}
 _needs: dict = {}  # name -> the last _RECENT calls' entries
 _spare_lock = threading.Lock()
