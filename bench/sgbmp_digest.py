@@ -4,6 +4,10 @@ For the full-range 1028x752 case and the guided 4K case of ``bench/sgbmp.py``, i
 grey, it hashes the disparity and the aggregated cost's evidence (``SGBMP.compute_evidence``:
 the winner, its cost, the runner-up, the curvature and the left-right disagreement), which
 change with any entry of the block cost or of the aggregated cost that reaches a winner.
+The ``pipeline`` case is the whole pipeline on the demo's 4112x3008 pair of
+``bench/pipeline.py`` (the default guide): its guide, occlusion proposal, dense and thresholded
+disparity, confidence, and the band budget and disparity floor it chose (its ``disparity``
+digest covers the three outputs, its ``evidence`` the rest).
 
     python bench/sgbmp_digest.py --save bench/results/sgbmp_digest.json    # record
     python bench/sgbmp_digest.py --compare bench/results/sgbmp_digest.json # exit 1 if any differs
@@ -27,11 +31,30 @@ import numpy as np
 from _record import build, commit, machine, write_json
 from sgbmp import PAPER, make_case
 
-CASES = ("hh", "hh-grey", "4k", "4k-grey")
+CASES = ("hh", "hh-grey", "4k", "4k-grey", "pipeline")
+
+
+def _sha(arrays):
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def pipeline_digest(cache):
+    from pipeline import make_case as make_demo
+    from hrstereo.pipeline import Pipeline
+    data = np.load(make_demo((4112, 3008), 11, cache))
+    r = Pipeline(num_disparities=1024).process(data["left"], data["right"])
+    meta = {k: r.meta[k] for k in ("mean_band", "max_band", "disparity_floor")}
+    return {"disparity": _sha([r.disparity_dense, r.disparity, r.confidence]),
+            "evidence": _sha([r.y, r.sigma, r.occlusion, json.dumps(meta).encode()])}
 
 
 def digest(case, cache):
     from hrstereo.sgbmp import SGBMP
+    if case == "pipeline":
+        return pipeline_digest(cache)
     name = case.split("-")[0]
     data = np.load(make_case(name, cache))
     left, right = data["left"], data["right"]
@@ -42,10 +65,9 @@ def digest(case, cache):
     else:
         m, kw = SGBMP(num_disparities=1024, **PAPER), dict(y=data["y"], sigma=data["sigma"])
     disp, ev = m.compute_evidence(left, right, **kw)
-    h = hashlib.sha256()
-    for k in ("best", "best_cost", "second_cost", "curvature", "lr_diff"):
-        h.update(np.ascontiguousarray(ev[k]).tobytes())
-    return {"disparity": hashlib.sha256(disp.tobytes()).hexdigest(), "evidence": h.hexdigest()}
+    return {"disparity": hashlib.sha256(disp.tobytes()).hexdigest(),
+            "evidence": _sha(ev[k] for k in ("best", "best_cost", "second_cost", "curvature",
+                                             "lr_diff"))}
 
 
 def main(argv=None):

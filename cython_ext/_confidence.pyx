@@ -8,10 +8,11 @@ running sum along the row; then every feature of the row is computed in one bran
 that the compiler vectorises (the logs are a polynomial, not libm calls), and the model is a
 weighted sum of the feature rows.
 """
-from cython.parallel import parallel, prange
-from libc.math cimport INFINITY, NAN, expf, fabs, fabsf, isnan, sqrt
-from libc.stdint cimport int16_t, int32_t, int64_t, uint8_t
+from cython.parallel cimport parallel, prange, threadid
+from libc.math cimport INFINITY, NAN, expf, fabs, fabsf, floor, isnan, sqrt
+from libc.stdint cimport int16_t, int32_t, int64_t, uint8_t, uint32_t
 from libc.stdlib cimport free, malloc
+from libc.string cimport memset
 
 cimport numpy as cnp
 
@@ -290,3 +291,133 @@ def confidence(const float[:, ::1] d, const int32_t[:, ::1] best,
         free(va_b)
         free(slope_b)
         free(acc)
+
+
+cdef inline uint32_t _key(float v) noexcept nogil:
+    """An unsigned key that orders as the float does (negative floats have their bits
+    reversed, positive ones their sign bit set)."""
+    cdef _bits u
+    u.f = v
+    return <uint32_t>u.i ^ (<uint32_t>0xffffffff if u.i < 0 else <uint32_t>0x80000000)
+
+
+cdef inline float _unkey(uint32_t k) noexcept nogil:
+    cdef _bits u
+    u.i = <int32_t>(k ^ (<uint32_t>0x80000000 if k >> 31 else <uint32_t>0xffffffff))
+    return u.f
+
+
+cdef void _lower_keys(const float *y, const float *sigma, const uint8_t *skip, float lb, int W,
+                      float *prod, uint32_t *keys) noexcept nogil:
+    """The keys of a row's y - lb sigma, 0 (a NaN's key, which no finite value has) where it
+    is not finite or skipped. The products go through memory first, rounded to float as
+    numpy's float32 arrays round them: in one expression the compiler may fuse the product
+    and the difference into one multiply-add, which rounds once."""
+    cdef int x
+    cdef float v
+    for x in range(W):
+        prod[x] = lb * sigma[x]
+    for x in range(W):
+        v = y[x] - prod[x]
+        keys[x] = _key(v) if v - v == 0 else 0
+    if skip != NULL:
+        for x in range(W):
+            keys[x] = 0 if skip[x] else keys[x]
+
+
+cdef int _histogram(const float[:, ::1] y, const float[:, ::1] sigma, const uint8_t *skip,
+                    float lb, int level, uint32_t prefix, int64_t *hist, int nt) noexcept nogil:
+    """Counts of the finite y - lb sigma outside skip by their key's high 16 bits (level 0),
+    or by its low 16 bits among those whose high bits are ``prefix`` (level 1). Each of the
+    nt threads counts into its own 65536 entries of hist, summed into the first; -1 where
+    a thread had no room for its row."""
+    cdef int H = y.shape[0], W = y.shape[1]
+    cdef int r, x, t, j, failed = 0
+    cdef uint32_t k
+    cdef int64_t *h
+    cdef float *prod
+    cdef uint32_t *keys
+    memset(hist, 0, <size_t>nt * 65536 * sizeof(int64_t))
+    with parallel(num_threads=nt):
+        h = hist + <int64_t>threadid() * 65536
+        prod = <float*>malloc(<size_t>W * (sizeof(float) + sizeof(uint32_t)))
+        keys = <uint32_t*>(prod + W)
+        for r in prange(H, schedule='static'):
+            if prod == NULL:
+                failed = 1
+                continue
+            _lower_keys(&y[r, 0], &sigma[r, 0], skip + <int64_t>r * W if skip != NULL else NULL,
+                        lb, W, prod, keys)
+            for x in range(W):
+                k = keys[x]
+                if k == 0:
+                    continue
+                if level == 0:
+                    h[k >> 16] += 1
+                elif k >> 16 == prefix:
+                    h[k & 0xffff] += 1
+        free(prod)
+    if failed:
+        return -1
+    for t in range(1, nt):
+        for j in range(65536):
+            hist[j] += hist[<int64_t>t * 65536 + j]
+    return 0
+
+
+cdef int _bucket(const int64_t *hist, int64_t *rank) noexcept nogil:
+    """The bucket that holds the entry of this rank (0-based), and the rank within it."""
+    cdef int j
+    for j in range(65535):
+        if rank[0] < hist[j]:
+            return j
+        rank[0] -= hist[j]
+    return 65535
+
+
+def lower_order_statistics(const float[:, ::1] y, const float[:, ::1] sigma, float lambda_b,
+                           const uint8_t[:, ::1] skip, double q, int threads):
+    """The finite values v = y - lambda_b * sigma (float32, as numpy computes them) outside
+    ``skip`` (an empty array: none skipped): their number n and the two of them around the
+    q-th percentile, at ranks floor((n - 1) q / 100) and the next (the last at most), as
+    numpy's percentile picks them. Without sorting or copying: the ranks' values come from
+    their keys, the high 16 bits by one pass of counting and the low 16 by another."""
+    cdef int H = y.shape[0], W = y.shape[1], nt = max(1, threads), m, b, i, failed = 0
+    cdef int64_t n = 0, first
+    cdef uint32_t keys[2]
+    cdef int64_t ranks[2]
+    cdef double virtual
+    cdef const uint8_t *sk = NULL
+    if sigma.shape[0] != H or sigma.shape[1] != W:
+        raise ValueError(f"sigma must be {H}x{W} as y, got {sigma.shape[0]}x{sigma.shape[1]}")
+    if skip.shape[0] * skip.shape[1] != 0:
+        if skip.shape[0] != H or skip.shape[1] != W:
+            raise ValueError(f"skip must be {H}x{W} as y, got {skip.shape[0]}x{skip.shape[1]}")
+        sk = &skip[0, 0]
+    if not 0 <= q <= 100:
+        raise ValueError(f"q must be in [0, 100], got {q}")
+    cdef int64_t *hist = <int64_t*>malloc(<size_t>nt * 65536 * sizeof(int64_t))
+    if hist == NULL:
+        raise MemoryError("confidence: out of memory for the percentile's counts")
+    with nogil:
+        failed = _histogram(y, sigma, sk, lambda_b, 0, 0, hist, nt)
+        for m in range(65536):
+            n += hist[m]
+        if n > 0:
+            virtual = <double>(n - 1) * (q / 100.0)
+            first = <int64_t>floor(virtual)
+            ranks[0] = first if first < n - 1 else n - 1
+            ranks[1] = first + 1 if first + 1 < n - 1 else n - 1
+            b = _bucket(hist, &ranks[0])  # ranks[] now within their buckets
+            i = _bucket(hist, &ranks[1])
+            failed |= _histogram(y, sigma, sk, lambda_b, 1, b, hist, nt)
+            keys[0] = (<uint32_t>b << 16) | <uint32_t>_bucket(hist, &ranks[0])
+            if i != b:
+                failed |= _histogram(y, sigma, sk, lambda_b, 1, i, hist, nt)
+            keys[1] = (<uint32_t>i << 16) | <uint32_t>_bucket(hist, &ranks[1])
+    free(hist)
+    if failed:
+        raise MemoryError("confidence: out of memory for the percentile's rows")
+    if n == 0:
+        return 0, float("nan"), float("nan")
+    return n, _unkey(keys[0]), _unkey(keys[1])

@@ -823,6 +823,59 @@ def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, d
                         lambda_b, max_band, dmin, dmax, big, W, &lo[r, 0], &hi[r, 0])
 
 
+def band_width_counts(const float[:, ::1] y, const float[:, ::1] sigma, bint guided,
+                      double lambda_b, int max_band, int dmin, int dmax, int H, int W,
+                      int64_t[::1] counts):
+    """How many of the H x W pixels have each band width: counts[n] of the widths hi - lo
+    that band_ranges gives (the wider ones counted in the last entry); returns the widths'
+    total. A row of bands at a time, rows in parallel, so that a caller can size the bands
+    (the pipeline's budget) without making the two images of them."""
+    cdef int nc = counts.shape[0]
+    cdef int stride = nc + 16  # a thread's counts, its total and its failure, lines apart
+    cdef int r, x, n, t
+    cdef int64_t total = 0
+    cdef double big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
+    cdef int nt = _imax(_num_threads, 1)
+    cdef int32_t *lo
+    cdef int32_t *hi
+    cdef int64_t *part
+    if nc < 1:
+        raise ValueError("counts needs at least one entry")
+    if guided and (y.shape[0] != H or y.shape[1] != W or sigma.shape[0] != H
+                   or sigma.shape[1] != W):
+        raise ValueError(f"y and sigma must be {H}x{W}")
+    cdef int64_t *acc = <int64_t*>calloc(<size_t>nt * stride, sizeof(int64_t))
+    if acc == NULL:
+        raise MemoryError("SGBMP: out of memory in band_width_counts")
+    with nogil, parallel(num_threads=nt):
+        lo = <int32_t*>malloc(2 * <size_t>W * sizeof(int32_t))
+        hi = lo + W
+        part = acc + threadid() * stride
+        for r in prange(H, schedule='static'):
+            if lo == NULL:
+                part[nc + 1] = 1
+                continue
+            hs_band_row(&y[r if guided else 0, 0], &sigma[r if guided else 0, 0], guided,
+                        lambda_b, max_band, dmin, dmax, big, W, lo, hi)
+            for x in range(W):
+                n = hi[x] - lo[x]
+                part[nc] += n
+                part[n if n < nc else nc - 1] += 1
+        free(lo)
+    for t in range(nt):
+        if acc[t * stride + nc + 1]:
+            free(acc)
+            raise MemoryError("SGBMP: out of memory in band_width_counts")
+    for n in range(nc):
+        counts[n] = 0
+    for t in range(nt):
+        total += acc[t * stride + nc]
+        for n in range(nc):
+            counts[n] += acc[t * stride + n]
+    free(acc)
+    return total
+
+
 def band_offsets(const int32_t[:, ::1] lo, const int32_t[:, ::1] hi, int64_t[::1] off):
     """Where each pixel's band starts in the flat cost arrays: off[i] for row-major pixel i,
     off[H * W] the total (empty bands take no room). Rows in parallel: each row's total

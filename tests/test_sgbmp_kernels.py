@@ -534,6 +534,37 @@ def test_band_ranges_properties():
     np.testing.assert_array_equal(full_hi, np.maximum(np.minimum(48, xs + 1), full_lo))
 
 
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_width_counts_count_the_widths_of_the_ranges(threads):
+    # what the pipeline sizes its bands by, without the ranges: the same widths on every
+    # thread count, NaN guides, bands cut by the image's columns and the cap included
+    rng = np.random.default_rng(5)
+    h, w = 37, 120
+    y = rng.uniform(-30, 80, (h, w)).astype(np.float32)
+    sigma = rng.uniform(0, 12, (h, w)).astype(np.float32)
+    y[rng.random((h, w)) < 0.05] = np.nan
+    m = S.SGBMP(min_disparity=-2, num_disparities=64, max_band=24)
+    try:
+        S.set_num_threads(threads)
+        counts, total = m.width_counts(h, w, y, sigma)
+        full_counts, full_total = m.width_counts(h, w)
+    finally:
+        S.set_num_threads(S._default_threads())
+    lo, hi = m.ranges(h, w, y, sigma)
+    widths = hi - lo
+    assert widths.max() == 64 and (widths == 24).any()  # NaN: the full range, past the cap
+    np.testing.assert_array_equal(counts, np.bincount(np.minimum(widths, 24).ravel(),
+                                                      minlength=25))
+    assert total == widths.sum()
+    full_lo, full_hi = m.ranges(h, w)
+    full = full_hi - full_lo
+    np.testing.assert_array_equal(full_counts, np.bincount(np.minimum(full, 24).ravel(),
+                                                           minlength=25))
+    assert full_total == full.sum()
+    with pytest.raises(ValueError, match="37x120"):
+        m.width_counts(h, w, y[:, 1:].copy(), sigma[:, 1:].copy())
+
+
 def test_dilate_ranges_is_the_window_hull():
     rng = np.random.default_rng(4)
     lo, hi = _ragged(rng, 9, 13, 0, 30, empty=0.3)

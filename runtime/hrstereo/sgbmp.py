@@ -291,6 +291,20 @@ class SGBMP:
                            int(self.min_disparity), int(self.max_disparity), lo, hi)
         return lo, hi
 
+    def width_counts(self, h, w, y=None, sigma=None):
+        """How many pixels have each band width that :meth:`ranges` would give, without making
+        the ranges: ``(counts, total)``, ``counts[n]`` for widths ``n`` from 0 to
+        ``max_band`` (wider ones, which only an unguided search has, counted at
+        ``max_band``) and ``total`` the widths' sum, the band entries a call holds."""
+        guided = y is not None
+        if not guided:
+            y = sigma = np.zeros((1, 1), np.float32)
+        counts = np.empty(int(self.max_band) + 1, np.int64)
+        total = _sgbmp.band_width_counts(y, sigma, guided, float(self.lambda_b),
+                                         int(self.max_band), int(self.min_disparity),
+                                         int(self.max_disparity), int(h), int(w), counts)
+        return counts, int(total)
+
     def _match(self, left8, right8, lo, hi, y, sigma, guided, evidence=False, lap=None):
         lap = lap or (lambda name: None)
         h, w = lo.shape

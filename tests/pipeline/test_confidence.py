@@ -9,8 +9,11 @@ from hrstereo.errors import ConfigError
 from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
 from hrstereo.pipeline import Pipeline, write_outputs
+from hrstereo import _confidence
 from hrstereo.pipeline.confidence import (FEATURES, ConfidenceParams, apply_threshold,
-                                          confidence, features, logistic)
+                                          confidence, disparity_floor, features, logistic,
+                                          percentile_between)
+from hrstereo.sgbmp import set_num_threads, get_num_threads
 from hrstereo.sgbmp import SGBMP
 from hrstereo.synthetic import make_scene
 
@@ -284,3 +287,67 @@ def test_a_match_whose_guide_was_never_searched_has_zero_confidence(scene, guide
     matched = np.isfinite(r.disparity_dense) & np.isfinite(r.y)
     assert matched.sum() > 1000 and (c[matched] == 0).all()
     assert (r.confidence[matched] > 0.5).mean() > 0.5
+
+
+def _numpy_floor(y, sigma, lambda_b, occlusion):
+    # the floor as numpy states it, the reference for the kernel's counting
+    low = y - np.float32(lambda_b) * sigma
+    ok = np.isfinite(low) & ~occlusion
+    if not ok.any():
+        return -np.inf
+    p = float(np.percentile(low[ok], 1.0))
+    return 0.5 * p if p > 0 else -np.inf
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_lower_percentile_is_numpys_to_the_bit(threads):
+    # ties (a coarse guide), negatives, -0.0, NaN, inf and a mask; sizes down to one value.
+    # Every percentile, not the floor's 1st alone, so that a rank one off shows.
+    rng = np.random.default_rng(threads)
+    old = get_num_threads()
+    try:
+        set_num_threads(threads)
+        for h, w in [(1, 1), (1, 2), (3, 7), (41, 53), (120, 333)]:
+            y = rng.uniform(-50, 400, (h, w)).astype(np.float32)
+            y[rng.random((h, w)) < 0.3] = 17.0  # ties
+            y.flat[::11] = -0.0
+            sigma = rng.uniform(0, 9, (h, w)).astype(np.float32)
+            sigma.flat[::5] = 1 / 3
+            if h * w > 2:
+                y.flat[1] = np.nan
+                sigma.flat[2] = np.inf
+            occ = rng.random((h, w)) < 0.2
+            if h * w > 2:
+                occ.flat[0] = False
+            low = y - np.float32(3.0) * sigma
+            ok = np.isfinite(low) & ~occ
+            for q in [0.0, 1.0, 2.5, 33.3, 50.0, 99.0, 100.0]:
+                n, a, b = _confidence.lower_order_statistics(y, sigma, 3.0, occ.view(np.uint8),
+                                                             q, threads)
+                assert n == ok.sum()
+                if n:
+                    want = np.percentile(low[ok], q)
+                    got = percentile_between(n, q, a, b)
+                    assert got.dtype == want.dtype and got == want, (h, w, q)
+            assert disparity_floor(y, sigma, 3, occ) == _numpy_floor(y, sigma, 3, occ)
+            assert disparity_floor(y + 500, sigma, 3, occ) == _numpy_floor(y + 500, sigma, 3, occ)
+            assert disparity_floor(y + 500, sigma, 3, None) == _numpy_floor(y + 500, sigma, 3,
+                                                                         np.zeros_like(occ))
+    finally:
+        set_num_threads(old)
+
+
+def test_lower_percentile_of_nothing_and_bad_arguments():
+    y = np.full((4, 5), np.nan, np.float32)
+    sigma = np.ones((4, 5), np.float32)
+    assert _confidence.lower_order_statistics(y, sigma, 3.0, np.zeros((0, 0), np.uint8), 1.0,
+                                              2)[0] == 0
+    assert disparity_floor(y, sigma, 3) == -np.inf
+    assert disparity_floor(y * 0 + 9, sigma, 3, np.ones((4, 5), bool)) == -np.inf
+    with pytest.raises(ValueError, match="sigma must be 4x5"):
+        _confidence.lower_order_statistics(y, sigma[:3].copy(), 3.0, np.zeros((0, 0), np.uint8),
+                                           1.0, 1)
+    with pytest.raises(ValueError, match="skip must be 4x5"):
+        _confidence.lower_order_statistics(y, sigma, 3.0, np.zeros((4, 4), np.uint8), 1.0, 1)
+    with pytest.raises(ValueError, match="q must be"):
+        _confidence.lower_order_statistics(y, sigma, 3.0, np.zeros((0, 0), np.uint8), 101.0, 1)

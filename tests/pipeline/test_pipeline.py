@@ -77,7 +77,7 @@ class TestPPSR:
     @pytest.mark.parametrize("budget", [3, 10, 20.5, 40, 200, None])
     def test_band_cap_meets_the_budget(self, budget):
         w = np.random.default_rng(0).integers(0, 129, (50, 60)).astype(np.int32)
-        cap = band_cap(w, budget, 128)
+        cap = band_cap(np.bincount(w.ravel(), minlength=129), budget, 128)
         means = {c: np.minimum(w, c).mean() for c in range(3, 129)}
         if budget is None or budget >= 128:
             assert cap == 128
@@ -90,6 +90,9 @@ class TestPPSR:
         p = Pipeline(guide=FixedGuide(y, np.full_like(y, 30)), max_mean_band=20)
         r = p.process(s.left, s.right)
         assert r.meta["mean_band"] > 20 and r.meta["max_band"] <= 21
+        # the budget judged the bands SGBMP would have searched uncapped, to the last digit
+        lo, hi = SGBMP(num_disparities=r.num_disparities).ranges(*y.shape, r.y, r.sigma)
+        assert r.meta["mean_band"] == (hi - lo).mean()
 
     def test_error_params(self):
         with pytest.raises(ConfigError, match="occlusion_sigma"):

@@ -26,6 +26,7 @@ and cloud; ``confidence.pfm`` and ``disparity_dense.pfm`` keep every matched pix
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -160,13 +161,31 @@ FLOOR_PERCENTILE = 1.0
 
 def disparity_floor(y, sigma, lambda_b, occlusion=None):
     """The smallest believable disparity: :data:`FLOOR_SHARE` of the 1st percentile of
-    ``y - lambda_b * sigma`` outside ``occlusion``; -inf (no floor) when that is not positive."""
-    low = np.asarray(y, np.float32) - np.float32(lambda_b) * np.asarray(sigma, np.float32)
-    ok = np.isfinite(low) if occlusion is None else np.isfinite(low) & ~np.asarray(occlusion, bool)
-    if not ok.any():
+    ``y - lambda_b * sigma`` outside ``occlusion``; -inf (no floor) when that is not positive.
+
+    The percentile is numpy's (its default, linear method, on the float32 values), without
+    the copies and the partial sort: the kernel finds the two values around it by counting."""
+    y = np.ascontiguousarray(y, np.float32)
+    sigma = np.ascontiguousarray(sigma, np.float32)
+    skip = (np.zeros((0, 0), np.uint8) if occlusion is None
+            else np.ascontiguousarray(occlusion, bool).view(np.uint8))
+    n, a, b = _confidence.lower_order_statistics(y, sigma, np.float32(lambda_b), skip,
+                                                 FLOOR_PERCENTILE, get_num_threads())
+    if n == 0:
         return -np.inf
-    p = float(np.percentile(low[ok], FLOOR_PERCENTILE))
+    p = float(percentile_between(n, FLOOR_PERCENTILE, a, b))
     return FLOOR_SHARE * p if p > 0 else -np.inf
+
+
+def percentile_between(n, q, a, b):
+    """``np.percentile(v, q)`` of n float32 values v, given the two of them at ranks
+    ``floor((n - 1) q / 100)`` and the next (``a`` and ``b``): numpy's linear interpolation, in
+    its order of operations and its float32 rounding."""
+    virtual = (n - 1) * (q / 100)
+    gamma = virtual - math.floor(virtual)
+    a, b = np.float32(a), np.float32(b)
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
 def confidence(left, d, evidence, y, sigma, occlusion, weights=None, floor=-np.inf):

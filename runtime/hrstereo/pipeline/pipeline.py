@@ -199,11 +199,9 @@ class Pipeline:
         top = calib.ndisp - 1 if calib is not None and calib.ndisp else low.max_disparity
         kw.setdefault("num_disparities", num_disparities(top, kw.get("min_disparity", 0)))
         m = SGBMP(**kw)
-        lo, hi = m.ranges(*shape, y, sigma)
-        widths = hi - lo
-        cap = band_cap(widths, self.params["ppsr"].max_mean_band, m.max_band)
-        mean_band = float(widths.mean())
-        del lo, hi, widths
+        counts, total = m.width_counts(*shape, y, sigma)
+        cap = band_cap(counts, self.params["ppsr"].max_mean_band, m.max_band)
+        mean_band = total / (shape[0] * shape[1])
         if cap < m.max_band:
             _log.info("mean band %.1f > budget %.0f: bands capped at %d (of %d)", mean_band,
                       self.params["ppsr"].max_mean_band, cap, m.max_band)

@@ -94,13 +94,14 @@ def num_disparities(max_disparity, min_disparity=0):
     return int(min(4096, multiple_of_16(span)))
 
 
-def band_cap(widths, max_mean_band, max_band):
+def band_cap(counts, max_mean_band, max_band):
     """Largest band width cap (3..max_band) whose capped widths average at most ``max_mean_band``.
 
     Parameters
     ----------
-    widths : int ndarray
-        Each pixel's band width as SGBMP would search it (``hi - lo`` of :meth:`SGBMP.ranges`).
+    counts : int ndarray
+        How many pixels have each band width, from 0 to ``max_band`` (wider ones counted at
+        ``max_band``), as :meth:`SGBMP.width_counts` gives them.
     max_mean_band : float or None
         The budget; None returns ``max_band``.
     max_band : int
@@ -110,12 +111,16 @@ def band_cap(widths, max_mean_band, max_band):
     -------
     int
     """
-    if max_mean_band is None or widths.size == 0:
+    counts = np.asarray(counts, np.int64)
+    if counts.shape != (max_band + 1,):
+        raise ValueError(f"counts must have max_band + 1 = {max_band + 1} entries, got "
+                         f"{counts.shape}")
+    size = int(counts.sum())
+    if max_mean_band is None or size == 0:
         return int(max_band)
-    counts = np.bincount(np.minimum(widths.ravel(), max_band), minlength=max_band + 1)
     k = np.arange(max_band + 1)
     below = np.concatenate([[0], np.cumsum(counts * k)[:-1]])        # sum of widths < c
-    at_or_above = widths.size - np.concatenate([[0], np.cumsum(counts)[:-1]])
-    mean = (below + k * at_or_above) / widths.size                     # mean of min(w, c), c = k
+    at_or_above = size - np.concatenate([[0], np.cumsum(counts)[:-1]])
+    mean = (below + k * at_or_above) / size                            # mean of min(w, c), c = k
     ok = np.nonzero(mean <= max_mean_band)[0]
     return int(max(3, ok[-1] if ok.size else 3))
