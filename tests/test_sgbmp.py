@@ -167,11 +167,16 @@ def test_cost_volumes_are_kept_between_calls_and_leave_no_trace(scene):
     y, sigma = _guide(scene)
     lo, hi = m.ranges(*scene.disparity.shape, y, sigma)
     volumes = 2 * 2 * int((hi - lo).sum())  # C and S, uint16
+    bands = lo.nbytes + hi.nbytes  # kept too
+    offsets = 8 * (lo.size + 1)  # made each call
     release_buffers()
     _, fresh = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
     _, kept = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
-    # measured: fresh - kept = 3.687 MB, the volumes (3.686 MB) and C's slack
-    assert volumes <= fresh - kept < 1.01 * volumes, (fresh, kept, volumes)
+    # measured: fresh - kept = 4.378 MB, the volumes (3.686 MB), the bands (0.692 MB) and C's
+    # slack; what a call with kept buffers still makes at its peak is the band offsets: the
+    # selection's disparities and the post-filter's scratch lie in the block cost's buffer
+    assert volumes + bands <= fresh - kept < 1.01 * (volumes + bands), (fresh, kept, volumes)
+    assert offsets <= kept < 1.01 * offsets, (kept, offsets)
     release_buffers()
     first = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
     again = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
@@ -187,6 +192,28 @@ def test_cost_volumes_are_kept_between_calls_and_leave_no_trace(scene):
     release_buffers()
     _, anew = _traced_peak(lambda: m.compute(scene.left, scene.right, y=y, sigma=sigma))
     assert anew - kept >= volumes, (anew, kept, volumes)  # released: made anew
+
+
+def test_evidence_handed_back_is_written_again_and_evidence_kept_is_not(scene):
+    import hrstereo.sgbmp as hs
+    m = SGBMP(num_disparities=64, **PAPER)
+    y, sigma = _guide(scene)
+    release_buffers()
+    d1, ev1 = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
+    kept = {k: v.copy() for k, v in ev1.items()}
+    d2, ev2 = m.compute_evidence(scene.left, scene.right, y=y * 0.9, sigma=sigma)
+    # not handed back: the next call made its own, and the first is as it was
+    assert not any(np.shares_memory(ev1[k], ev2[k]) for k in ev1)
+    for k, v in kept.items():
+        np.testing.assert_array_equal(ev1[k], v, err_msg=k)
+    hs.give_back(ev2)
+    d3, ev3 = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
+    assert all(ev3[k] is ev2[k] for k in ev3)  # the same arrays, written anew
+    np.testing.assert_array_equal(d3, d1)
+    for k, v in kept.items():
+        np.testing.assert_array_equal(ev3[k], v, err_msg=k)
+    hs.give_back({"best": np.zeros((3, 3), np.float32)})  # not an evidence array: ignored
+    assert "best" not in hs._spare_images or hs._spare_images["best"].dtype == np.int32
 
 
 def test_the_features_live_in_the_aggregated_costs_buffer(monkeypatch, scene):

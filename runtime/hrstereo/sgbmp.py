@@ -93,6 +93,16 @@ def _take(name, n):
     return buf
 
 
+def _scratch(room, start, shape, dtype):
+    """An array in ``room``'s bytes from ``start`` on, or a new one where they do not reach;
+    the bytes the matcher's phases lay out there (the selection's disparities at 0, the
+    median's at 2 H W, the speckle filter's labels at 4 H W, 8 H W in all) do not overlap."""
+    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if room is None or start + n > room.nbytes:
+        return np.empty(shape, dtype)
+    return room.view(np.uint8)[start:start + n].view(dtype).reshape(shape)
+
+
 def _give(name, buf):
     with _spare_lock:
         if buf.size > 2 * max(_needs.get(name, (buf.size,))):
@@ -101,11 +111,42 @@ def _give(name, buf):
             _spare[name] = buf
 
 
+# The bands and the evidence are images of the pair's size, kept the same way (one of each
+# name, mended to the pair's shape): the pipeline hands the evidence back once its confidence
+# stage has read it, so that a pair after the first writes into pages it already has.
+_spare_images: dict = {}
+_EVIDENCE_DTYPES = {"best": np.int32, "best_cost": np.float32, "second_cost": np.float32,
+                    "curvature": np.float32, "lr_diff": np.float32, "lo": np.int32,
+                    "hi": np.int32}
+
+
+def _take_image(name, shape):
+    with _spare_lock:
+        a = _spare_images.pop(name, None)
+    if a is None or a.shape != shape:
+        a = np.empty(shape, _EVIDENCE_DTYPES[name])
+    return a
+
+
+def give_back(evidence) -> None:
+    """Hand :meth:`SGBMP.compute_evidence`'s evidence back to the matcher, whose next call
+    writes its own into the same arrays: a caller done with them saves the next pair their
+    fresh pages. The caller must not read them afterwards."""
+    with _spare_lock:
+        for name, a in evidence.items():
+            if (name in _EVIDENCE_DTYPES and isinstance(a, np.ndarray)
+                    and a.dtype == _EVIDENCE_DTYPES[name] and a.flags.c_contiguous
+                    and a.flags.writeable and a.ndim == 2):
+                _spare_images[name] = a
+
+
 def release_buffers() -> None:
-    """Free the cost volumes that the matcher keeps between calls (a service about to idle,
-    or a caller that needs the memory for something else); the next call makes them anew."""
+    """Free the cost volumes and images that the matcher keeps between calls (a service about
+    to idle, or a caller that needs the memory for something else); the next call makes them
+    anew."""
     with _spare_lock:
         _spare.clear()
+        _spare_images.clear()
 
 
 @dataclass(frozen=True)
@@ -260,12 +301,18 @@ class SGBMP:
         if guided:
             y, sigma = _check_guide(y, sigma, (h, w))
         lap("checks")
-        lo, hi = self.ranges(h, w, y, sigma)
+        lo, hi = self.ranges(h, w, y, sigma, out=(_take_image("lo", (h, w)),
+                                                  _take_image("hi", (h, w))))
         lap("band ranges")
-        fixed, ev = self._match(left8, right8, lo, hi, y, sigma, guided, evidence, lap)
+        fixed, ev, Cbuf = self._match(left8, right8, lo, hi, y, sigma, guided, evidence, lap)
         if ev is not None:
             ev.update(lo=lo, hi=hi)
-        return self._postfilter(fixed, lap), ev
+        else:
+            give_back({"lo": lo, "hi": hi})
+        disp = self._postfilter(fixed, lap, Cbuf)
+        del fixed
+        _give("C", Cbuf)
+        return disp, ev
 
     def profile(self, left, right, y=None, sigma=None):
         """:meth:`compute`, and the seconds of each of its phases in order (a dict; the
@@ -276,14 +323,15 @@ class SGBMP:
         timings = {}
         return self._run(left, right, y, sigma, False, timings)[0], timings
 
-    def ranges(self, h, w, y=None, sigma=None):
-        """Per-pixel search ranges ``[lo, hi)`` as (H, W) int32 arrays.
+    def ranges(self, h, w, y=None, sigma=None, out=None):
+        """Per-pixel search ranges ``[lo, hi)`` as (H, W) int32 arrays (into ``out``, a pair
+        of them, where given).
 
         A pixel's range is clipped so that its match stays inside the right
         image; pixels with no possible match get an empty range (lo == hi).
         """
-        lo = np.empty((h, w), np.int32)
-        hi = np.empty((h, w), np.int32)
+        lo, hi = out if out is not None else (np.empty((h, w), np.int32),
+                                              np.empty((h, w), np.int32))
         guided = y is not None
         if not guided:
             y = sigma = np.zeros((1, 1), np.float32)
@@ -341,12 +389,10 @@ class SGBMP:
         lap("aggregation", horizontal=phase[0], from_above=phase[1], from_below=phase[2],
             **{"path cost bits": bits})
         del C
-        _give("C", Cbuf)
-        del Cbuf
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
-        disp = np.empty((h, w), np.int16)
+        disp = _scratch(Cbuf, 0, (h, w), np.int16)
         _sgbmp.select(S, lo, hi, off, y, sigma, bool(guided and self.prior),
                       float(self.lambda_s), float(self.lambda_d), ratio,
                       int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
@@ -354,24 +400,27 @@ class SGBMP:
         lap("selection")
         ev = None
         if evidence:
-            ev = {"best": np.empty((h, w), np.int32)}
-            for k in ("best_cost", "second_cost", "curvature", "lr_diff"):
-                ev[k] = np.empty((h, w), np.float32)
+            ev = {k: _take_image(k, (h, w))
+                  for k in ("best", "best_cost", "second_cost", "curvature", "lr_diff")}
             _sgbmp.cost_evidence(S, lo, hi, off, ev["best"], ev["best_cost"], ev["second_cost"],
                                  ev["curvature"], ev["lr_diff"])
             lap("evidence")
         del S
         _give("S", Sbuf)
-        return disp, ev
+        return disp, ev, Cbuf
 
-    def _postfilter(self, fixed, lap=None):
+    def _postfilter(self, fixed, lap=None, room=None):
+        """The median and the speckle filter, then float disparities. Their scratch lies in
+        ``room`` (the block cost's buffer, done with by then) where it is large enough."""
         lap = lap or (lambda name: None)
         invalid = (self.min_disparity - 1) * DISP_SCALE
-        fixed = cv2.medianBlur(fixed, 3)
+        n = fixed.size
+        fixed = cv2.medianBlur(fixed, 3, dst=_scratch(room, 2 * n, fixed.shape, np.int16))
         lap("median")
         if self.speckle_window_size > 0:  # cv2.filterSpeckles' result, on all threads
             _sgbmp.speckle_filter(fixed, invalid, self.speckle_window_size,
-                                  DISP_SCALE * self.speckle_range, np.empty(fixed.size, np.int32))
+                                  DISP_SCALE * self.speckle_range,
+                                  _scratch(room, 4 * n, (n,), np.int32))
         lap("speckle")
         out = np.empty(fixed.shape, np.float32)
         _sgbmp.to_float(fixed, invalid, out)

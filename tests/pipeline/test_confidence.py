@@ -351,3 +351,23 @@ def test_lower_percentile_of_nothing_and_bad_arguments():
         _confidence.lower_order_statistics(y, sigma, 3.0, np.zeros((4, 4), np.uint8), 1.0, 1)
     with pytest.raises(ValueError, match="q must be"):
         _confidence.lower_order_statistics(y, sigma, 3.0, np.zeros((0, 0), np.uint8), 101.0, 1)
+
+
+def test_the_pipeline_hands_back_only_the_evidence_it_does_not_return(scene):
+    import hrstereo.sgbmp as hs
+    y, sigma = simulated_guide(scene.disparity_visible, seed=3)
+    p = Pipeline(guide=FixedGuide(y, sigma), num_disparities=64)
+    other = Pipeline(guide=FixedGuide(y + 3, sigma * 2), num_disparities=64)
+    hs.release_buffers()
+    r = p.process(scene.left, scene.right, keep_evidence=True)
+    kept = {k: v.copy() for k, v in r.evidence.items()}
+    assert hs._spare_images.keys() == set()  # returned, so not handed back
+    other.process(scene.left, scene.right)
+    assert set(hs._spare_images) == set(kept)  # used and handed back
+    pool = dict(hs._spare_images)
+    again = p.process(scene.left, scene.right, keep_evidence=True)
+    assert all(again.evidence[k] is pool[k] for k in kept)  # written anew, and returned
+    other.process(scene.left, scene.right)
+    for k, v in kept.items():  # no later pair wrote into the evidence it returned
+        np.testing.assert_array_equal(r.evidence[k], v, err_msg=k)
+        np.testing.assert_array_equal(again.evidence[k], v, err_msg=k)

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import ConfigError, ModelError
 from ..guidance import DEFAULT_GUIDE, FALLBACK_GUIDE
-from ..sgbmp import SGBMP, as_8bit, check_pair, set_num_threads
+from ..sgbmp import SGBMP, as_8bit, check_pair, give_back, set_num_threads
 from .confidence import ConfidenceParams, apply_threshold, confidence, disparity_floor
 from .depth import DepthParams, auto_max_depth, depth
 from .guidance import GuidanceParams, guidance, guide_from_params
@@ -214,6 +214,7 @@ class Pipeline:
         del left8, right8
         d = apply_threshold(dense, conf, self.params["confidence"].min_confidence)
         if not keep_evidence:
+            give_back(ev)  # the next pair's evidence goes into these arrays
             ev = None
         lap("confidence")
         z = max_depth = None
