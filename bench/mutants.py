@@ -53,6 +53,7 @@ SGBMP_PY = "runtime/hrstereo/sgbmp.py"
 SGBMP_PYX = "cython_ext/_sgbmp.pyx"
 SGBMP_LOOPS = "cython_ext/_sgbmp_loops.h"
 FILTERS_PYX = "cython_ext/_filters.pyx"
+CONFIDENCE_PYX = "cython_ext/_confidence.pyx"
 PIPELINE_PY = "runtime/hrstereo/pipeline/pipeline.py"
 RAW_STORE_PY = "runtime/hrstereo/service/raw_store.py"
 METRICS_PY = "runtime/hrstereo/eval/metrics.py"
@@ -385,6 +386,39 @@ MUTANTS = [
       ('self._give_up("left" if d < 0 else "right", "no partner frame")',
        'self._give_up("right" if d < 0 else "left", "no partner frame")'),
       ["tests/camera/test_pairing.py"]),
+    # --- the eighth session's pipeline glue --------------------------------------------------
+    M("width-counts-first-thread-only", "PPSR: band budget",
+      "the band widths' counts keep only the first thread's rows, not every thread's",
+      SGBMP_PYX,
+      ("""    for t in range(nt):
+        total += acc[t * stride + nc]""", """    for t in range(1):
+        total += acc[t * stride + nc]"""),
+      ["tests/test_sgbmp_kernels.py", "tests/pipeline/test_pipeline.py"]),
+    M("floor-percentile-rank-rounded", "confidence: disparity floor",
+      "the percentile's lower rank is (n - 1) q / 100 rounded, not floored",
+      CONFIDENCE_PYX,
+      ("first = <int64_t>floor(virtual)", "first = <int64_t>(virtual + 0.5)"),
+      ["tests/pipeline/test_confidence.py"]),
+    M("floor-product-fused", "confidence: disparity floor",
+      "y - lambda_b sigma in one expression, which the compiler may fuse into one multiply-add "
+      "and round once, unlike numpy's float32 arrays",
+      CONFIDENCE_PYX,
+      ("        v = y[x] - prod[x]\n", "        v = y[x] - lb * sigma[x]\n"),
+      ["tests/pipeline/test_confidence.py"]),
+    M("evidence-given-back-when-kept", "pipeline: kept buffers",
+      "the pipeline hands its evidence back to the matcher even when it returns it to the caller",
+      PIPELINE_PY,
+      ("""        if not keep_evidence:
+            give_back(ev)  # the next pair's evidence goes into these arrays
+            ev = None""", """        give_back(ev)  # the next pair's evidence goes into these arrays
+        if not keep_evidence:
+            ev = None"""),
+      ["tests/pipeline/test_confidence.py"]),
+    M("speckle-labels-over-median", "matcher: kept buffers",
+      "the speckle filter's labels are laid out over the median's output they filter",
+      SGBMP_PY,
+      ("_scratch(room, 4 * n, (n,), np.int32)", "_scratch(room, 2 * n, (n,), np.int32)"),
+      MATCHER_TESTS),
 ]
 
 
