@@ -207,13 +207,20 @@ def test_evidence_handed_back_is_written_again_and_evidence_kept_is_not(scene):
     for k, v in kept.items():
         np.testing.assert_array_equal(ev1[k], v, err_msg=k)
     hs.give_back(ev2)
+    # a smaller pair in between (the pipeline's coarse guide) makes its own images
+    small = make_scene(60, 90, seed=4, max_disparity=20)
+    hs.give_back(SGBMP(num_disparities=32, **PAPER).compute_evidence(small.left, small.right)[1])
     d3, ev3 = m.compute_evidence(scene.left, scene.right, y=y, sigma=sigma)
     assert all(ev3[k] is ev2[k] for k in ev3)  # the same arrays, written anew
     np.testing.assert_array_equal(d3, d1)
     for k, v in kept.items():
         np.testing.assert_array_equal(ev3[k], v, err_msg=k)
+    assert {shape for _, shape in hs._spare_images} == {(60, 90)}  # the small pair's, kept
     hs.give_back({"best": np.zeros((3, 3), np.float32)})  # not an evidence array: ignored
-    assert "best" not in hs._spare_images or hs._spare_images["best"].dtype == np.int32
+    assert all(a.dtype == np.int32 for (k, _), a in hs._spare_images.items() if k == "best")
+    for shape in [(4, 4), (5, 5), (6, 6)]:  # the last two shapes of a name are kept
+        hs.give_back({"lo": np.zeros(shape, np.int32)})
+    assert [shape for k, shape in hs._spare_images if k == "lo"] == [(5, 5), (6, 6)]
 
 
 def test_the_features_live_in_the_aggregated_costs_buffer(monkeypatch, scene):

@@ -111,10 +111,13 @@ def _give(name, buf):
             _spare[name] = buf
 
 
-# The bands and the evidence are images of the pair's size, kept the same way (one of each
-# name, mended to the pair's shape): the pipeline hands the evidence back once its confidence
-# stage has read it, so that a pair after the first writes into pages it already has.
-_spare_images: dict = {}
+# The bands and the evidence are images of the pair's size, kept the same way: by name and
+# shape, the last _SHAPES shapes of each name, so that the pipeline's coarse guide, which
+# matches a smaller pair before each full-size one, does not take the full-size ones' images.
+# The pipeline hands the evidence back once its confidence stage has read it, so that a pair
+# after the first writes into pages it already has.
+_spare_images: dict = {}  # (name, shape) -> array, oldest first
+_SHAPES = 2
 _EVIDENCE_DTYPES = {"best": np.int32, "best_cost": np.float32, "second_cost": np.float32,
                     "curvature": np.float32, "lr_diff": np.float32, "lo": np.int32,
                     "hi": np.int32}
@@ -122,22 +125,25 @@ _EVIDENCE_DTYPES = {"best": np.int32, "best_cost": np.float32, "second_cost": np
 
 def _take_image(name, shape):
     with _spare_lock:
-        a = _spare_images.pop(name, None)
-    if a is None or a.shape != shape:
-        a = np.empty(shape, _EVIDENCE_DTYPES[name])
-    return a
+        a = _spare_images.pop((name, shape), None)
+    return np.empty(shape, _EVIDENCE_DTYPES[name]) if a is None else a
 
 
 def give_back(evidence) -> None:
     """Hand :meth:`SGBMP.compute_evidence`'s evidence back to the matcher, whose next call
-    writes its own into the same arrays: a caller done with them saves the next pair their
-    fresh pages. The caller must not read them afterwards."""
+    of that size writes its own into the same arrays: a caller done with them saves the next
+    pair their fresh pages. The caller must not read them afterwards."""
     with _spare_lock:
         for name, a in evidence.items():
-            if (name in _EVIDENCE_DTYPES and isinstance(a, np.ndarray)
+            if not (name in _EVIDENCE_DTYPES and isinstance(a, np.ndarray) and a.ndim == 2
                     and a.dtype == _EVIDENCE_DTYPES[name] and a.flags.c_contiguous
-                    and a.flags.writeable and a.ndim == 2):
-                _spare_images[name] = a
+                    and a.flags.writeable):
+                continue
+            _spare_images.pop((name, a.shape), None)
+            _spare_images[(name, a.shape)] = a  # the newest last
+            kept = [k for k in _spare_images if k[0] == name]
+            for k in kept[:-_SHAPES]:
+                del _spare_images[k]
 
 
 def release_buffers() -> None:

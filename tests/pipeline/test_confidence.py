@@ -363,11 +363,27 @@ def test_the_pipeline_hands_back_only_the_evidence_it_does_not_return(scene):
     kept = {k: v.copy() for k, v in r.evidence.items()}
     assert hs._spare_images.keys() == set()  # returned, so not handed back
     other.process(scene.left, scene.right)
-    assert set(hs._spare_images) == set(kept)  # used and handed back
+    shape = scene.left.shape[:2]
+    assert set(hs._spare_images) == {(k, shape) for k in kept}  # used and handed back
     pool = dict(hs._spare_images)
     again = p.process(scene.left, scene.right, keep_evidence=True)
-    assert all(again.evidence[k] is pool[k] for k in kept)  # written anew, and returned
+    assert all(again.evidence[k] is pool[(k, shape)] for k in kept)  # written anew, returned
     other.process(scene.left, scene.right)
     for k, v in kept.items():  # no later pair wrote into the evidence it returned
         np.testing.assert_array_equal(r.evidence[k], v, err_msg=k)
         np.testing.assert_array_equal(again.evidence[k], v, err_msg=k)
+
+
+def test_the_coarse_guides_smaller_pair_leaves_the_full_size_images_kept(scene):
+    # the coarse guide matches a down-sampled pair before each full-size one; were the images
+    # kept by name alone, it would take the full-size ones and they would be made anew each pair
+    import hrstereo.sgbmp as hs
+    from hrstereo.guidance.coarse import CoarseGuide
+    p = Pipeline(guide=CoarseGuide(64, factor=2), num_disparities=64)  # as at 4K (1/8 there)
+    hs.release_buffers()
+    p.process(scene.left, scene.right)
+    shape = scene.left.shape[:2]
+    first = {k: a for (k, s), a in hs._spare_images.items() if s == shape}
+    assert set(first) == {"best", "best_cost", "second_cost", "curvature", "lr_diff", "lo", "hi"}
+    p.process(scene.left, scene.right)
+    assert all(hs._spare_images[(k, shape)] is a for k, a in first.items())

@@ -49,7 +49,7 @@ class PPSRParams(StageParams):
 #: Measured peak memory of the pipeline: bytes per band entry (the cost volumes C and S), and
 #: per pixel besides the band (images, guide maps, the confidence stage, outputs: ~1.1 GB at
 #: 4112x3008). The matcher keeps the last pair's volumes while the other stages run, so from
-#: the second pair on the peak is their sum: 2.64 GB on the demo's 32.4 entries a pixel (2.70 GB
+#: the second pair on the peak is their sum: 2.65 GB on the demo's 32.4 entries a pixel (2.70 GB
 #: before the bands and the evidence were kept too; 2.36 GB while the volumes were freed after
 #: each pair, when ~0.7 GB covered the rest).
 BYTES_PER_BAND_ENTRY = 4.1
