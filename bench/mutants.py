@@ -417,7 +417,7 @@ MUTANTS = [
     M("speckle-labels-over-median", "matcher: kept buffers",
       "the speckle filter's labels are laid out over the median's output they filter",
       SGBMP_PY,
-      ("_scratch(room, 4 * n, (n,), np.int32)", "_scratch(room, 2 * n, (n,), np.int32)"),
+      ("b[4 * n:8 * n].view(np.int32))", "b[2 * n:6 * n].view(np.int32))"),
       MATCHER_TESTS),
 ]
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from _record import commit, machine, peak_rss_mb, training_paused, write_json
+from _record import build, commit, machine, peak_rss_mb, training_paused, write_json
 
 OPENCV_MODES = ("MODE_SGBM", "MODE_SGBM_3WAY")
 #: min_confidence values read off the pipeline's confidence map of the same run.
@@ -200,7 +200,7 @@ def main(argv=None):
             for k, v in r["stages"].items():
                 print(f"{k:<24}{v['s']:>8.3f}{v['peak_rss_mb']:>9.0f}")
     write_json(args.json, {"size": list(size), "seed": args.seed, "commit": commit(),
-                           "training_paused": paused,
+                           "build": build(), "training_paused": paused,
                            "machine": machine(load, opencv=cv2.__version__, numpy=np.__version__),
                            "methods": rows, "min_confidence_sweep": sweeps})
     return 0

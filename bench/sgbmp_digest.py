@@ -5,9 +5,10 @@ grey, it hashes the disparity and the aggregated cost's evidence (``SGBMP.comput
 the winner, its cost, the runner-up, the curvature and the left-right disagreement), which
 change with any entry of the block cost or of the aggregated cost that reaches a winner.
 The ``pipeline`` case is the whole pipeline on the demo's 4112x3008 pair of
-``bench/pipeline.py`` (the default guide): its guide, occlusion proposal, dense and thresholded
-disparity, confidence, and the band budget and disparity floor it chose (its ``disparity``
-digest covers the three outputs, its ``evidence`` the rest).
+``bench/pipeline.py`` (the default guide), twice in one process, so that the second pair writes
+into what the first kept: its guide, occlusion proposal, dense and thresholded disparity,
+confidence, and the band budget and disparity floor it chose (its ``disparity`` digest covers
+the three outputs, its ``evidence`` the rest).
 
     python bench/sgbmp_digest.py --save bench/results/sgbmp_digest.json    # record
     python bench/sgbmp_digest.py --compare bench/results/sgbmp_digest.json # exit 1 if any differs
@@ -45,10 +46,15 @@ def pipeline_digest(cache):
     from pipeline import make_case as make_demo
     from hrstereo.pipeline import Pipeline
     data = np.load(make_demo((4112, 3008), 11, cache))
-    r = Pipeline(num_disparities=1024).process(data["left"], data["right"])
-    meta = {k: r.meta[k] for k in ("mean_band", "max_band", "disparity_floor")}
-    return {"disparity": _sha([r.disparity_dense, r.disparity, r.confidence]),
-            "evidence": _sha([r.y, r.sigma, r.occlusion, json.dumps(meta).encode()])}
+    pipe = Pipeline(num_disparities=1024)
+    # twice: the second pair writes into what the first kept and handed back
+    runs = [pipe.process(data["left"], data["right"]) for _ in range(2)]
+    meta = [json.dumps({k: r.meta[k] for k in ("mean_band", "max_band", "disparity_floor")})
+            for r in runs]
+    return {"disparity": _sha(a for r in runs for a in (r.disparity_dense, r.disparity,
+                                                         r.confidence)),
+            "evidence": _sha([a for r in runs for a in (r.y, r.sigma, r.occlusion)]
+                             + [m.encode() for m in meta])}
 
 
 def digest(case, cache):

@@ -325,14 +325,15 @@ cdef void _lower_keys(const float *y, const float *sigma, const uint8_t *skip, f
             keys[x] = 0 if skip[x] else keys[x]
 
 
-cdef int _histogram(const float[:, ::1] y, const float[:, ::1] sigma, const uint8_t *skip,
-                    float lb, int level, uint32_t prefix, int64_t *hist, int nt) noexcept nogil:
+cdef void _histogram(const float[:, ::1] y, const float[:, ::1] sigma, const uint8_t *skip,
+                     float lb, int level, uint32_t prefix, int64_t *hist, float *rows,
+                     int nt) noexcept nogil:
     """Counts of the finite y - lb sigma outside skip by their key's high 16 bits (level 0),
     or by its low 16 bits among those whose high bits are ``prefix`` (level 1). Each of the
-    nt threads counts into its own 65536 entries of hist, summed into the first; -1 where
-    a thread had no room for its row."""
+    nt threads counts into its own 65536 entries of hist, summed into the first, and works
+    in its own 2 W floats of ``rows``."""
     cdef int H = y.shape[0], W = y.shape[1]
-    cdef int r, x, t, j, failed = 0
+    cdef int r, x, t, j
     cdef uint32_t k
     cdef int64_t *h
     cdef float *prod
@@ -340,12 +341,9 @@ cdef int _histogram(const float[:, ::1] y, const float[:, ::1] sigma, const uint
     memset(hist, 0, <size_t>nt * 65536 * sizeof(int64_t))
     with parallel(num_threads=nt):
         h = hist + <int64_t>threadid() * 65536
-        prod = <float*>malloc(<size_t>W * (sizeof(float) + sizeof(uint32_t)))
+        prod = rows + <int64_t>threadid() * 2 * W
         keys = <uint32_t*>(prod + W)
         for r in prange(H, schedule='static'):
-            if prod == NULL:
-                failed = 1
-                continue
             _lower_keys(&y[r, 0], &sigma[r, 0], skip + <int64_t>r * W if skip != NULL else NULL,
                         lb, W, prod, keys)
             for x in range(W):
@@ -356,13 +354,9 @@ cdef int _histogram(const float[:, ::1] y, const float[:, ::1] sigma, const uint
                     h[k >> 16] += 1
                 elif k >> 16 == prefix:
                     h[k & 0xffff] += 1
-        free(prod)
-    if failed:
-        return -1
     for t in range(1, nt):
         for j in range(65536):
             hist[j] += hist[<int64_t>t * 65536 + j]
-    return 0
 
 
 cdef int _bucket(const int64_t *hist, int64_t *rank) noexcept nogil:
@@ -381,8 +375,10 @@ def lower_order_statistics(const float[:, ::1] y, const float[:, ::1] sigma, flo
     ``skip`` (an empty array: none skipped): their number n and the two of them around the
     q-th percentile, at ranks floor((n - 1) q / 100) and the next (the last at most), as
     numpy's percentile picks them. Without sorting or copying: the ranks' values come from
-    their keys, the high 16 bits by one pass of counting and the low 16 by another."""
-    cdef int H = y.shape[0], W = y.shape[1], nt = max(1, threads), m, b, i, failed = 0
+    their keys, the high 16 bits by one pass of counting, the low 16 by one more, or two
+    where the two ranks' high bits differ."""
+    cdef int H = y.shape[0], W = y.shape[1], m, bucket0, bucket1
+    cdef int nt = max(1, min(threads, H))  # a thread without rows would only clear counts
     cdef int64_t n = 0, first
     cdef uint32_t keys[2]
     cdef int64_t ranks[2]
@@ -396,11 +392,16 @@ def lower_order_statistics(const float[:, ::1] y, const float[:, ::1] sigma, flo
         sk = &skip[0, 0]
     if not 0 <= q <= 100:
         raise ValueError(f"q must be in [0, 100], got {q}")
+    if H == 0 or W == 0:
+        return 0, float("nan"), float("nan")
     cdef int64_t *hist = <int64_t*>malloc(<size_t>nt * 65536 * sizeof(int64_t))
-    if hist == NULL:
+    cdef float *rows = <float*>malloc(<size_t>nt * 2 * W * sizeof(float))
+    if hist == NULL or rows == NULL:
+        free(hist)
+        free(rows)
         raise MemoryError("confidence: out of memory for the percentile's counts")
     with nogil:
-        failed = _histogram(y, sigma, sk, lambda_b, 0, 0, hist, nt)
+        _histogram(y, sigma, sk, lambda_b, 0, 0, hist, rows, nt)
         for m in range(65536):
             n += hist[m]
         if n > 0:
@@ -408,16 +409,15 @@ def lower_order_statistics(const float[:, ::1] y, const float[:, ::1] sigma, flo
             first = <int64_t>floor(virtual)
             ranks[0] = first if first < n - 1 else n - 1
             ranks[1] = first + 1 if first + 1 < n - 1 else n - 1
-            b = _bucket(hist, &ranks[0])  # ranks[] now within their buckets
-            i = _bucket(hist, &ranks[1])
-            failed |= _histogram(y, sigma, sk, lambda_b, 1, b, hist, nt)
-            keys[0] = (<uint32_t>b << 16) | <uint32_t>_bucket(hist, &ranks[0])
-            if i != b:
-                failed |= _histogram(y, sigma, sk, lambda_b, 1, i, hist, nt)
-            keys[1] = (<uint32_t>i << 16) | <uint32_t>_bucket(hist, &ranks[1])
+            bucket0 = _bucket(hist, &ranks[0])  # ranks[] now within their buckets
+            bucket1 = _bucket(hist, &ranks[1])
+            _histogram(y, sigma, sk, lambda_b, 1, bucket0, hist, rows, nt)
+            keys[0] = (<uint32_t>bucket0 << 16) | <uint32_t>_bucket(hist, &ranks[0])
+            if bucket1 != bucket0:
+                _histogram(y, sigma, sk, lambda_b, 1, bucket1, hist, rows, nt)
+            keys[1] = (<uint32_t>bucket1 << 16) | <uint32_t>_bucket(hist, &ranks[1])
     free(hist)
-    if failed:
-        raise MemoryError("confidence: out of memory for the percentile's rows")
+    free(rows)
     if n == 0:
         return 0, float("nan"), float("nan")
     return n, _unkey(keys[0]), _unkey(keys[1])

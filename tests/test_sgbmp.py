@@ -218,6 +218,13 @@ def test_evidence_handed_back_is_written_again_and_evidence_kept_is_not(scene):
     assert {shape for _, shape in hs._spare_images} == {(60, 90)}  # the small pair's, kept
     hs.give_back({"best": np.zeros((3, 3), np.float32)})  # not an evidence array: ignored
     assert all(a.dtype == np.int32 for (k, _), a in hs._spare_images.items() if k == "best")
+    mine = np.zeros((7, 9), np.float32)
+    hs.give_back({"best_cost": mine[:, :4].copy()[:, :]})  # a view: the caller may keep its base
+    hs.give_back({"best_cost": mine, "second_cost": mine})  # one array under two names: once
+    taken = [a for (k, s), a in hs._spare_images.items() if s in ((7, 4), (7, 9))]
+    assert len(taken) == 1 and taken[0] is mine
+    with pytest.raises(ValueError, match="two 60x90 int32"):
+        m.ranges(60, 90, out=(np.empty((60, 90), np.int32), np.empty((60, 91), np.int32)))
     for shape in [(4, 4), (5, 5), (6, 6)]:  # the last two shapes of a name are kept
         hs.give_back({"lo": np.zeros(shape, np.int32)})
     assert [shape for k, shape in hs._spare_images if k == "lo"] == [(5, 5), (6, 6)]

@@ -70,7 +70,7 @@ def get_num_threads() -> int:
 # its buffer): a fresh volume has every page faulted in and zeroed by the kernel again, a
 # tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md). The pre-filter's
 # features live in S until the aggregation overwrites it: beside two resident volumes they
-# raised a 4K call's peak from 1.16 to 1.31 GB (now 1.18). Module-wide, because the pipeline
+# raised a 4K call's peak from 1.16 to 1.31 GB (1.16 GB with them in S). Module-wide, because the pipeline
 # makes a matcher per pair; one of each, so calls at the same time in other threads make
 # their own. A kept buffer more than twice the largest need of the last _RECENT calls goes,
 # so a one-off wide pair's does not stay for good, while the pipeline's small coarse-guide
@@ -93,14 +93,16 @@ def _take(name, n):
     return buf
 
 
-def _scratch(room, start, shape, dtype):
-    """An array in ``room``'s bytes from ``start`` on, or a new one where they do not reach;
-    the bytes the matcher's phases lay out there (the selection's disparities at 0, the
-    median's at 2 H W, the speckle filter's labels at 4 H W, 8 H W in all) do not overlap."""
-    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
-    if room is None or start + n > room.nbytes:
-        return np.empty(shape, dtype)
-    return room.view(np.uint8)[start:start + n].view(dtype).reshape(shape)
+def _scratch(room, shape):
+    """The selection's disparities, the median's output (int16 each) and the speckle filter's
+    labels (int32) for an image of ``shape``, laid side by side in ``room``'s bytes (8 a
+    pixel), or new arrays where room is too small."""
+    n = int(np.prod(shape))
+    if room is None or 8 * n > room.nbytes:
+        return np.empty(shape, np.int16), np.empty(shape, np.int16), np.empty(n, np.int32)
+    b = room.view(np.uint8)
+    return (b[:2 * n].view(np.int16).reshape(shape), b[2 * n:4 * n].view(np.int16).reshape(shape),
+            b[4 * n:8 * n].view(np.int32))
 
 
 def _give(name, buf):
@@ -111,38 +113,40 @@ def _give(name, buf):
             _spare[name] = buf
 
 
-# The bands and the evidence are images of the pair's size, kept the same way: by name and
-# shape, the last _SHAPES shapes of each name, so that the pipeline's coarse guide, which
-# matches a smaller pair before each full-size one, does not take the full-size ones' images.
-# The pipeline hands the evidence back once its confidence stage has read it, so that a pair
-# after the first writes into pages it already has.
+# The bands and the evidence are images of the pair's size (7 of 4 bytes a pixel, 0.35 GB at
+# 4K), kept the same way: by name and shape, the last _SHAPES_KEPT shapes of each name, so that
+# the pipeline's coarse guide, which matches a smaller pair before each full-size one, does not
+# take the full-size ones' images. The pipeline hands the evidence back once its confidence
+# stage has read it, so that a pair after the first writes into pages it already has.
 _spare_images: dict = {}  # (name, shape) -> array, oldest first
-_SHAPES = 2
-_EVIDENCE_DTYPES = {"best": np.int32, "best_cost": np.float32, "second_cost": np.float32,
-                    "curvature": np.float32, "lr_diff": np.float32, "lo": np.int32,
-                    "hi": np.int32}
+_SHAPES_KEPT = 2
+_IMAGE_DTYPES = {"best": np.int32, "best_cost": np.float32, "second_cost": np.float32,
+                 "curvature": np.float32, "lr_diff": np.float32, "lo": np.int32, "hi": np.int32}
 
 
 def _take_image(name, shape):
     with _spare_lock:
         a = _spare_images.pop((name, shape), None)
-    return np.empty(shape, _EVIDENCE_DTYPES[name]) if a is None else a
+    return np.empty(shape, _IMAGE_DTYPES[name]) if a is None else a
 
 
 def give_back(evidence) -> None:
     """Hand :meth:`SGBMP.compute_evidence`'s evidence back to the matcher, whose next call
     of that size writes its own into the same arrays: a caller done with them saves the next
-    pair their fresh pages. The caller must not read them afterwards."""
+    pair their fresh pages. The caller must not read them afterwards. Only arrays that own
+    their memory are taken (not views, which may share it with what the caller keeps), each
+    once."""
     with _spare_lock:
         for name, a in evidence.items():
-            if not (name in _EVIDENCE_DTYPES and isinstance(a, np.ndarray) and a.ndim == 2
-                    and a.dtype == _EVIDENCE_DTYPES[name] and a.flags.c_contiguous
-                    and a.flags.writeable):
+            if not (name in _IMAGE_DTYPES and isinstance(a, np.ndarray) and a.ndim == 2
+                    and a.dtype == _IMAGE_DTYPES[name] and a.flags.owndata
+                    and a.flags.c_contiguous and a.flags.writeable
+                    and not any(a is b for b in _spare_images.values())):
                 continue
             _spare_images.pop((name, a.shape), None)
             _spare_images[(name, a.shape)] = a  # the newest last
             kept = [k for k in _spare_images if k[0] == name]
-            for k in kept[:-_SHAPES]:
+            for k in kept[:-_SHAPES_KEPT]:
                 del _spare_images[k]
 
 
@@ -336,8 +340,12 @@ class SGBMP:
         A pixel's range is clipped so that its match stays inside the right
         image; pixels with no possible match get an empty range (lo == hi).
         """
-        lo, hi = out if out is not None else (np.empty((h, w), np.int32),
-                                              np.empty((h, w), np.int32))
+        if out is None:
+            lo, hi = np.empty((h, w), np.int32), np.empty((h, w), np.int32)
+        else:
+            lo, hi = out
+            if any(a.shape != (h, w) or a.dtype != np.int32 for a in out):
+                raise ValueError(f"out must be two {h}x{w} int32 arrays")
         guided = y is not None
         if not guided:
             y = sigma = np.zeros((1, 1), np.float32)
@@ -348,7 +356,7 @@ class SGBMP:
     def width_counts(self, h, w, y=None, sigma=None):
         """How many pixels have each band width that :meth:`ranges` would give, without making
         the ranges: ``(counts, total)``, ``counts[n]`` for widths ``n`` from 0 to
-        ``max_band`` (wider ones, which only an unguided search has, counted at
+        ``max_band`` (wider ones, the full range of pixels without a finite guide, counted at
         ``max_band``) and ``total`` the widths' sum, the band entries a call holds."""
         guided = y is not None
         if not guided:
@@ -398,7 +406,7 @@ class SGBMP:
         if not guided:  # select reads a guide per pixel; an unused one is zeros
             y = sigma = np.zeros((h, w), np.float32)
         ratio = 0 if guided else int(self.uniqueness_ratio)
-        disp = _scratch(Cbuf, 0, (h, w), np.int16)
+        disp = _scratch(Cbuf, (h, w))[0]
         _sgbmp.select(S, lo, hi, off, y, sigma, bool(guided and self.prior),
                       float(self.lambda_s), float(self.lambda_d), ratio,
                       int(self.disp12_max_diff) if self.disp12_max_diff >= 0 else 1 << 14,
@@ -420,13 +428,12 @@ class SGBMP:
         ``room`` (the block cost's buffer, done with by then) where it is large enough."""
         lap = lap or (lambda name: None)
         invalid = (self.min_disparity - 1) * DISP_SCALE
-        n = fixed.size
-        fixed = cv2.medianBlur(fixed, 3, dst=_scratch(room, 2 * n, fixed.shape, np.int16))
+        _, median, labels = _scratch(room, fixed.shape)
+        fixed = cv2.medianBlur(fixed, 3, dst=median)
         lap("median")
         if self.speckle_window_size > 0:  # cv2.filterSpeckles' result, on all threads
             _sgbmp.speckle_filter(fixed, invalid, self.speckle_window_size,
-                                  DISP_SCALE * self.speckle_range,
-                                  _scratch(room, 4 * n, (n,), np.int32))
+                                  DISP_SCALE * self.speckle_range, labels)
         lap("speckle")
         out = np.empty(fixed.shape, np.float32)
         _sgbmp.to_float(fixed, invalid, out)

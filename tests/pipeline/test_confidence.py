@@ -5,16 +5,15 @@ import json
 import numpy as np
 import pytest
 
+from hrstereo import _confidence
 from hrstereo.errors import ConfigError
 from hrstereo.guidance import FixedGuide, simulated_guide
 from hrstereo.io import Calibration, read_depth_png, read_pfm, read_ply
 from hrstereo.pipeline import Pipeline, write_outputs
-from hrstereo import _confidence
 from hrstereo.pipeline.confidence import (FEATURES, ConfidenceParams, apply_threshold,
                                           confidence, disparity_floor, features, logistic,
                                           percentile_between)
-from hrstereo.sgbmp import set_num_threads, get_num_threads
-from hrstereo.sgbmp import SGBMP
+from hrstereo.sgbmp import SGBMP, get_num_threads, set_num_threads
 from hrstereo.synthetic import make_scene
 
 THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
@@ -300,9 +299,10 @@ def _numpy_floor(y, sigma, lambda_b, occlusion):
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])
-def test_lower_percentile_is_numpys_to_the_bit(threads):
+def test_lower_percentile_is_numpys(threads):
     # ties (a coarse guide), negatives, -0.0, NaN, inf and a mask; sizes down to one value.
-    # Every percentile, not the floor's 1st alone, so that a rank one off shows.
+    # Seven percentiles, not the floor's 1st alone, so that a rank one off shows. Equal as
+    # floats of one dtype: a zero's sign may differ (numpy's sort does not order -0.0 first)
     rng = np.random.default_rng(threads)
     old = get_num_threads()
     try:

@@ -78,6 +78,8 @@ class TestPPSR:
     def test_band_cap_meets_the_budget(self, budget):
         w = np.random.default_rng(0).integers(0, 129, (50, 60)).astype(np.int32)
         cap = band_cap(np.bincount(w.ravel(), minlength=129), budget, 128)
+        with pytest.raises(ValueError, match="129 entries"):  # widths, not their counts
+            band_cap(w.ravel(), budget, 128)
         means = {c: np.minimum(w, c).mean() for c in range(3, 129)}
         if budget is None or budget >= 128:
             assert cap == 128

@@ -179,13 +179,11 @@ def disparity_floor(y, sigma, lambda_b, occlusion=None):
 
 def percentile_between(n, q, a, b):
     """``np.percentile(v, q)`` of n float32 values v, given the two of them at ranks
-    ``floor((n - 1) q / 100)`` and the next (``a`` and ``b``): numpy's linear interpolation, in
-    its order of operations and its float32 rounding."""
+    ``floor((n - 1) q / 100)`` and the next (``a`` and ``b``). numpy interpolates between those
+    two by the fraction of that index; its own quantile of ``[a, b]`` at the fraction does it
+    in its own order of operations and rounding, whatever numpy's version."""
     virtual = (n - 1) * (q / 100)
-    gamma = virtual - math.floor(virtual)
-    a, b = np.float32(a), np.float32(b)
-    diff = b - a
-    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+    return np.quantile(np.array([a, b], np.float32), virtual - math.floor(virtual))
 
 
 def confidence(left, d, evidence, y, sigma, occlusion, weights=None, floor=-np.inf):
