@@ -225,6 +225,8 @@ def test_evidence_handed_back_is_written_again_and_evidence_kept_is_not(scene):
     assert len(taken) == 1 and taken[0] is mine
     with pytest.raises(ValueError, match="two 60x90 int32"):
         m.ranges(60, 90, out=(np.empty((60, 90), np.int32), np.empty((60, 91), np.int32)))
+    with pytest.raises(ValueError, match="y and sigma must be 60x90"):  # a smaller guide
+        m.ranges(60, 90, np.zeros((60, 89), np.float32), np.ones((60, 89), np.float32))
     for shape in [(4, 4), (5, 5), (6, 6)]:  # the last two shapes of a name are kept
         hs.give_back({"lo": np.zeros(shape, np.int32)})
     assert [shape for k, shape in hs._spare_images if k == "lo"] == [(5, 5), (6, 6)]

@@ -349,6 +349,8 @@ class SGBMP:
         guided = y is not None
         if not guided:
             y = sigma = np.zeros((1, 1), np.float32)
+        elif np.shape(y) != (h, w) or np.shape(sigma) != (h, w):  # the kernel reads (h, w)
+            raise ValueError(f"y and sigma must be {h}x{w}, got {np.shape(y)}, {np.shape(sigma)}")
         _sgbmp.band_ranges(y, sigma, guided, float(self.lambda_b), int(self.max_band),
                            int(self.min_disparity), int(self.max_disparity), lo, hi)
         return lo, hi

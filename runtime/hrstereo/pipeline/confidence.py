@@ -182,6 +182,7 @@ def percentile_between(n, q, a, b):
     ``floor((n - 1) q / 100)`` and the next (``a`` and ``b``). numpy interpolates between those
     two by the fraction of that index; its own quantile of ``[a, b]`` at the fraction does it
     in its own order of operations and rounding, whatever numpy's version."""
+    q = float(q)  # a Python float, as np.percentile gets FLOOR_PERCENTILE: its weak-typed path
     virtual = (n - 1) * (q / 100)
     return np.quantile(np.array([a, b], np.float32), virtual - math.floor(virtual))
 
