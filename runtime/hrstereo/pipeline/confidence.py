@@ -181,7 +181,8 @@ def percentile_between(n, q, a, b):
     """``np.percentile(v, q)`` of n float32 values v, given the two of them at ranks
     ``floor((n - 1) q / 100)`` and the next (``a`` and ``b``). numpy interpolates between those
     two by the fraction of that index; its own quantile of ``[a, b]`` at the fraction does it
-    in its own order of operations and rounding, whatever numpy's version."""
+    by the same code, in its own order of operations and rounding (read and tested with numpy
+    2.4; the tests compare it with ``np.percentile`` wherever they run)."""
     q = float(q)  # a Python float, as np.percentile gets FLOOR_PERCENTILE: its weak-typed path
     virtual = (n - 1) * (q / 100)
     return np.quantile(np.array([a, b], np.float32), virtual - math.floor(virtual))
