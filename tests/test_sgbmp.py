@@ -232,6 +232,25 @@ def test_evidence_handed_back_is_written_again_and_evidence_kept_is_not(scene):
     assert [shape for k, shape in hs._spare_images if k == "lo"] == [(5, 5), (6, 6)]
 
 
+def test_the_block_costs_buffer_stays_the_calls_while_its_scratch_is_in_use(monkeypatch, scene):
+    # the selection's disparities and the post-filter's scratch lie in C's buffer: were it
+    # handed back before they are done, a call in another thread could take it meanwhile
+    import hrstereo.sgbmp as hs
+    seen = []
+    for name in ("select", "speckle_filter", "to_float"):
+        real = getattr(hs._sgbmp, name)
+
+        def spy(*a, _real=real, _name=name):
+            seen.append((_name, "C" in hs._spare))
+            return _real(*a)
+        monkeypatch.setattr(hs._sgbmp, name, spy)
+    y, sigma = _guide(scene)
+    release_buffers()
+    SGBMP(num_disparities=64, **PAPER).compute(scene.left, scene.right, y=y, sigma=sigma)
+    assert seen == [("select", False), ("speckle_filter", False), ("to_float", False)]
+    assert "C" in hs._spare  # and handed back at the end
+
+
 def test_the_features_live_in_the_aggregated_costs_buffer(monkeypatch, scene):
     # so that kept volumes never raise a call's peak: the features would otherwise sit beside
     # two resident volumes (at 4K in RGB the peak over two calls rose from 1.16 to 1.31 GB)
