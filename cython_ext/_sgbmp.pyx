@@ -807,6 +807,12 @@ def parallel_threads():
     return n
 
 
+cdef inline double _band_clamp(int dmin, int dmax, int max_band) noexcept nogil:
+    """How far hs_band_row clamps y and sigma before its casts: past every band it can give.
+    One value for band_ranges and band_width_counts, whose widths must be the same."""
+    return <double>(abs(dmin) + abs(dmax) + max_band + 2)
+
+
 def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, double lambda_b,
                 int max_band, int dmin, int dmax, int32_t[:, ::1] lo, int32_t[:, ::1] hi):
     """Per-pixel search ranges [lo, hi): y +- lambda_b*sigma rounded outward,
@@ -816,7 +822,7 @@ def band_ranges(const float[:, ::1] y, const float[:, ::1] sigma, bint guided, d
     """
     cdef int H = lo.shape[0], W = lo.shape[1]
     cdef int r
-    cdef double big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
+    cdef double big = _band_clamp(dmin, dmax, max_band)
     with nogil:
         for r in prange(H, schedule='static', num_threads=_num_threads):
             hs_band_row(&y[r if guided else 0, 0], &sigma[r if guided else 0, 0], guided,
@@ -834,7 +840,7 @@ def band_width_counts(const float[:, ::1] y, const float[:, ::1] sigma, bint gui
     cdef int stride = nc + 16  # a thread's counts, its total and its failure, lines apart
     cdef int r, x, n, t
     cdef int64_t total = 0
-    cdef double big = <double>(abs(dmin) + abs(dmax) + max_band + 2)
+    cdef double big = _band_clamp(dmin, dmax, max_band)
     cdef int nt = _imax(_num_threads, 1)
     cdef int32_t *lo
     cdef int32_t *hi

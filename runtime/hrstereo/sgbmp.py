@@ -70,9 +70,9 @@ def get_num_threads() -> int:
 # its buffer): a fresh volume has every page faulted in and zeroed by the kernel again, a
 # tenth of a 4K call on hardware and far more on this VM (docs/benchmarks.md). The pre-filter's
 # features live in S until the aggregation overwrites it: beside two resident volumes they
-# raised a 4K call's peak from 1.16 to 1.31 GB (1.16 GB with them in S). Module-wide, because the pipeline
-# makes a matcher per pair; one of each, so calls at the same time in other threads make
-# their own. A kept buffer more than twice the largest need of the last _RECENT calls goes,
+# raised a 4K call's peak from 1.16 to 1.31 GB (1.16 GB with them in S). Module-wide, because
+# the pipeline makes a matcher per pair; one of each, so calls at the same time in other
+# threads make their own. A kept buffer more than twice the largest need of the last _RECENT calls goes,
 # so a one-off wide pair's does not stay for good, while the pipeline's small coarse-guide
 # call between its full-size ones does not drop theirs.
 _spare: dict = {}
